@@ -1,0 +1,180 @@
+"""Request/reply commands: a ROUTER server half and a Lazy Pirate client.
+
+The client (zguide's "Lazy Pirate") sends on a REQ socket, waits with a
+timeout, and on silence throws the socket away and resends the *same*
+request id. The server remembers recent replies by id, so a resent request
+is answered from memory and never executed twice: a retried "move down 2 cm"
+must not move 4 cm.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import threading
+import time
+from collections import OrderedDict
+
+import zmq
+
+from .protocol import (
+    BAD_REQUEST, ProtocolError, decode_reply, decode_request, encode_reply, encode_request,
+)
+from .streams import context
+
+
+class CommandFailed(Exception):
+    """The daemon answered with an error."""
+
+    def __init__(self, code: str, message: str, daemon: str = ""):
+        super().__init__(f"{daemon + ': ' if daemon else ''}{message} [{code}]")
+        self.code, self.message, self.daemon = code, message, daemon
+
+
+class DaemonUnavailable(Exception):
+    """No reply after all retries: the daemon is down or hung."""
+
+
+class CommandServer:
+    """The daemon's side: a ROUTER socket read from one thread.
+
+    ``recv()`` returns ``(peer, request)`` for a decodable request; a malformed
+    one is answered with ``bad_request`` (or dropped and counted when it can't
+    even be routed back). Replies may be sent later, from the same thread.
+    """
+
+    def __init__(self, endpoint: str, ctx: zmq.Context | None = None, remember: int = 256):
+        self.endpoint = endpoint
+        self._sock = (ctx or context()).socket(zmq.ROUTER)
+        self._sock.setsockopt(zmq.LINGER, 0)
+        try:
+            self._sock.bind(endpoint)
+        except zmq.ZMQError as exc:
+            self._sock.close()
+            raise OSError(f"cannot bind command endpoint {endpoint}: {exc}") from None
+        self._replies: OrderedDict[str, bytes] = OrderedDict()
+        self._in_flight: dict[str, list[bytes]] = {}
+        self._remember = remember
+        self.malformed = 0
+        self.dropped = 0
+        self.last_error: str | None = None
+
+    @property
+    def socket(self) -> zmq.Socket:
+        return self._sock
+
+    def recv(self, timeout: float = 0.0) -> tuple[list[bytes], dict] | None:
+        if not self._sock.poll(int(timeout * 1000)):
+            return None
+        frames = self._sock.recv_multipart()
+        # A REQ peer's envelope is [identity, b"", body]; anything else is not ours.
+        if len(frames) < 3 or frames[-2] != b"":
+            self.dropped += 1
+            self.last_error = f"unroutable message with {len(frames)} frame(s) dropped"
+            return None
+        envelope, body = frames[:-1], frames[-1]
+        try:
+            req = decode_request(body)
+        except ProtocolError as exc:
+            self.malformed += 1
+            self.last_error = str(exc)
+            self._sock.send_multipart([*envelope, encode_reply("", error=(exc.code, str(exc)))])
+            return None
+        rid = req["id"]
+        if rid and rid in self._replies:  # a retry of something already answered
+            self._sock.send_multipart([*envelope, self._replies[rid]])
+            return None
+        if rid and rid in self._in_flight:  # a retry of something still running: answer when done
+            self._in_flight[rid] = envelope
+            return None
+        if rid:
+            self._in_flight[rid] = envelope
+        return envelope, req
+
+    def reply(self, envelope: list[bytes], req_id: str, result=None, error: tuple[str, str] | None = None) -> None:
+        body = encode_reply(req_id, result, error)
+        if req_id:
+            envelope = self._in_flight.pop(req_id, envelope)
+            self._replies[req_id] = body
+            while len(self._replies) > self._remember:
+                self._replies.popitem(last=False)
+        try:
+            self._sock.send_multipart([*envelope, body])
+        except zmq.ZMQError as exc:  # the peer went away; nothing to do but count it
+            self.dropped += 1
+            self.last_error = f"reply to {req_id!r} not sent: {exc}"
+
+    def close(self) -> None:
+        self._sock.close(0)
+
+
+_ids = itertools.count(1)
+
+
+class CommandClient:
+    """Send commands to one daemon with timeout and retries.
+
+    ``call(cmd, **args)`` returns the reply's ``result`` dict, raises
+    ``CommandFailed`` for an error reply and ``DaemonUnavailable`` when no
+    reply came after ``retries`` attempts. One client per thread.
+    """
+
+    def __init__(self, endpoint: str, timeout: float = 2.0, retries: int = 3, name: str = "",
+                 ctx: zmq.Context | None = None):
+        self.endpoint, self.timeout, self.retries = endpoint, timeout, retries
+        self.name = name or endpoint
+        self._ctx = ctx or context()
+        self._sock: zmq.Socket | None = None
+        self._lock = threading.Lock()
+
+    def _socket(self) -> zmq.Socket:
+        if self._sock is None:
+            self._sock = self._ctx.socket(zmq.REQ)
+            self._sock.setsockopt(zmq.LINGER, 0)
+            self._sock.connect(self.endpoint)
+        return self._sock
+
+    def _drop_socket(self) -> None:
+        if self._sock is not None:
+            self._sock.close(0)
+            self._sock = None
+
+    def call(self, cmd: str, timeout: float | None = None, retries: int | None = None, **args) -> dict:
+        timeout = self.timeout if timeout is None else timeout
+        retries = self.retries if retries is None else retries
+        req_id = f"{os.getpid()}-{id(self):x}-{next(_ids)}"
+        body = encode_request(req_id, cmd, args)
+        with self._lock:
+            for _ in range(max(1, retries)):
+                sock = self._socket()
+                sock.send(body)
+                deadline = time.monotonic() + timeout
+                while True:
+                    left = deadline - time.monotonic()
+                    if left <= 0 or not sock.poll(int(left * 1000)):
+                        break
+                    try:
+                        rep = decode_reply(sock.recv())
+                    except ProtocolError as exc:
+                        self._drop_socket()
+                        raise CommandFailed(exc.code, str(exc), self.name) from None
+                    if rep.get("id") not in (req_id, ""):
+                        continue  # a late answer to an earlier request; REQ won't give us one, but be safe
+                    if rep["ok"]:
+                        return rep.get("result") or {}
+                    err = rep.get("error") or {}
+                    raise CommandFailed(err.get("code", BAD_REQUEST), err.get("message", "error"), self.name)
+                self._drop_socket()  # Lazy Pirate: a REQ socket that missed a reply is stuck; make a new one
+        raise DaemonUnavailable(
+            f"{self.name}: no reply to {cmd!r} from {self.endpoint} after {max(1, retries)} tries of {timeout:g} s"
+        )
+
+    def close(self) -> None:
+        with self._lock:
+            self._drop_socket()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -1,0 +1,192 @@
+"""The wire format shared by every daemon and client.
+
+Streams are ZeroMQ multipart messages ``[topic, header, buf0, buf1, ...]``:
+the header is a msgpack map and every array travels as its raw C-order bytes,
+described in the header by name, dtype and shape (no pickle anywhere).
+Commands and replies are single msgpack frames. Every message carries
+``PROTOCOL_VERSION``; a mismatch is a clear error, never a guess.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+PROTOCOL_VERSION = 1
+
+# Error codes of command replies (see docs/architecture.md).
+BAD_REQUEST = "bad_request"
+VERSION_MISMATCH = "version_mismatch"
+UNKNOWN_COMMAND = "unknown_command"
+BAD_ARGUMENT = "bad_argument"
+BUSY = "busy"
+REFUSED = "refused"
+DEVICE_ERROR = "device_error"
+TIMEOUT = "timeout"
+INTERNAL = "internal"
+
+# dtypes allowed on the wire: plain numbers only, so a header can't make us build objects.
+_WIRE_DTYPES = {"|b1", "|i1", "|u1", "<i2", "<u2", "<i4", "<u4", "<i8", "<u8", "<f4", "<f8"}
+
+
+class ProtocolError(Exception):
+    """A message that can't be decoded: malformed, wrong version, bad arrays."""
+
+    def __init__(self, message: str, code: str = BAD_REQUEST):
+        super().__init__(message)
+        self.code = code
+
+
+def _pack(obj: Any) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def _unpack(data: bytes, what: str) -> Any:
+    try:
+        return msgpack.unpackb(data, raw=False, strict_map_key=False)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise ProtocolError(f"{what}: not valid msgpack ({exc.__class__.__name__}: {exc})") from None
+
+
+def check_version(header: dict, what: str) -> None:
+    v = header.get("v")
+    if v != PROTOCOL_VERSION:
+        raise ProtocolError(
+            f"{what}: protocol version {v!r}, this side speaks {PROTOCOL_VERSION}"
+            " (update singulate on both machines)",
+            VERSION_MISMATCH,
+        )
+
+
+@dataclass
+class StreamMessage:
+    """One message of a PUB/SUB stream."""
+
+    topic: str
+    src: str
+    seq: int
+    t_mono: float
+    t_wall: float
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    fields: dict[str, Any] = field(default_factory=dict)
+
+    def encode(self) -> list[bytes]:
+        specs, bufs = [], []
+        for name, arr in self.arrays.items():
+            a = np.ascontiguousarray(arr)
+            if a.dtype.byteorder == ">":
+                a = a.astype(a.dtype.newbyteorder("<"))
+            dt = a.dtype.str
+            if dt not in _WIRE_DTYPES:
+                raise ProtocolError(f"array {name!r}: dtype {dt} can't go on the wire")
+            specs.append({"name": name, "dtype": dt, "shape": list(a.shape)})
+            bufs.append(memoryview(a).cast("B") if a.size else b"")
+        header = {
+            "v": PROTOCOL_VERSION,
+            "src": self.src,
+            "seq": int(self.seq),
+            "t_mono": float(self.t_mono),
+            "t_wall": float(self.t_wall),
+            "arrays": specs,
+            "fields": self.fields,
+        }
+        return [self.topic.encode(), _pack(header), *bufs]
+
+    @classmethod
+    def decode(cls, frames: list[bytes]) -> "StreamMessage":
+        if len(frames) < 2:
+            raise ProtocolError(f"stream message has {len(frames)} frame(s), needs topic and header")
+        topic = bytes(frames[0]).decode("utf-8", "replace")
+        header = _unpack(bytes(frames[1]), f"stream {topic!r} header")
+        if not isinstance(header, dict):
+            raise ProtocolError(f"stream {topic!r}: header is not a map")
+        check_version(header, f"stream {topic!r}")
+        try:
+            specs = header["arrays"]
+            src, seq = str(header["src"]), int(header["seq"])
+            t_mono, t_wall = float(header["t_mono"]), float(header["t_wall"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ProtocolError(f"stream {topic!r}: header lacks or garbles {exc}") from None
+        bufs = frames[2:]
+        if not isinstance(specs, list) or len(specs) != len(bufs):
+            raise ProtocolError(
+                f"stream {topic!r}: header describes {len(specs) if isinstance(specs, list) else '?'}"
+                f" arrays, message carries {len(bufs)} buffers"
+            )
+        arrays = {}
+        for spec, buf in zip(specs, bufs):
+            try:
+                name, dt, shape = spec["name"], spec["dtype"], tuple(int(s) for s in spec["shape"])
+            except (KeyError, TypeError, ValueError):
+                raise ProtocolError(f"stream {topic!r}: bad array description {spec!r}") from None
+            if dt not in _WIRE_DTYPES:
+                raise ProtocolError(f"stream {topic!r}: array {name!r} has dtype {dt!r}")
+            dtype = np.dtype(dt)
+            expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+            raw = bytes(buf) if not isinstance(buf, (bytes, memoryview)) else buf
+            if len(raw) != expected:
+                raise ProtocolError(
+                    f"stream {topic!r}: array {name!r} {shape} {dt} needs {expected} bytes, got {len(raw)}"
+                )
+            arrays[name] = np.frombuffer(raw, dtype=dtype).reshape(shape)
+        fields = header.get("fields") or {}
+        if not isinstance(fields, dict):
+            raise ProtocolError(f"stream {topic!r}: fields is not a map")
+        return cls(topic, src, seq, t_mono, t_wall, arrays, fields)
+
+
+def encode_request(req_id: str, cmd: str, args: dict) -> bytes:
+    return _pack({"v": PROTOCOL_VERSION, "id": req_id, "cmd": cmd, "args": args})
+
+
+def decode_request(data: bytes) -> dict:
+    """Decode a command request; raise ProtocolError (with the id if we got one)."""
+    req = _unpack(data, "command request")
+    if not isinstance(req, dict):
+        raise ProtocolError("command request is not a map")
+    check_version(req, "command request")
+    if not isinstance(req.get("cmd"), str):
+        raise ProtocolError("command request has no 'cmd' string")
+    args = req.get("args", {})
+    if args is None:
+        args = {}
+    if not isinstance(args, dict):
+        raise ProtocolError("command request 'args' is not a map")
+    req["args"] = args
+    req["id"] = str(req.get("id", ""))
+    return req
+
+
+def encode_reply(req_id: str, result: Any = None, error: tuple[str, str] | None = None) -> bytes:
+    msg: dict[str, Any] = {"v": PROTOCOL_VERSION, "id": req_id}
+    if error is None:
+        msg.update(ok=True, result=result if result is not None else {})
+    else:
+        msg.update(ok=False, error={"code": error[0], "message": error[1]})
+    return _pack(msg)
+
+
+def decode_reply(data: bytes) -> dict:
+    rep = _unpack(data, "command reply")
+    if not isinstance(rep, dict) or "ok" not in rep:
+        raise ProtocolError("command reply is not a map with 'ok'")
+    check_version(rep, "command reply")
+    return rep
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Arrays and numpy scalars as plain lists/numbers, for --json output."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, bytes):
+        return obj.hex()
+    return obj

@@ -1,0 +1,133 @@
+"""PUB/SUB streams: a thread-safe publisher and a gap-counting subscriber."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterable
+
+import numpy as np
+import zmq
+
+from .protocol import ProtocolError, StreamMessage
+
+HEARTBEAT_PREFIX = "hb."
+
+
+def context() -> zmq.Context:
+    return zmq.Context.instance()
+
+
+class Publisher:
+    """One PUB socket; numbers every topic's messages from 0.
+
+    Several threads of a daemon publish (the device thread, the heartbeat),
+    so sends go through a lock: ZeroMQ sockets must not be used concurrently.
+    """
+
+    def __init__(self, endpoint: str, src: str, ctx: zmq.Context | None = None, hwm: int = 100_000):
+        self.endpoint, self.src = endpoint, src
+        self._sock = (ctx or context()).socket(zmq.PUB)
+        self._sock.setsockopt(zmq.SNDHWM, hwm)
+        self._sock.setsockopt(zmq.LINGER, 0)
+        try:
+            self._sock.bind(endpoint)
+        except zmq.ZMQError as exc:
+            self._sock.close()
+            raise OSError(f"cannot bind stream endpoint {endpoint}: {exc}") from None
+        self._lock = threading.Lock()
+        self._seq: dict[str, int] = {}
+
+    def publish(self, topic: str, arrays: dict | None = None, fields: dict | None = None,
+                t_mono: float | None = None, t_wall: float | None = None) -> int:
+        with self._lock:
+            seq = self._seq.get(topic, 0)
+            self._seq[topic] = seq + 1
+            msg = StreamMessage(
+                topic, self.src, seq,
+                time.monotonic() if t_mono is None else t_mono,
+                time.time() if t_wall is None else t_wall,
+                arrays or {}, fields or {},
+            )
+            self._sock.send_multipart(msg.encode(), copy=False)
+        return seq
+
+    def close(self) -> None:
+        with self._lock:
+            self._sock.close(0)
+
+
+class Subscriber:
+    """Subscribes to exact topics on one or more endpoints.
+
+    ZeroMQ filters by prefix, so a subscription to ``reskin`` would also get
+    ``reskin.tare``; ``recv`` keeps only the topics asked for. Per (source,
+    topic) it checks that sequence numbers follow each other and counts the
+    messages missed (``gaps`` events, ``missed`` messages) and undecodable ones.
+    """
+
+    def __init__(self, endpoints: str | Iterable[str], topics: Iterable[str],
+                 ctx: zmq.Context | None = None, prefix_topics: Iterable[str] = (), hwm: int = 100_000):
+        self._sock = (ctx or context()).socket(zmq.SUB)
+        self._sock.setsockopt(zmq.RCVHWM, hwm)
+        self._sock.setsockopt(zmq.LINGER, 0)
+        self.topics = set(topics)
+        self.prefix_topics = tuple(prefix_topics)
+        for t in list(self.topics) + list(self.prefix_topics):
+            self._sock.setsockopt(zmq.SUBSCRIBE, t.encode())
+        for ep in [endpoints] if isinstance(endpoints, str) else endpoints:
+            self._sock.connect(ep)
+        self._last_seq: dict[tuple[str, str], int] = {}
+        self.received = 0
+        self.gaps = 0
+        self.missed = 0
+        self.malformed = 0
+        self.last_error: str | None = None
+
+    def _wanted(self, topic: str) -> bool:
+        return topic in self.topics or (bool(self.prefix_topics) and topic.startswith(self.prefix_topics))
+
+    def recv(self, timeout: float | None = None) -> StreamMessage | None:
+        """The next wanted message, or None after ``timeout`` seconds (None = wait forever)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not self._sock.poll(None if wait is None else int(wait * 1000)):
+                return None
+            frames = self._sock.recv_multipart(copy=True)
+            topic = frames[0].decode("utf-8", "replace")
+            if not self._wanted(topic):
+                continue
+            try:
+                msg = StreamMessage.decode(frames)
+            except ProtocolError as exc:
+                self.malformed += 1
+                self.last_error = str(exc)
+                continue
+            self._track(msg)
+            return msg
+
+    def _track(self, msg: StreamMessage) -> None:
+        key = (msg.src, msg.topic)
+        last = self._last_seq.get(key)
+        if last is not None and msg.seq > last + 1:
+            self.gaps += 1
+            self.missed += msg.seq - last - 1
+        # a seq that goes back means the daemon restarted: start counting afresh
+        self._last_seq[key] = msg.seq
+        self.received += 1
+
+    def close(self) -> None:
+        self._sock.close(0)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def stack_readings(messages: Iterable[StreamMessage], name: str) -> np.ndarray:
+    """Concatenate one array over a run of batched stream messages."""
+    parts = [m.arrays[name] for m in messages if name in m.arrays]
+    return np.concatenate(parts) if parts else np.empty((0,))
