@@ -1,0 +1,112 @@
+"""A cheap live strip chart of the 15 ReSkin channels.
+
+plotext costs ~30-80 ms per frame for 5-15 series on this machine, too much at
+10 Hz on a shared 2-core box, so this widget draws its own block-character
+sparklines: one row per channel (Bx, By, Bz of chips 0-4), each scaled to its
+own window so a pinch shows on every chip whatever its rest baseline.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from rich.segment import Segment
+from rich.style import Style
+from textual.strip import Strip
+from textual.widget import Widget
+
+CHIPS = ("center", "top", "right", "bottom", "left")
+AXES = ("x", "y", "z")
+CHANNEL_NAMES = tuple(f"{chip[:3]} B{axis}" for chip in CHIPS for axis in AXES)
+_BLOCKS = np.array(list(" ▁▂▃▄▅▆▇█"))
+_AXIS_STYLES = (Style(color="red"), Style(color="green"), Style(color="dodger_blue1"))
+_LABEL_STYLE = Style(dim=True)
+_LABEL_WIDTH = 9   # "cen Bx  "
+_VALUE_WIDTH = 9   # " ±1234µT"
+
+
+class ReskinPlot(Widget):
+    """Live plot of the most recent ReSkin readings, one sparkline per channel.
+
+    Parameters
+    ----------
+    window : int
+        How many recent readings the plot spans (400 Hz x 4 s by default).
+    min_span_ut : float
+        The smallest vertical span (µT) a row is scaled to, so sensor noise
+        at rest does not fill the row.
+    """
+
+    DEFAULT_CSS = """
+    ReskinPlot { height: 15; min-width: 30; }
+    """
+
+    def __init__(self, window: int = 1600, min_span_ut: float = 40.0, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.window = int(window)
+        self.min_span_ut = float(min_span_ut)
+        self._readings = np.zeros((0, 15), dtype=np.float32)
+        self._rows: list[Strip] = []
+        self._rows_width = -1
+
+    @property
+    def readings_shown(self) -> int:
+        """How many readings the plot currently holds."""
+        return len(self._readings)
+
+    def show_readings(self, readings: np.ndarray) -> None:
+        """Plot these recent readings, shape (n, 15), oldest first.
+
+        Only the last ``window`` readings are kept. Rows are rebuilt lazily at
+        the next paint, so calling this more often than the screen refreshes
+        costs little.
+        """
+        b = np.asarray(readings, dtype=np.float32)
+        if b.ndim != 2 or b.shape[1] != 15:
+            raise ValueError(f"ReskinPlot.show_readings: expected readings of shape (n, 15), got {b.shape}")
+        self._readings = b[-self.window:]
+        self._rows_width = -1
+        self.refresh()
+
+    def _build_rows(self, width: int) -> None:
+        plot_width = max(1, width - _LABEL_WIDTH - _VALUE_WIDTH)
+        b = self._readings
+        rows: list[Strip] = []
+        if len(b) == 0:
+            levels = np.zeros((15, plot_width), dtype=np.int64)
+            last = [None] * 15
+        else:
+            # Average the readings that fall into each column: one pass in numpy.
+            n = len(b)
+            cols = min(plot_width, n)
+            edges = np.linspace(0, n, cols + 1).astype(np.int64)
+            sums = np.add.reduceat(b.astype(np.float64), edges[:-1], axis=0)
+            counts = np.diff(edges)[:, None]
+            col_means = (sums / np.maximum(counts, 1)).T          # (15, cols)
+            lo = col_means.min(axis=1, keepdims=True)
+            hi = col_means.max(axis=1, keepdims=True)
+            span = np.maximum(hi - lo, self.min_span_ut)
+            mid = (hi + lo) / 2.0
+            frac = (col_means - (mid - span / 2.0)) / span
+            levels = np.clip(np.rint(frac * 8), 1, 8).astype(np.int64)
+            if cols < plot_width:    # right-align a short history
+                pad = np.zeros((15, plot_width - cols), dtype=np.int64)
+                levels = np.concatenate([pad, levels], axis=1)
+            last = (b[-1] - b[0]).tolist()
+        for ch in range(15):
+            line = "".join(_BLOCKS[levels[ch]])
+            value = "" if last[ch] is None else f"{last[ch]:+8.0f}µT"
+            rows.append(Strip([
+                Segment(f"{CHANNEL_NAMES[ch]:<{_LABEL_WIDTH}}", _LABEL_STYLE),
+                Segment(line, _AXIS_STYLES[ch % 3]),
+                Segment(f"{value:>{_VALUE_WIDTH}}", _LABEL_STYLE),
+            ]))
+        self._rows = rows
+        self._rows_width = width
+
+    def render_line(self, y: int) -> Strip:
+        width = self.size.width
+        if width != self._rows_width:
+            self._build_rows(width)
+        if 0 <= y < len(self._rows):
+            return self._rows[y].crop(0, width)
+        return Strip.blank(width)
