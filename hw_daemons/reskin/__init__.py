@@ -1,0 +1,1 @@
+"""The ReSkin magnetometer skin: frame decoding, serial driver, simulator, daemon."""

@@ -1,0 +1,559 @@
+"""Bulk decoders for the ReSkin firmware's serial frames.
+
+Two firmware variants exist (see ``shared/reference/hardware.md``):
+
+* **binary burst** (the default): per frame 5 chips x ``{f32 T, Bx, By, Bz}``
+  little-endian (80 bytes) followed by ``\\r\\n`` -- 82 bytes, no header,
+  counter or checksum;
+* **ASCII**: per chip ``x<TAB>y<TAB>z<TAB>t<TAB>`` with 2 decimals, then
+  ``\\r\\n``.  Temperature is *last* per chip here, *first* in binary.
+
+Both decoders take whatever bytes are waiting (``feed(data)``), decode every
+complete frame in one go with numpy and keep a partial frame for the next
+feed.  Readings always come out in the binary order ``T0, Bx0, By0, Bz0, ...,
+T4, Bx4, By4, Bz4`` as (n, 20) float32.
+
+Why structure and not just ``\\r\\n``: a float's four bytes can contain
+``0d 0a``, so a single line-ending check can lock onto the wrong offset (the
+public driver does exactly that).  The binary decoder locks only where
+``\\r\\n`` recurs at the same offset mod 82 for ``LOCK_FRAMES`` consecutive
+frames whose values are finite with plausible temperatures.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "FRAME_BYTES",
+    "N_CHIPS",
+    "N_VALUES",
+    "Decoded",
+    "FrameDecoder",
+    "AsciiFrameDecoder",
+    "make_decoder",
+    "encode_binary",
+    "encode_ascii",
+    "frame_health",
+    "b_channels",
+    "temperatures",
+]
+
+N_CHIPS = 5
+N_VALUES = 4 * N_CHIPS  # T, Bx, By, Bz per chip
+PAYLOAD_BYTES = 4 * N_VALUES  # 80
+FRAME_BYTES = PAYLOAD_BYTES + 2  # 82 with the trailing \r\n
+
+#: consecutive well-formed, plausible frames needed to lock onto a boundary
+LOCK_FRAMES = 3
+#: consecutive frames with \r\n at one (unique) offset that lock even when the
+#: values are invalid (a static-shocked board still frames correctly); long
+#: enough that float bytes can't fake it by chance
+STRUCT_LOCK_FRAMES = 8
+
+#: the original lab's "broken frame" rules
+MAX_EXACT_ZEROS = 5
+TEMP_MIN_C = 10.0
+TEMP_MAX_C = 40.0
+#: |B| above this is not a magnetometer reading (range is +-6.5 / +-10.5 mT);
+#: used only to judge a lock candidate, not to reject frames
+PLAUSIBLE_B_UT = 20000.0
+#: identical readings for this many consecutive frames = stuck stream
+STUCK_FRAMES = 50
+
+_T_COLS = np.arange(0, N_VALUES, 4)
+_B_COLS = np.array([c for c in range(N_VALUES) if c % 4 != 0])
+
+
+def b_channels(readings: np.ndarray) -> np.ndarray:
+    """The 15 magnetic channels (Bx, By, Bz of chips 0-4) of (n, 20) readings."""
+    return readings[:, _B_COLS]
+
+
+def temperatures(readings: np.ndarray) -> np.ndarray:
+    """The 5 chip temperatures (deg C) of (n, 20) readings."""
+    return readings[:, _T_COLS]
+
+
+@dataclass
+class Decoded:
+    """What one ``feed`` produced.
+
+    Attributes
+    ----------
+    readings : (n, 20) float32
+        Valid frames in binary order (T0, Bx0, By0, Bz0, ..., Bz4).
+    frames : int
+        Number of valid frames returned (``len(readings)``).
+    invalid_frames : int
+        Properly framed frames dropped for their values (see ``health``).
+    dropped_runs : int
+        Runs of bytes that belonged to no frame (garbage, truncated frames)
+        that *started* in this feed.
+    dropped_bytes : int
+        Bytes discarded in this feed.
+    parse_errors : int
+        Framing breaks (binary: an expected ``\\r\\n`` missing) or malformed
+        lines (ASCII).
+    health : dict
+        Counts per reason for invalid frames (``zeros``, ``nonfinite``,
+        ``temp_range``) in this feed, plus the decoder's current state:
+        ``stuck`` (bool), ``locked`` (bool).
+    """
+
+    readings: np.ndarray
+    frames: int = 0
+    invalid_frames: int = 0
+    dropped_runs: int = 0
+    dropped_bytes: int = 0
+    parse_errors: int = 0
+    health: dict = field(default_factory=dict)
+
+
+def frame_health(values: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-frame validity checks on (n, 20) float32 frames in binary order.
+
+    Returns boolean (n,) masks ``zeros`` (more than 5 values exactly 0),
+    ``nonfinite`` (any NaN/inf), ``temp_range`` (a temperature outside
+    10-40 deg C) and ``bad`` (any of them).
+    """
+    zeros = np.count_nonzero(values == 0.0, axis=1) > MAX_EXACT_ZEROS
+    nonfinite = ~np.isfinite(values).all(axis=1)
+    t = values[:, _T_COLS]
+    with np.errstate(invalid="ignore"):
+        temp_range = ~((t >= TEMP_MIN_C) & (t <= TEMP_MAX_C)).all(axis=1)
+    return {
+        "zeros": zeros,
+        "nonfinite": nonfinite,
+        "temp_range": temp_range,
+        "bad": zeros | nonfinite | temp_range,
+    }
+
+
+def _plausible(values: np.ndarray) -> bool:
+    """Whether (k, 20) frames look like real readings (used to accept a lock)."""
+    if not np.isfinite(values).all():
+        return False
+    if frame_health(values)["bad"].any():
+        return False
+    return bool((np.abs(values[:, _B_COLS]) <= PLAUSIBLE_B_UT).all())
+
+
+class _HealthTracker:
+    """Checks decoded frames, drops invalid ones, tracks the stuck-stream state."""
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self):
+        self._last: np.ndarray | None = None
+        self._same_run = 0
+
+    @property
+    def stuck(self) -> bool:
+        return self._same_run >= STUCK_FRAMES - 1
+
+    def check(self, values: np.ndarray, out: Decoded) -> np.ndarray:
+        """Return the valid rows of ``values``; count the rest into ``out``."""
+        if len(values) == 0:
+            return values
+        h = frame_health(values)
+        for key in ("zeros", "nonfinite", "temp_range"):
+            out.health[key] = out.health.get(key, 0) + int(h[key].sum())
+        bad = h["bad"]
+        out.invalid_frames += int(bad.sum())
+        good = values[~bad] if bad.any() else values
+        self._track_stuck(good)
+        return good
+
+    def _track_stuck(self, good: np.ndarray):
+        # run length of identical consecutive readings, carried across feeds
+        if len(good) == 0:
+            return
+        if self._last is not None:
+            seq = np.concatenate([self._last[None], good])
+        else:
+            seq = good
+        same = (seq[1:] == seq[:-1]).all(axis=1)
+        if self._last is None:
+            same = np.concatenate([[False], same])
+        # length of the trailing run of True in `same`
+        breaks = np.flatnonzero(~same)
+        if len(breaks) == 0:
+            self._same_run += len(same)
+        else:
+            self._same_run = len(same) - 1 - breaks[-1]
+        self._last = good[-1].copy()
+
+
+class FrameDecoder:
+    """Stateful bulk decoder for the binary burst frames (82 bytes each).
+
+    ``feed(data)`` accepts any chunk of the byte stream and returns a
+    :class:`Decoded` with every complete valid frame; a trailing partial
+    frame is kept for the next call.  Running totals are in ``totals``.
+
+    Frames with invalid values (more than 5 exact zeros, NaN/inf, a
+    temperature outside 10-40 deg C) are properly framed, so they are not
+    dropped bytes: they are counted in ``invalid_frames`` and per reason in
+    ``health`` and left out of ``readings``.
+    """
+
+    format = "binary"
+
+    def __init__(self):
+        self.totals = {
+            "frames": 0,
+            "invalid_frames": 0,
+            "dropped_runs": 0,
+            "dropped_bytes": 0,
+            "parse_errors": 0,
+        }
+        self._health = _HealthTracker()
+        self._pending = b""
+        self._locked = False
+        self._in_drop_run = False
+
+    @property
+    def locked(self) -> bool:
+        """Whether the decoder currently knows where frames start."""
+        return self._locked
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes held back for the next feed (a partial frame or lock search)."""
+        return len(self._pending)
+
+    def reset(self) -> int:
+        """Forget the stream position (e.g. after a reconnect).
+
+        Held-back bytes are counted as dropped.  Returns their number.
+        """
+        n = len(self._pending)
+        if n:
+            self.totals["dropped_bytes"] += n
+            if not self._in_drop_run:
+                self.totals["dropped_runs"] += 1
+        self._pending = b""
+        self._locked = False
+        self._in_drop_run = False
+        self._health.reset()
+        return n
+
+    def feed(self, data: bytes) -> Decoded:
+        """Decode every complete frame in the held-back bytes plus ``data``."""
+        buf = self._pending + bytes(data) if self._pending else bytes(data)
+        a = np.frombuffer(buf, dtype=np.uint8)
+        out = Decoded(readings=np.empty((0, N_VALUES), np.float32))
+        chunks: list[np.ndarray] = []
+        pos = 0
+        while True:
+            if self._locked:
+                values, n_ok, broke = self._decode_aligned(a, pos)
+                if n_ok:
+                    chunks.append(values)
+                    pos += n_ok * FRAME_BYTES
+                if not broke:
+                    break
+                # an expected \r\n is missing: lost the boundary
+                self._locked = False
+                out.parse_errors += 1
+            else:
+                start = self._find_lock(a, pos)
+                if start is None:
+                    # nothing to lock onto yet: drop what can no longer start a
+                    # lock, keep the rest for when more bytes arrive
+                    keep = STRUCT_LOCK_FRAMES * FRAME_BYTES
+                    drop_to = max(pos, len(a) - keep)
+                    self._drop(out, drop_to - pos)
+                    pos = drop_to
+                    break
+                start = self._extend_back(a, pos, start)
+                self._drop(out, start - pos)
+                self._in_drop_run = False
+                pos = start
+                self._locked = True
+        self._pending = buf[pos:]
+        if chunks:
+            values = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+            out.readings = self._health.check(values, out)
+        out.frames = len(out.readings)
+        out.health["stuck"] = bool(self._health.stuck)
+        out.health["locked"] = self._locked
+        for key in self.totals:
+            self.totals[key] += getattr(out, key)
+        return out
+
+    # -- internals ---------------------------------------------------------
+
+    def _drop(self, out: Decoded, n: int):
+        if n <= 0:
+            return
+        out.dropped_bytes += n
+        if not self._in_drop_run:
+            out.dropped_runs += 1
+            self._in_drop_run = True
+
+    @staticmethod
+    def _decode_aligned(a: np.ndarray, pos: int):
+        """Decode frames from ``pos`` (a frame boundary) until one lacks its \\r\\n.
+
+        Returns (values (k, 20) float32, k, broke) where ``broke`` says a
+        complete frame without its \\r\\n was met after the k good ones.
+        """
+        n = (len(a) - pos) // FRAME_BYTES
+        if n == 0:
+            return None, 0, False
+        fr = a[pos : pos + n * FRAME_BYTES].reshape(n, FRAME_BYTES)
+        ok = (fr[:, PAYLOAD_BYTES] == 13) & (fr[:, PAYLOAD_BYTES + 1] == 10)
+        if ok.all():
+            k, broke = n, False
+        else:
+            k, broke = int(np.argmin(ok)), True
+        if k == 0:
+            return None, 0, broke
+        values = np.ascontiguousarray(fr[:k, :PAYLOAD_BYTES]).view("<f4")
+        return values.astype(np.float32, copy=False), k, broke
+
+    @staticmethod
+    def _crlf_at(a: np.ndarray) -> np.ndarray:
+        """Boolean (len(a),): a[i:i+2] == b'\\r\\n' (last entry False)."""
+        m = np.zeros(len(a), dtype=bool)
+        if len(a) >= 2:
+            m[:-1] = (a[:-1] == 13) & (a[1:] == 10)
+        return m
+
+    @staticmethod
+    def _frames_at(a: np.ndarray, s: int, k: int) -> np.ndarray:
+        raw = a[s : s + k * FRAME_BYTES].reshape(k, FRAME_BYTES)[:, :PAYLOAD_BYTES]
+        return np.ascontiguousarray(raw).view("<f4")
+
+    def _find_lock(self, a: np.ndarray, pos: int) -> int | None:
+        """Earliest frame start >= pos that passes the lock test, or None."""
+        tail = a[pos:]
+        crlf = self._crlf_at(tail)
+        L = len(tail)
+
+        def runs(k):
+            # cand[s] = frames starting at s, s+82, ... (k of them) all end in \r\n
+            m = L - k * FRAME_BYTES + 1
+            if m <= 0:
+                return np.zeros(0, dtype=bool)
+            ok = np.ones(m, dtype=bool)
+            for j in range(k):
+                off = PAYLOAD_BYTES + j * FRAME_BYTES
+                ok &= crlf[off : off + m]
+            return ok
+
+        best = None
+        ok3 = runs(LOCK_FRAMES)
+        for s in np.flatnonzero(ok3):
+            if _plausible(self._frames_at(tail, int(s), LOCK_FRAMES)):
+                best = int(s)
+                break
+        # a board streaming invalid values still frames correctly: accept a
+        # long \r\n run if its offset is the only one with such a run
+        ok8 = runs(STRUCT_LOCK_FRAMES)
+        for s in np.flatnonzero(ok8[: best if best is not None else None]):
+            s = int(s)
+            if not ok8[s + 1 : s + FRAME_BYTES].any():
+                best = s
+                break
+            break  # ambiguous offsets (e.g. a stuck stream with 0d0a inside)
+        return None if best is None else pos + best
+
+    def _extend_back(self, a: np.ndarray, pos: int, start: int) -> int:
+        """Step back over valid frames just before a lock found after garbage.
+
+        A good frame ending exactly where the locked frame starts (its \\r\\n
+        right before ``start``) is part of the same run; keep it.
+        """
+        while start - FRAME_BYTES >= pos:
+            s = start - FRAME_BYTES
+            if not (a[start - 2] == 13 and a[start - 1] == 10):
+                break
+            if frame_health(self._frames_at(a, s, 1))["bad"][0]:
+                break
+            start = s
+        return start
+
+
+# -- ASCII ------------------------------------------------------------------
+
+# bytes that may appear inside an ASCII line: digits . - + e E (and the
+# letters of nan/inf, which then fail the health check rather than parsing)
+_ASCII_OK = np.zeros(256, dtype=bool)
+for _c in b"0123456789.-+eEnaifNAIF\t":
+    _ASCII_OK[_c] = True
+
+
+class AsciiFrameDecoder:
+    """Stateful bulk decoder for the ASCII firmware (one line per frame).
+
+    Same interface as :class:`FrameDecoder`.  A line is well formed when it
+    has 20 tab-terminated numbers and ends in ``\\r\\n``; anything else is a
+    parse error and its bytes are dropped.  A line longer than
+    ``MAX_LINE_BYTES`` without a newline is dropped as garbage.
+
+    Parameters
+    ----------
+    skip_first_line : bool
+        Drop the first line after construction or :meth:`reset`.  A port
+        opened mid-stream starts mid-line, and a cut line such as
+        ``1.20\\t917.20\\t...`` still looks well formed, so it cannot be
+        told apart by its shape.  Its bytes count as dropped, not as a parse
+        error.  Pass False when the bytes are known to start at a line.
+    """
+
+    format = "ascii"
+    MAX_LINE_BYTES = 4096
+
+    def __init__(self, skip_first_line: bool = True):
+        self.totals = {
+            "frames": 0,
+            "invalid_frames": 0,
+            "dropped_runs": 0,
+            "dropped_bytes": 0,
+            "parse_errors": 0,
+        }
+        self.skip_first_line = skip_first_line
+        self._health = _HealthTracker()
+        self._pending = b""
+        self._at_start = skip_first_line
+
+    locked = property(lambda self: True)
+
+    @property
+    def pending_bytes(self) -> int:
+        return len(self._pending)
+
+    def reset(self) -> int:
+        """Forget the partial line (after a reconnect); counts it as dropped."""
+        n = len(self._pending)
+        if n:
+            self.totals["dropped_bytes"] += n
+            self.totals["dropped_runs"] += 1
+        self._pending = b""
+        self._health.reset()
+        self._at_start = self.skip_first_line
+        return n
+
+    def feed(self, data: bytes) -> Decoded:
+        """Decode every complete line in the held-back bytes plus ``data``."""
+        buf = self._pending + bytes(data) if self._pending else bytes(data)
+        out = Decoded(readings=np.empty((0, N_VALUES), np.float32))
+        if self._at_start:
+            cut = buf.find(b"\n") + 1
+            if cut == 0:
+                if len(buf) > self.MAX_LINE_BYTES:  # no line at all: garbage
+                    out.dropped_bytes, out.dropped_runs = len(buf), 1
+                    buf = b""
+                self._pending = buf
+                return self._finish(out)
+            out.dropped_bytes, out.dropped_runs = cut, 1
+            buf = buf[cut:]
+            self._at_start = False
+        end = buf.rfind(b"\n") + 1
+        if end == 0:
+            if len(buf) > self.MAX_LINE_BYTES:
+                out.dropped_bytes, out.dropped_runs, out.parse_errors = len(buf), 1, 1
+                buf = b""
+            self._pending = buf
+            return self._finish(out)
+        self._pending = buf[end:]
+        a = np.frombuffer(buf, dtype=np.uint8, count=end)
+        nl = np.flatnonzero(a == 10)
+        starts = np.concatenate([[0], nl[:-1] + 1])
+        ends = nl  # index of each '\n'
+        # a well-formed line: ... \t \r \n with exactly 20 tabs, only number
+        # characters, and no empty field (no tab right after a tab / at start)
+        bad_char = np.concatenate([[0], np.cumsum(~_ASCII_OK[a])])
+        tabs = np.concatenate([[0], np.cumsum(a == 9)])
+        dtab = np.zeros(len(a), dtype=bool)
+        dtab[1:] = (a[1:] == 9) & (a[:-1] == 9)
+        dtabs = np.concatenate([[0], np.cumsum(dtab)])
+        body_end = ends - 1  # the '\r'
+        has_cr = (ends - starts >= 1) & (a[np.maximum(body_end, 0)] == 13)
+        n_bad = bad_char[body_end] - bad_char[starts]
+        n_tabs = tabs[body_end] - tabs[starts]
+        n_dtab = dtabs[body_end] - dtabs[starts]
+        first_tab = a[np.minimum(starts, len(a) - 1)] == 9
+        ok = has_cr & (n_bad == 0) & (n_tabs == N_VALUES) & (n_dtab == 0) & ~first_tab
+        ok &= a[np.maximum(body_end - 1, 0)] == 9  # last field tab-terminated
+        values, parsed_ok = self._parse(buf, starts[ok], body_end[ok])
+        ok_idx = np.flatnonzero(ok)
+        ok[ok_idx[~parsed_ok]] = False
+        # malformed lines: count and drop (a half line right after connecting
+        # is the common case)
+        bad_idx = np.flatnonzero(~ok)
+        if len(bad_idx):
+            out.parse_errors += len(bad_idx)
+            out.dropped_bytes += int((ends[bad_idx] - starts[bad_idx] + 1).sum())
+            # consecutive malformed lines form one run
+            out.dropped_runs += int(1 + np.count_nonzero(np.diff(bad_idx) > 1))
+        if len(values):
+            # ASCII per chip is x, y, z, t; binary order is t, x, y, z
+            values = values.reshape(-1, N_CHIPS, 4)[:, :, [3, 0, 1, 2]].reshape(-1, N_VALUES)
+            out.readings = self._health.check(values.astype(np.float32), out)
+        return self._finish(out)
+
+    def _finish(self, out: Decoded) -> Decoded:
+        out.frames = len(out.readings)
+        out.health["stuck"] = bool(self._health.stuck)
+        out.health["locked"] = True
+        for key in self.totals:
+            self.totals[key] += getattr(out, key)
+        return out
+
+    @staticmethod
+    def _parse(buf: bytes, starts: np.ndarray, stops: np.ndarray):
+        """Parse well-formed lines in bulk; fall back line by line on error."""
+        if len(starts) == 0:
+            return np.empty((0, N_VALUES), np.float64), np.zeros(0, bool)
+        lines = [buf[s:e] for s, e in zip(starts.tolist(), stops.tolist())]
+        try:
+            vals = np.array(b"".join(lines).split(), dtype=np.float64)
+            return vals.reshape(-1, N_VALUES), np.ones(len(lines), bool)
+        except ValueError:
+            pass
+        rows, good = [], np.zeros(len(lines), bool)
+        for i, ln in enumerate(lines):
+            try:
+                rows.append(np.array(ln.split(), dtype=np.float64))
+                good[i] = True
+            except ValueError:
+                continue
+        vals = np.array(rows).reshape(-1, N_VALUES) if rows else np.empty((0, N_VALUES))
+        return vals, good
+
+
+def make_decoder(fmt: str):
+    """A fresh decoder for firmware format ``"binary"`` or ``"ascii"``."""
+    if fmt == "binary":
+        return FrameDecoder()
+    if fmt == "ascii":
+        return AsciiFrameDecoder()
+    raise ValueError(f"reskin format must be 'binary' or 'ascii', got {fmt!r}")
+
+
+# -- encoders (the firmware's side; used by the simulator and tests) ---------
+
+
+def encode_binary(readings: np.ndarray) -> bytes:
+    """Binary burst frames for (n, 20) readings in binary order."""
+    r = np.ascontiguousarray(readings, dtype="<f4").reshape(-1, N_VALUES)
+    out = np.empty((len(r), FRAME_BYTES), dtype=np.uint8)
+    out[:, :PAYLOAD_BYTES] = r.view(np.uint8).reshape(len(r), PAYLOAD_BYTES)
+    out[:, PAYLOAD_BYTES] = 13
+    out[:, PAYLOAD_BYTES + 1] = 10
+    return out.tobytes()
+
+
+def encode_ascii(readings: np.ndarray) -> bytes:
+    """ASCII firmware lines (x, y, z, t per chip, 2 decimals) for (n, 20) readings."""
+    r = np.asarray(readings, dtype=np.float64).reshape(-1, N_CHIPS, 4)[:, :, [1, 2, 3, 0]]
+    flat = r.reshape(len(r), N_VALUES)
+    fmt = "%.2f\t" * N_VALUES
+    return b"".join((fmt % tuple(row)).encode() + b"\r\n" for row in flat.tolist())
