@@ -1,0 +1,215 @@
+"""Command-line verbs to run and look inside the daemons: daemons, status, tap, call.
+
+What ``rostopic``/``rosservice`` gave the original lab: every daemon's
+heartbeat in one table, a stream's messages or its rate, one command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from .config import ConfigError, load_config
+from .protocol import to_jsonable
+
+# stream topic -> the daemon that publishes it
+STREAMS = {"reskin": "reskin", "reskin.tare": "reskin", "arm": "franka", "gripper": "delta",
+           "camera": "camera", "world": "world"}
+
+
+def add_config_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="TOML", help="config file (default: built-in defaults)")
+    p.add_argument("--sim", action="store_true", help="simulated devices (the default when no --config)")
+    p.add_argument("--base-port", type=int, metavar="N", help="override network.base_port")
+
+
+def config_from(args):
+    sim = args.sim or not args.config
+    cfg = load_config(args.config, sim=sim)
+    if getattr(args, "base_port", None):
+        cfg.set("network.base_port", args.base_port)
+    return cfg
+
+
+def _fail(verb: str, message: str, code: int = 1) -> int:
+    print(f"singulate {verb}: {message}", file=sys.stderr)
+    return code
+
+
+# ---------------------------------------------------------------- daemons
+
+def add_daemons_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_arguments(p)
+    p.add_argument("--seed", type=int, help="override sim.seed")
+    p.add_argument("--speed", type=float, help="override sim.speed (simulated s per real s)")
+    p.add_argument("--cloth", help="override sim.cloth")
+
+
+def run_daemons(args) -> int:
+    from .runner import run, setup_logging
+
+    if not args.sim and not args.config:
+        args.sim = True
+    try:
+        cfg = config_from(args)
+        for key, value in (("sim.seed", args.seed), ("sim.speed", args.speed), ("sim.cloth", args.cloth)):
+            if value is not None:
+                cfg.set(key, value)
+    except ConfigError as exc:
+        return _fail("daemons", str(exc), 2)
+    setup_logging(cfg)
+    return run(cfg)
+
+
+# ---------------------------------------------------------------- status
+
+def add_status_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_arguments(p)
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--wait", type=float, default=1.6, metavar="S", help="listen this long for heartbeats")
+
+
+def collect_status(cfg, wait: float) -> list[dict]:
+    from .heartbeat import Liveness
+    from .streams import HEARTBEAT_PREFIX, Subscriber
+
+    names = cfg.daemons
+    live = Liveness(names)
+    with Subscriber([cfg.endpoint(n, "pub") for n in names], [], prefix_topics=[HEARTBEAT_PREFIX]) as sub:
+        deadline = time.monotonic() + wait
+        while (left := deadline - time.monotonic()) > 0:
+            msg = sub.recv(timeout=left)
+            if msg is not None:
+                live.observe(msg)
+    return live.table()
+
+
+def run_status(args) -> int:
+    try:
+        cfg = config_from(args)
+    except ConfigError as exc:
+        return _fail("status", str(exc), 2)
+    rows = collect_status(cfg, args.wait)
+    if args.json:
+        print(json.dumps(to_jsonable(rows), indent=2))
+    else:
+        cols = ["daemon", "liveness", "state", "rate_hz", "frames", "drops", "parse_errors", "last_error"]
+        table = [[("" if r.get(c) is None else str(r.get(c))) for c in cols] for r in rows]
+        widths = [max(len(c), *(len(t[i]) for t in table)) for i, c in enumerate(cols)]
+        print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
+        for t in table:
+            print("  ".join(v.ljust(w) for v, w in zip(t, widths)))
+    return 0 if all(r["liveness"] == "alive" for r in rows) else 1
+
+
+# ---------------------------------------------------------------- tap
+
+def add_tap_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_arguments(p)
+    p.add_argument("stream", help=f"stream topic: {', '.join(STREAMS)} or hb.DAEMON")
+    p.add_argument("--json", action="store_true", help="one JSON object per line, arrays as lists")
+    p.add_argument("--count", type=int, metavar="N", help="exit after N messages")
+    p.add_argument("--rate", action="store_true", help="print the measured rate, gaps and latency instead")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="give up after S seconds without a message (default: wait forever)")
+
+
+def _describe(msg) -> str:
+    arrays = ", ".join(f"{k}{list(v.shape)}" for k, v in msg.arrays.items())
+    fields = json.dumps(to_jsonable(msg.fields))
+    if len(fields) > 160:
+        fields = fields[:157] + "..."
+    return f"{msg.topic} #{msg.seq} from {msg.src} t={msg.t_mono:.4f} [{arrays}] {fields}"
+
+
+def run_tap(args) -> int:
+    from .streams import Subscriber
+
+    try:
+        cfg = config_from(args)
+    except ConfigError as exc:
+        return _fail("tap", str(exc), 2)
+    daemon = args.stream[3:] if args.stream.startswith("hb.") else STREAMS.get(args.stream)
+    if daemon is None or daemon not in cfg.daemons:
+        return _fail("tap", f"unknown stream '{args.stream}' (streams: {', '.join(STREAMS)}, hb.DAEMON)", 2)
+    n = 0
+    with Subscriber(cfg.endpoint(daemon, "pub"), [args.stream]) as sub:
+        window_start, window_msgs, window_readings, lat = time.monotonic(), 0, 0, []
+        try:
+            while args.count is None or n < args.count:
+                msg = sub.recv(timeout=args.timeout if not args.rate else 1.0)
+                now_wall = time.time()
+                if msg is None and not args.rate:
+                    return _fail("tap", f"no message on '{args.stream}' for {args.timeout:g} s")
+                if args.rate:
+                    if msg is not None:
+                        window_msgs += 1
+                        window_readings += int(msg.fields.get("n", 1))
+                        lat.append(now_wall - msg.t_wall)
+                    dt = time.monotonic() - window_start
+                    if dt >= 1.0:
+                        lat.sort()
+                        p50 = f"{1000 * lat[len(lat) // 2]:.2f} ms" if lat else "-"
+                        print(f"{args.stream}: {window_msgs / dt:8.1f} msg/s {window_readings / dt:9.1f} readings/s"
+                              f"  gaps {sub.gaps} (missed {sub.missed})  latency p50 {p50}"
+                              f"  malformed {sub.malformed}", flush=True)
+                        window_start, window_msgs, window_readings, lat = time.monotonic(), 0, 0, []
+                        n += 1
+                    continue
+                n += 1
+                if args.json:
+                    print(json.dumps(to_jsonable({"topic": msg.topic, "src": msg.src, "seq": msg.seq,
+                                                  "t_mono": msg.t_mono, "t_wall": msg.t_wall,
+                                                  "fields": msg.fields, **msg.arrays})), flush=True)
+                else:
+                    print(_describe(msg), flush=True)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+# ---------------------------------------------------------------- call
+
+def add_call_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_arguments(p)
+    p.add_argument("daemon", help="reskin, franka, delta, world")
+    p.add_argument("command", help="e.g. status, tare, move, close (try 'help')")
+    p.add_argument("args", nargs="*", metavar="name=value", help="arguments; values are JSON (1, 0.5, true, [1,2]) or text")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="seconds to wait for each try")
+    p.add_argument("--json", action="store_true", help="print the result as JSON (the default is also JSON, indented)")
+
+
+def parse_call_args(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        name, sep, raw = item.partition("=")
+        if not sep or not name:
+            raise ValueError(f"argument '{item}' is not name=value")
+        try:
+            out[name] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[name] = raw
+    return out
+
+
+def run_call(args) -> int:
+    from .commands import CommandClient, CommandFailed, DaemonUnavailable
+
+    try:
+        cfg = config_from(args)
+        cmd_args = parse_call_args(args.args)
+    except (ConfigError, ValueError) as exc:
+        return _fail("call", str(exc), 2)
+    if args.daemon not in cfg.daemons:
+        return _fail("call", f"no daemon '{args.daemon}' (configured: {', '.join(cfg.daemons)})", 2)
+    with CommandClient(cfg.endpoint(args.daemon, "cmd"), timeout=args.timeout, retries=2, name=args.daemon) as c:
+        try:
+            result = c.call(args.command, **cmd_args)
+        except CommandFailed as exc:
+            return _fail("call", str(exc))
+        except DaemonUnavailable as exc:
+            return _fail("call", str(exc))
+    print(json.dumps(to_jsonable(result), indent=None if args.json else 2))
+    return 0

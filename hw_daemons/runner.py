@@ -1,0 +1,78 @@
+"""``singulate daemons``: build every enabled daemon from the config and run them headless."""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import signal
+import sys
+import threading
+
+from .config import DEVICE_DAEMONS, Config
+from .daemon import DeviceError
+
+log = logging.getLogger("singulate.daemons")
+
+
+def setup_logging(config: Config) -> None:
+    handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
+    if config["logging.file"]:
+        handlers.append(logging.FileHandler(config["logging.file"]))
+    logging.basicConfig(level=config["logging.level"].upper(), handlers=handlers, force=True,
+                        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s")
+
+
+def make_world(config: Config):
+    """The one simulated world all simulated backends share, or None on an all-real rig."""
+    if not any(config[f"daemons.{n}.backend"] == "sim" for n in DEVICE_DAEMONS if n in config.daemons):
+        return None
+    from .world import SimClock, World
+
+    return World(seed=config["sim.seed"], cloth=config["sim.cloth"], clock=SimClock(speed=config["sim.speed"]))
+
+
+def build_daemons(config: Config, world=None) -> list:
+    daemons = []
+    for name in config.daemons:
+        if name == "world":
+            if world is None:
+                continue
+            from .world_daemon import build
+        else:
+            build = importlib.import_module(f"hw_daemons.{name}.daemon").build
+        daemons.append(build(config, world) if name == "world" else build(config, world=world))
+    return daemons
+
+
+def run(config: Config, stop: threading.Event | None = None) -> int:
+    """Start every daemon, wait for SIGINT/SIGTERM (or ``stop``), stop them all. Returns the exit code."""
+    stop = stop or threading.Event()
+    world = make_world(config)
+    try:
+        daemons = build_daemons(config, world)
+    except (DeviceError, ValueError, ImportError) as exc:
+        print(f"singulate daemons: {exc}", file=sys.stderr)
+        return 2
+    started = []
+    for d in daemons:
+        try:
+            d.start()
+        except (DeviceError, OSError) as exc:
+            print(f"singulate daemons: {d.name}: {exc}", file=sys.stderr)
+            for s in reversed(started):
+                s.stop()
+            return 2
+        started.append(d)
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    log.info("running %s (%s); Ctrl-C stops", ", ".join(d.name for d in started),
+             "simulated world" if world is not None else "real devices")
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        for d in reversed(started):
+            d.stop()
+        log.info("all daemons stopped")
+    return 0

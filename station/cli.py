@@ -1,0 +1,102 @@
+"""The singulate command: one entry point for the whole lab.
+
+    singulate demo                 simulated daemons + the operator station
+    singulate station              the station, connected to running daemons
+    singulate daemons --sim        the daemons, headless (--config robot.toml on the robot PC)
+    singulate status | tap | call  look inside the running daemons
+    singulate analysis VERB        logs -> classifiers -> tables and plots
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from hw_daemons import cli as hw
+
+
+def _station_parsers(sub, chosen: str | None) -> None:
+    """``demo`` and ``station`` take their options from the station's own modules (imported only when chosen)."""
+    demo = sub.add_parser("demo", help="start the simulated daemons and the operator station",
+                          description="Start the simulated lab (daemons as processes) and the operator station.")
+    demo.set_defaults(_run=lambda a: _launch("run_demo", a))
+    station = sub.add_parser("station", help="the operator station, connected to running daemons",
+                             description="The operator station. --headless runs an experiment without the UI.",
+                             conflict_handler="resolve")
+    station.set_defaults(_run=_run_station)
+    if chosen not in ("demo", "station"):
+        return
+    launch = _optional("station.launch")
+    if launch is not None:
+        launch.add_demo_arguments(demo)
+        launch.add_station_arguments(station)
+    headless = _optional("station.headless")
+    station.add_argument("--headless", action="store_true", help="run an experiment without the UI")
+    station.add_argument("--study", action="store_true",
+                         help="in-process simulated study: no daemons, many trials fast")
+    if headless is not None:
+        headless.add_arguments(station)
+
+
+def _optional(module: str):
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name == module:
+            return None
+        raise
+
+
+def _launch(fn: str, args) -> int:
+    launch = _optional("station.launch")
+    if launch is None:
+        print("singulate: the operator station is not part of this build", file=sys.stderr)
+        return 2
+    return int(getattr(launch, fn)(args) or 0)
+
+
+def _run_station(args) -> int:
+    if args.headless or args.study:
+        mod = _optional("station.headless")
+        if mod is None:
+            print("singulate station: headless runs are not part of this build", file=sys.stderr)
+            return 2
+        return int(mod.run(args) or 0)
+    return _launch("run_station", args)
+
+
+def build_parser(chosen: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="singulate", description=__doc__.split("\n\n")[0],
+                                     epilog="Each verb has --help.")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
+    _station_parsers(sub, chosen)
+    for name, help_, add, run in (
+        ("daemons", "run the device daemons headless (simulated with --sim)", hw.add_daemons_arguments, hw.run_daemons),
+        ("status", "every daemon's heartbeat in one table", hw.add_status_arguments, hw.run_status),
+        ("tap", "print a stream's messages, or its rate with --rate", hw.add_tap_arguments, hw.run_tap),
+        ("call", "send one command to a daemon and print the reply", hw.add_call_arguments, hw.run_call),
+    ):
+        p = sub.add_parser(name, help=help_, description=help_)
+        add(p)
+        p.set_defaults(_run=run)
+    sub.add_parser("analysis", help="offline analysis: import, train, cv, tables, plot, summary",
+                   add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] == "analysis":  # analysis owns its own parser (and never imports Textual)
+        from analysis.cli import main as analysis_main
+
+        return analysis_main(argv[1:])
+    args = build_parser(argv[0] if argv else None).parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
