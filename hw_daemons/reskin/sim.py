@@ -73,19 +73,29 @@ class _OrnsteinUhlenbeck:
         self._rng, self._std, self._step = rng, std, step
         self._a = float(np.exp(-step / tau))
         self._knots = [rng.normal(0.0, std, dim)]
+        self._base = 0  # grid index of self._knots[0]
 
     def at(self, t: np.ndarray) -> np.ndarray:
-        """Values at times ``t`` >= 0 (s since start), shape (len(t), dim)."""
+        """Values at times ``t`` >= 0 (s since start), shape (len(t), dim).
+
+        Times must not go back before the previous call's earliest time
+        (knots before it are forgotten, so a long run stays small).
+        """
         u = np.asarray(t, dtype=np.float64) / self._step
-        need = int(np.floor(u.max())) + 2 if len(u) else 0
+        j = np.floor(u).astype(np.int64)
+        need = int(j.max()) + 2
         scale = self._std * np.sqrt(1.0 - self._a**2)
-        while len(self._knots) < need:
+        while self._base + len(self._knots) < need:
             prev = self._knots[-1]
             self._knots.append(self._a * prev + self._rng.normal(0.0, scale, prev.shape))
-        j = np.floor(u).astype(np.int64)
-        w = (u - j)[:, None]
+        forget = int(j.min()) - self._base
+        if forget > 0:
+            del self._knots[:forget]
+            self._base += forget
         k = np.asarray(self._knots)
-        return k[j] * (1.0 - w) + k[np.minimum(j + 1, len(k) - 1)] * w
+        w = (u - j)[:, None]
+        j = j - self._base
+        return k[j] * (1.0 - w) + k[j + 1] * w
 
 
 class SimulatedSkin:
