@@ -1,0 +1,176 @@
+"""The real mini-Delta gripper over a serial port.
+
+Unlike the original host code, this driver waits for the firmware's ``~``
+acknowledgement (with a timeout) instead of sleeping a fixed time, waits for
+the board's reset after opening the port, and turns every failure into a
+:class:`GripperError` whose message says what happened on which port.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+
+import serial
+
+from .protocol import ACK, encode_command
+
+BAUDRATE = 57600
+
+
+class GripperError(RuntimeError):
+    """The gripper did not do what it was told; the message says why and where."""
+
+
+class GripperTimeout(GripperError):
+    """No acknowledgement came within the timeout."""
+
+
+class GripperGone(GripperError):
+    """The serial port failed or vanished (unplugged, board lost power)."""
+
+
+class DeltaSerial:
+    """The gripper's firmware over a serial port (a device path, a pty or ``loop://``).
+
+    Parameters
+    ----------
+    port : str
+        Anything ``serial.serial_for_url`` opens.
+    baudrate : int
+        57600 for the original firmware.
+    ack_timeout_s : float
+        How long a move may take before the gripper counts as not answering.
+    reset_wait_s : float
+        Opening the port toggles DTR, which resets the Arduino; commands sent
+        before it booted are lost, so :meth:`connect` waits this long.
+    serial_factory : callable
+        Opens the port (``serial.serial_for_url`` by default); for tests.
+
+    Attributes
+    ----------
+    garbage_bytes : int
+        Bytes received that were not an acknowledgement (boot noise, a
+        confused board, text trailing an ack line); counted, never fatal on
+        their own.
+    acks : int
+        Acknowledged moves.
+    """
+
+    def __init__(self, port: str, baudrate: int = BAUDRATE, ack_timeout_s: float = 3.0,
+                 reset_wait_s: float = 2.0,
+                 serial_factory: Callable[..., serial.SerialBase] = serial.serial_for_url) -> None:
+        self.port = port
+        self.baudrate = baudrate
+        self.ack_timeout_s = ack_timeout_s
+        self.reset_wait_s = reset_wait_s
+        self._factory = serial_factory
+        self._ser: serial.SerialBase | None = None
+        self.garbage_bytes = 0
+        self.acks = 0
+
+    @property
+    def description(self) -> str:
+        return f"mini-Delta on {self.port} @ {self.baudrate}"
+
+    @property
+    def is_connected(self) -> bool:
+        return self._ser is not None and self._ser.is_open
+
+    def connect(self) -> None:
+        """Open the port, reset the board and wait until it is ready."""
+        self.disconnect()
+        try:
+            ser = self._factory(self.port, baudrate=self.baudrate, timeout=0.05, write_timeout=1.0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise GripperGone(f"cannot open the gripper's port {self.port}: {exc}") from exc
+        self._ser = ser
+        self._reset_board()
+
+    def _reset_board(self) -> None:
+        ser = self._ser
+        try:
+            # A DTR low->high edge resets the Arduino (opening the port already
+            # did on most hosts; doing it here makes it certain).
+            ser.dtr = False
+            time.sleep(0.01)
+            ser.dtr = True
+        except (serial.SerialException, OSError, ValueError, AttributeError):
+            pass  # ptys and loop:// have no modem lines
+        time.sleep(self.reset_wait_s)
+        self._discard_input()
+
+    def disconnect(self) -> None:
+        """Close the port (idempotent)."""
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            try:
+                ser.close()
+            except (serial.SerialException, OSError):
+                pass
+
+    def _discard_input(self) -> int:
+        """Drop what is waiting (boot noise, a late ack); count it as garbage."""
+        try:
+            n = self._ser.in_waiting
+            dropped = len(self._ser.read(n)) if n else 0
+        except (serial.SerialException, OSError) as exc:
+            self._lost(exc)
+        self.garbage_bytes += dropped
+        return dropped
+
+    def _lost(self, exc: BaseException) -> None:
+        port = self.port
+        self.disconnect()
+        raise GripperGone(f"the gripper's port {port} failed: {exc}") from exc
+
+    def send_strokes(self, strokes: Sequence[float], pinch: bool | None = None) -> None:
+        """Move the six actuators to ``strokes`` (m) and wait for the firmware's ``~``.
+
+        ``pinch`` is what the move means (close/open); the real gripper needs
+        no such hint, the simulated one tells the world.
+
+        Raises
+        ------
+        GripperTimeout
+            No ``~`` within ``ack_timeout_s`` (includes what was received instead).
+        GripperGone
+            The port failed; the driver is disconnected.
+        """
+        if not self.is_connected:
+            raise GripperGone(f"the gripper on {self.port} is not connected")
+        # A stale ack from an earlier timed-out move must not confirm this one.
+        self._discard_input()
+        try:
+            self._ser.write(encode_command(strokes))
+            self._ser.flush()
+        except serial.SerialTimeoutException as exc:
+            raise GripperTimeout(f"writing to the gripper on {self.port} timed out: {exc}") from exc
+        except (serial.SerialException, OSError) as exc:
+            self._lost(exc)
+        self._wait_for_ack()
+
+    def _wait_for_ack(self) -> None:
+        # The ack is a '~' at the start of a line (the original host code read
+        # lines until one began with '~'); other bytes are noise.
+        deadline = time.monotonic() + self.ack_timeout_s
+        received = bytearray()
+        line_start = True
+        while time.monotonic() < deadline:
+            try:
+                chunk = self._ser.read(max(1, self._ser.in_waiting))
+            except (serial.SerialException, OSError) as exc:
+                self._lost(exc)
+            for i, byte in enumerate(chunk):
+                if line_start and byte == ACK[0]:
+                    self.garbage_bytes += len(received)
+                    self.acks += 1
+                    return
+                received.append(byte)
+                line_start = byte == 0x0A
+        self.garbage_bytes += len(received)
+        detail = (f"; received {len(received)} other bytes instead: {bytes(received[:32])!r}"
+                  if received else "; nothing received (no power, wrong port, or the board reset)")
+        raise GripperTimeout(
+            f"no '~' acknowledgement from the gripper on {self.port} "
+            f"within {self.ack_timeout_s:g} s{detail}")

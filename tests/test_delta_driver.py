@@ -1,0 +1,104 @@
+"""The serial driver against a fake firmware on a pty: acks, timeouts, noise, resets, unplugs."""
+
+import time
+
+import numpy as np
+import pytest
+
+from hw_daemons.delta.driver import DeltaSerial, GripperGone, GripperTimeout
+from hw_daemons.delta.kinematics import close_fingertips, inverse
+from mocks.fake_delta import FakeDeltaFirmware
+
+STROKES = inverse(close_fingertips())
+
+
+@pytest.fixture
+def fake():
+    f = FakeDeltaFirmware()
+    yield f
+    f.close()
+
+
+def _driver(fake, timeout=0.3):
+    d = DeltaSerial(fake.port, ack_timeout_s=timeout, reset_wait_s=0.01)
+    d.connect()
+    return d
+
+
+def test_move_waits_for_ack_and_sends_the_strokes(fake):
+    fake.move_time_s = 0.1
+    d = _driver(fake, timeout=2.0)
+    t0 = time.monotonic()
+    d.send_strokes(STROKES)
+    assert time.monotonic() - t0 >= 0.1          # it waited for the firmware, not a fixed sleep
+    assert d.acks == 1
+    assert fake.ids == [1]
+    assert np.allclose(fake.commands[0][:6], STROKES, atol=1e-7)
+    assert np.allclose(fake.commands[0][6:], 0.03)
+    d.disconnect()
+
+
+def test_silent_gripper_times_out_with_a_clear_error(fake):
+    fake.mode = "silent"
+    d = _driver(fake)
+    with pytest.raises(GripperTimeout, match=rf"no '~' acknowledgement.*{fake.port}.*0.3 s.*nothing received"):
+        d.send_strokes(STROKES)
+    assert d.is_connected                        # a silent board is not an unplugged one
+    fake.mode = "ok"
+    d.send_strokes(STROKES)                       # and it recovers on the next command
+    assert d.acks == 1
+
+
+def test_garbage_is_reported_and_counted_not_taken_for_an_ack(fake):
+    fake.mode = "garbage"
+    d = _driver(fake)
+    with pytest.raises(GripperTimeout, match="other bytes instead"):
+        d.send_strokes(STROKES)
+    assert d.garbage_bytes > 0
+    fake.mode = "ok"
+    d.send_strokes(STROKES)
+    assert d.acks == 1
+
+
+def test_noise_before_a_proper_ack_line_is_tolerated(fake):
+    fake.mode = "noisy_ok"
+    d = _driver(fake)
+    d.send_strokes(STROKES)
+    assert d.acks == 1 and d.garbage_bytes > 0
+
+
+def test_reset_mid_command_times_out_then_next_command_works(fake):
+    fake.mode = "reset"
+    fake.reset_time_s = 0.2
+    d = _driver(fake, timeout=0.3)
+    with pytest.raises(GripperTimeout):
+        d.send_strokes(STROKES)
+    time.sleep(0.05)                             # the board's boot noise arrives
+    d.send_strokes(STROKES)                       # stale noise is discarded, not an ack
+    assert d.acks == 1
+    assert len(fake.commands) == 1                # the first command was lost in the reset
+
+
+def test_unplugged_port_raises_gone_and_disconnects(fake):
+    d = _driver(fake)
+    fake.unplug()
+    with pytest.raises(GripperGone, match=fake.port):
+        d.send_strokes(STROKES)
+    assert not d.is_connected
+    with pytest.raises(GripperGone, match="not connected"):
+        d.send_strokes(STROKES)
+
+
+def test_missing_port_names_it():
+    d = DeltaSerial("/dev/does-not-exist-delta", reset_wait_s=0)
+    with pytest.raises(GripperGone, match="does-not-exist-delta"):
+        d.connect()
+
+
+def test_loop_url_works_with_serial_for_url():
+    # loop:// echoes our own frame back: no line starts with '~', so it times out cleanly.
+    d = DeltaSerial("loop://", ack_timeout_s=0.1, reset_wait_s=0)
+    d.connect()
+    with pytest.raises(GripperTimeout, match="other bytes"):
+        d.send_strokes(STROKES)
+    d.disconnect()
