@@ -1,0 +1,185 @@
+"""The rig: one interface to the arm, gripper and skin, real or simulated.
+
+``Rig`` is what the engine drives. ``DaemonRig`` talks to the daemons over the
+wire (franka, delta, reskin, and the simulator-only ``world`` endpoint);
+``SimRig`` (``station.rig_sim``) runs the simulated world in-process with a
+manual clock, for fast studies.
+
+Errors a caller must handle:
+
+- ``RigUnavailable``: a daemon stopped answering (or its heartbeat is gone).
+  The engine pauses the run; nothing moves until the operator resumes.
+- ``RigRefused``: a daemon refused the command (e.g. a safety limit).
+- ``RigInterrupted``: an operation was cut short by ``cancel`` (abort/stop).
+- ``NotSimulated``: ``ground_truth()`` / ``set_cloth`` on a real robot.
+"""
+
+from __future__ import annotations
+
+import threading
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class RigError(Exception):
+    """Base class of rig errors."""
+
+
+class RigUnavailable(RigError):
+    """A daemon stopped answering; ``daemon`` names it."""
+
+    def __init__(self, daemon: str, message: str):
+        super().__init__(f"{daemon}: {message}")
+        self.daemon = daemon
+        self.message = message
+
+
+class RigRefused(RigError):
+    """A daemon refused a command (safety limit, bad argument, device error)."""
+
+    def __init__(self, daemon: str, code: str, message: str):
+        super().__init__(f"{daemon} refused ({code}): {message}")
+        self.daemon = daemon
+        self.code = code
+        self.message = message
+
+
+class RigInterrupted(RigError):
+    """An operation was cut short because the caller's ``cancel`` event was set."""
+
+
+class NotSimulated(RigError):
+    """Simulator-only call (ground truth, resetting the stack) on a real robot."""
+
+
+@dataclass
+class Readings:
+    """ReSkin readings in one time window, ordered by message timestamp.
+
+    Attributes
+    ----------
+    b : ndarray (n, 15) float32
+        Bx, By, Bz of chips 0–4 (µT).
+    temp : ndarray (n, 5) float32
+    t_mono : ndarray (n,) float64
+        The skin daemon's clock (simulated seconds in the simulator).
+    t_wall : ndarray (n,) float64
+    gaps : int
+        Readings known missing inside the window (sequence gaps / drops).
+    t_start, t_end : float
+        The window asked for, on the skin's clock (``t_mono``).
+    """
+
+    b: np.ndarray
+    temp: np.ndarray
+    t_mono: np.ndarray
+    t_wall: np.ndarray
+    gaps: int = 0
+    t_start: float = float("nan")
+    t_end: float = float("nan")
+
+    @classmethod
+    def empty(cls) -> "Readings":
+        return cls(np.zeros((0, 15), np.float32), np.zeros((0, 5), np.float32),
+                   np.zeros(0, np.float64), np.zeros(0, np.float64))
+
+    def __len__(self) -> int:
+        return int(self.b.shape[0])
+
+    def as_record(self) -> dict:
+        """The ``{b, temp, t_mono, t_wall}`` dict stored in log records."""
+        return {"b": self.b, "temp": self.temp, "t_mono": self.t_mono, "t_wall": self.t_wall}
+
+    @classmethod
+    def concat(cls, parts: list["Readings"]) -> "Readings":
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return cls.empty()
+        return cls(np.concatenate([p.b for p in parts]), np.concatenate([p.temp for p in parts]),
+                   np.concatenate([p.t_mono for p in parts]), np.concatenate([p.t_wall for p in parts]),
+                   sum(p.gaps for p in parts), parts[0].t_start, parts[-1].t_end)
+
+
+@dataclass
+class DaemonState:
+    """One daemon's health as the rig sees it."""
+
+    name: str
+    liveness: str  # "alive" | "stale" | "gone"
+    state: str = ""  # the daemon's own state from its heartbeat
+    detail: dict = field(default_factory=dict)
+
+
+class Rig(ABC):
+    """The arm + gripper + skin, as the engine drives them.
+
+    All motions block until done. ``cancel`` (a ``threading.Event``), where a
+    method takes it, cuts waits short with ``RigInterrupted``; ``stop()`` may
+    be called from any thread at any time.
+    """
+
+    #: True when ground truth and stack resets are available.
+    simulated: bool = False
+    #: Set by the engine: waits inside the rig end early with ``RigInterrupted``
+    #: when this event is set (abort / emergency stop from another thread).
+    cancel: threading.Event | None = None
+
+    @abstractmethod
+    def start_pose(self) -> None:
+        """Move to the start pose (gripper tilted, above and before the stack)."""
+
+    @abstractmethod
+    def move(self, dx: float, dy: float, dz: float) -> None:
+        """Relative Cartesian move of the end effector (metres)."""
+
+    @abstractmethod
+    def close_gripper(self) -> None:
+        """Close (pinch) the fingers."""
+
+    @abstractmethod
+    def open_gripper(self) -> None:
+        """Open the fingers."""
+
+    @abstractmethod
+    def record(self, duration_s: float, cancel: threading.Event | None = None) -> Readings:
+        """Readings from now to now + ``duration_s`` by message timestamps."""
+
+    def baseline(self, duration_s: float = 0.1, cancel: threading.Event | None = None) -> Readings:
+        """Readings just before contact (for tare); same as ``record``."""
+        return self.record(duration_s, cancel)
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Emergency: stop the arm, open the gripper. Safe from any thread."""
+
+    @abstractmethod
+    def start_z(self) -> float:
+        """Absolute z (m) of the fingertips at the start pose."""
+
+    def set_cloth(self, cloth: str | None = None) -> None:
+        """Simulator: re-lay the stack (``world.reset_stack``). Real robot: ``NotSimulated``."""
+        raise NotSimulated("set_cloth needs the simulator; the operator lays the cloth by hand")
+
+    def operator_set_cloth(self, cloth: str | None = None) -> None:
+        """The operator has (re)laid the stack: in the simulator, re-lay it; on a real robot, nothing."""
+        if self.simulated:
+            self.set_cloth(cloth)
+
+    def ground_truth(self) -> dict:
+        """Simulator only: ``{"layers_held", "layers_pinched", "slipped", "cloth", ...}``."""
+        raise NotSimulated("ground truth exists only in the simulator")
+
+    def health(self) -> list[DaemonState]:
+        """Each daemon's liveness (alive / stale / gone)."""
+        return []
+
+    def close(self) -> None:
+        """Release connections and threads."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
