@@ -1,0 +1,89 @@
+"""`singulate daemons --sim` as a process, looked at with status / tap / call like a user would."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hw_daemons.config import load_config
+from hw_daemons.streams import Subscriber
+from tests.helpers import REPO, SimDaemons, free_base_port, write_sim_config
+
+
+def singulate(*args, timeout=30):
+    return subprocess.run([sys.executable, "-m", "station.cli", *args], cwd=REPO,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def daemons(tmp_path_factory):
+    cfg = write_sim_config(tmp_path_factory.mktemp("cfg") / "sim.toml", free_base_port())
+    d = SimDaemons(cfg)
+    try:
+        d.wait_ready()
+        yield d
+    finally:
+        d.stop()
+
+
+def test_status_shows_every_daemon_alive(daemons):
+    r = singulate("status", "--config", str(daemons.config), "--json")
+    assert r.returncode == 0, r.stderr
+    rows = {row["daemon"]: row for row in json.loads(r.stdout)}
+    assert set(rows) == {"reskin", "franka", "delta", "world"}
+    assert all(row["liveness"] == "alive" for row in rows.values())
+    text = singulate("status", "--config", str(daemons.config))
+    assert text.returncode == 0 and "reskin" in text.stdout and "alive" in text.stdout
+
+
+def test_reskin_stream_carries_readings_with_timestamps(daemons):
+    cfg = load_config(daemons.config, sim=True)
+    with Subscriber(cfg.endpoint("reskin", "pub"), ["reskin"]) as sub:
+        msgs = [sub.recv(timeout=5) for _ in range(20)]
+    assert all(m is not None for m in msgs)
+    b = np.concatenate([m.arrays["b"] for m in msgs])
+    t = np.concatenate([m.arrays["t_mono"] for m in msgs])
+    assert b.shape[1] == 15 and b.dtype == np.float32
+    assert np.all(np.diff(t) > 0)
+    assert np.abs(b).max() > 100  # real-looking baselines of hundreds of µT
+
+
+def test_tap_json_prints_one_object_per_line(daemons):
+    r = singulate("tap", "reskin", "--config", str(daemons.config), "--json", "--count", "3", "--timeout", "10")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == 3
+    obj = json.loads(lines[0])
+    assert obj["topic"] == "reskin" and len(obj["b"][0]) == 15
+
+
+def test_tap_rate_reports_the_stream_rate(daemons):
+    r = singulate("tap", "reskin", "--config", str(daemons.config), "--rate", "--count", "2")
+    assert r.returncode == 0, r.stderr
+    assert "readings/s" in r.stdout and "gaps" in r.stdout
+
+
+def test_call_prints_the_reply_and_fails_clearly(daemons):
+    ok = singulate("call", "reskin", "status", "--config", str(daemons.config))
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads(ok.stdout)["daemon"] == "reskin"
+    bad = singulate("call", "franka", "move", "dz=down", "--config", str(daemons.config))
+    assert bad.returncode != 0 and "dz" in bad.stderr
+    unknown = singulate("call", "delta", "fly", "--config", str(daemons.config))
+    assert unknown.returncode != 0 and "fly" in unknown.stderr
+
+
+def test_a_taken_endpoint_is_a_one_line_failure(daemons):
+    r = singulate("daemons", "--sim", "--config", str(daemons.config), timeout=60)
+    assert r.returncode != 0
+    assert "cannot bind" in r.stderr.strip().splitlines()[-1]
+
+
+def test_sigint_shuts_down_cleanly(tmp_path):
+    d = SimDaemons(write_sim_config(tmp_path / "c.toml", free_base_port()))
+    d.wait_ready()
+    code, err = d.stop()
+    assert code == 0, err
+    assert "all daemons stopped" in err
