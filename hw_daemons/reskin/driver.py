@@ -1,0 +1,214 @@
+"""The ReSkin serial driver: read what's waiting, decode in bulk, survive unplugs.
+
+Use a stable path for a real board, e.g.
+``/dev/serial/by-id/usb-Adafruit_QT_Py_M0-if00``: after a replug the kernel
+may name the board ``/dev/ttyACM1`` instead of ``ACM0``, but the by-id link
+follows it.  Any pyserial URL works too (``loop://``, ``socket://host:port``,
+a pty path), which is how the tests drive it.
+
+Timestamps: the firmware sends none, so a reading's host time is the time its
+bytes arrived.  When one read returns several frames, they all arrived
+together; the driver spreads them back from the arrival time at the nominal
+frame period (``frame_period``, 1/400 s) -- the last frame of the batch gets
+the arrival time -- never earlier than the previous batch's last timestamp,
+so timestamps strictly increase.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import serial
+
+from .framing import Decoded, make_decoder
+
+__all__ = ["ReskinSerial", "ReadingBatch", "PortUnavailable"]
+
+
+class PortUnavailable(OSError):
+    """The serial port could not be opened; the message names the port and why."""
+
+
+@dataclass
+class ReadingBatch:
+    """Readings from one :meth:`ReskinSerial.read`.
+
+    Attributes
+    ----------
+    readings : (n, 20) float32
+        Binary order (T0, Bx0, By0, Bz0, ..., Bz4).
+    t_mono, t_wall : (n,) float64
+        Host arrival times (``time.monotonic()`` / ``time.time()``), spread
+        back at the frame period within a batch.
+    decoded : Decoded or None
+        The decoder's counts for these bytes (None when nothing was read).
+    """
+
+    readings: np.ndarray
+    t_mono: np.ndarray
+    t_wall: np.ndarray
+    decoded: Decoded | None = None
+
+    def __len__(self) -> int:
+        return len(self.readings)
+
+
+def _empty_batch() -> ReadingBatch:
+    return ReadingBatch(np.empty((0, 20), np.float32), np.empty(0), np.empty(0))
+
+
+class ReskinSerial:
+    """A ReSkin board on a serial port (or any pyserial URL).
+
+    Parameters
+    ----------
+    port : str
+        Device path (prefer ``/dev/serial/by-id/...``) or pyserial URL.
+    fmt : {"binary", "ascii"}
+        The firmware's frame format.
+    baudrate : int
+        Passed to pyserial; over native USB it has no effect on the rate.
+    timeout : float
+        Longest a :meth:`read` blocks waiting for the first byte (s).  Keep it
+        short: the daemon polls in a loop and must stay responsive.
+    frame_period : float
+        Nominal seconds between frames, for spreading a batch's timestamps.
+    max_backoff : float
+        Cap of the exponential reconnect backoff (s).
+
+    Attributes
+    ----------
+    state : str
+        ``"closed"``, ``"running"`` or ``"device_gone"`` (unplugged; the
+        driver keeps trying to reopen the same path).
+    """
+
+    MIN_BACKOFF_S = 0.05
+
+    def __init__(self, port: str, fmt: str = "binary", baudrate: int = 115200, timeout: float = 0.005,
+                 frame_period: float = 1.0 / 400.0, max_backoff: float = 2.0):
+        self.port, self.fmt, self.baudrate = port, fmt, baudrate
+        self.timeout, self.frame_period, self.max_backoff = timeout, frame_period, max_backoff
+        self.decoder = make_decoder(fmt)
+        self.state = "closed"
+        self.last_error: str | None = None
+        self.disconnects = 0
+        self.reconnects = 0
+        self.bytes_read = 0
+        self._ser = None
+        self._backoff = self.MIN_BACKOFF_S
+        self._next_try = 0.0
+        self._last_t = -np.inf
+
+    # -- connection --------------------------------------------------------
+
+    def open(self) -> None:
+        """Open the port.  Raises :class:`PortUnavailable` naming it and why."""
+        try:
+            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self._ser = None
+            raise PortUnavailable(f"reskin: cannot open serial port {self.port}: {exc}") from None
+        self.state = "running"
+        self._backoff = self.MIN_BACKOFF_S
+
+    def close(self) -> None:
+        """Close the port (idempotent); held-back partial bytes are dropped."""
+        if self._ser is not None:
+            try:
+                self._ser.close()
+            except (serial.SerialException, OSError):
+                pass
+            self._ser = None
+        self.state = "closed"
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    @property
+    def is_connected(self) -> bool:
+        return self.state == "running"
+
+    def _gone(self, exc: BaseException) -> None:
+        # unplugged (or the pty/socket closed): drop the port, retry later
+        if self._ser is not None:
+            try:
+                self._ser.close()
+            except (serial.SerialException, OSError):
+                pass
+            self._ser = None
+        self.state = "device_gone"
+        self.disconnects += 1
+        self.last_error = f"reskin: {self.port} gone: {exc.__class__.__name__}: {exc}"
+        self._backoff = self.MIN_BACKOFF_S
+        self._next_try = time.monotonic() + self._backoff
+
+    def _try_reconnect(self) -> bool:
+        now = time.monotonic()
+        if now < self._next_try:
+            return False
+        self._next_try = now + self._backoff
+        self._backoff = min(self._backoff * 2.0, self.max_backoff)
+        if "://" not in self.port and not os.path.exists(self.port):
+            return False
+        try:
+            self.open()
+        except PortUnavailable as exc:
+            self.last_error = str(exc)
+            return False
+        # the new connection starts mid-stream: forget the old partial frame
+        self.decoder.reset()
+        self.reconnects += 1
+        return True
+
+    # -- reading -----------------------------------------------------------
+
+    def read(self) -> ReadingBatch:
+        """Read the bytes waiting (blocking at most ``timeout`` for the first) and decode them.
+
+        Never raises for a vanished device: the state becomes
+        ``"device_gone"`` and later calls try to reopen the port (backoff
+        doubling from 50 ms to ``max_backoff``).  Returns an empty batch when
+        nothing arrived.
+        """
+        if self._ser is None:
+            if self.state == "closed":
+                raise RuntimeError("ReskinSerial.read() before open()")
+            if not self._try_reconnect():
+                time.sleep(min(self.timeout, max(0.0, self._next_try - time.monotonic())))
+                return _empty_batch()
+        try:
+            data = self._ser.read(max(1, self._ser.in_waiting))
+            if data:
+                waiting = self._ser.in_waiting
+                if waiting:
+                    data += self._ser.read(waiting)
+        except (serial.SerialException, OSError) as exc:
+            self._gone(exc)
+            return _empty_batch()
+        if not data:
+            return _empty_batch()
+        t_arrival, wall_arrival = time.monotonic(), time.time()
+        self.bytes_read += len(data)
+        decoded = self.decoder.feed(data)
+        n = decoded.frames
+        if n == 0:
+            return ReadingBatch(decoded.readings, np.empty(0), np.empty(0), decoded)
+        t = t_arrival - self.frame_period * np.arange(n - 1, -1, -1, dtype=np.float64)
+        if np.isfinite(self._last_t):  # never at or before the previous batch
+            t = np.maximum(t, np.linspace(min(self._last_t, t_arrival), t_arrival, n + 1)[1:])
+        self._last_t = t_arrival
+        return ReadingBatch(decoded.readings, t, t + (wall_arrival - t_arrival), decoded)
+
+    def write(self, data: bytes) -> None:
+        """Send bytes to the board (the burst firmware needs none; for tests and tools)."""
+        if self._ser is None:
+            raise PortUnavailable(f"reskin: {self.port} is not open")
+        self._ser.write(data)
