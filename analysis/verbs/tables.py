@@ -1,0 +1,176 @@
+"""``singulate analysis tables``: results per cloth x k x method, with Wilson intervals and Fisher tests."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+
+from analysis.logs import read_logs
+from analysis.results import REFERENCE_METHOD, ResultRow, ResultsTable, results_table
+
+HELP = "the paper's Tables II/III from trial records, with Wilson intervals and Fisher tests"
+
+FORMATS = ("terminal", "markdown", "csv", "latex")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--format", choices=FORMATS, default="terminal",
+                        help="output format (default: terminal); --json overrides")
+    parser.add_argument("--reference", default=REFERENCE_METHOD,
+                        help=f"method the others are tested against (default: {REFERENCE_METHOD})")
+    parser.add_argument("--cloth", help="only this cloth")
+    parser.add_argument("--k", type=int, help="only this target number of layers")
+
+
+def run(args) -> int:
+    try:
+        logs = read_logs(args.logs)
+    except FileNotFoundError as exc:
+        print(f"tables: {exc}", file=sys.stderr)
+        return 1
+    trials = [t for t in logs.trials()
+              if (args.cloth is None or t.cloth == args.cloth) and (args.k is None or t.target_k == args.k)]
+    table = results_table(trials, reference=args.reference)
+    if args.json:
+        out = table.to_dict()
+        out["problems"] = [p.to_dict() for p in logs.problems]
+        print(json.dumps(out, indent=2))
+        return 0
+    print(render(table, args.format), end="")
+    if logs.problems and args.format == "terminal":
+        print(f"\n{len(logs.problems)} problem(s) in the logs; see `singulate analysis summary`.", file=sys.stderr)
+    return 0
+
+
+# ----------------------------------------------------------------- cells
+
+
+def success_cell(r: ResultRow) -> str:
+    return f"{r.successes}/{r.n}"
+
+
+def ci_cell(r: ResultRow) -> str:
+    return f"[{r.wilson_low:.2f}, {r.wilson_high:.2f}]" if r.n else "-"
+
+
+def p_cell(r: ResultRow) -> str:
+    if r.p_vs_reference is None:
+        return "(ref)" if r.method == r.reference else "-"
+    return "<0.001" if r.p_vs_reference < 0.001 else f"{r.p_vs_reference:.3f}"
+
+
+def attempts_cell(r: ResultRow, pm: str = "±") -> str:
+    if r.fixed:
+        return "1 (fixed)"
+    if r.attempts_mean is None:
+        return "-"
+    return f"{r.attempts_mean:.1f} {pm} {r.attempts_std:.1f}"
+
+
+HEADER = ["Cloth", "k", "Method", "Success", "95% CI", "p vs ref", "Pred. fail", "Grasp fail", "Attempts"]
+
+
+def _cells(r: ResultRow, pm: str = "±") -> list[str]:
+    return [r.cloth, "?" if r.target_k is None else str(r.target_k), r.method, success_cell(r), ci_cell(r),
+            p_cell(r), f"{r.prediction_failures}/{r.n}", f"{r.grasp_failures}/{r.n}", attempts_cell(r, pm)]
+
+
+# ----------------------------------------------------------------- formats
+
+
+def render(table: ResultsTable, fmt: str = "terminal") -> str:
+    """Render a results table as ``terminal``, ``markdown``, ``csv`` or ``latex`` text."""
+    if fmt == "terminal":
+        return _terminal(table)
+    if fmt == "markdown":
+        return _markdown(table)
+    if fmt == "csv":
+        return _csv(table)
+    if fmt == "latex":
+        return _latex(table)
+    raise ValueError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
+
+
+def _not_completed_lines(table: ResultsTable) -> list[str]:
+    if not table.not_completed:
+        return []
+    lines = ["", "Not counted (no outcome):"]
+    for t in table.not_completed:
+        reason = f": {t['reason']}" if t.get("reason") else ""
+        lines.append(f"  {t['trial']}  {t['cloth']} k={t['target_k']} {t['method']}  {t['status']}{reason}")
+    return lines
+
+
+def _terminal(table: ResultsTable) -> str:
+    if not table.rows:
+        return "No trials in these logs.\n"
+    rows = [HEADER] + [_cells(r) for r in table.rows]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(HEADER))]
+    lines = []
+    for j, row in enumerate(rows):
+        lines.append("  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths))).rstrip())
+        if j == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    lines.append("")
+    lines.append(f"95% CI: Wilson interval of the success rate. p: Fisher's exact test (two-sided) "
+                 f"of successes vs {table.reference} on the same cloth and k.")
+    lines += _not_completed_lines(table)
+    return "\n".join(lines) + "\n"
+
+
+def _markdown(table: ResultsTable) -> str:
+    lines = ["| " + " | ".join(HEADER) + " |", "|" + "|".join(["---"] * 3 + ["---:"] * (len(HEADER) - 3)) + "|"]
+    lines += ["| " + " | ".join(_cells(r)) + " |" for r in table.rows]
+    lines.append("")
+    lines.append(f"95% CI: Wilson. p: Fisher's exact test (two-sided) vs {table.reference}, same cloth and k.")
+    lines += _not_completed_lines(table)
+    return "\n".join(lines) + "\n"
+
+
+CSV_FIELDS = ["cloth", "target_k", "method", "n", "successes", "success_rate", "wilson_low", "wilson_high",
+              "p_vs_reference", "reference", "prediction_failures", "grasp_failures", "attempts_mean",
+              "attempts_std", "fixed"]
+
+
+def _csv(table: ResultsTable) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
+    w.writeheader()
+    for r in table.rows:
+        d = r.to_dict()
+        w.writerow({k: "" if d[k] is None else d[k] for k in CSV_FIELDS})
+    return buf.getvalue()
+
+
+def _tex(s: str) -> str:
+    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#")):
+        s = s.replace(a, b)
+    return s
+
+
+def _latex(table: ResultsTable) -> str:
+    """Booktabs, one block per cloth and k, like the paper's Tables II/III."""
+    lines = [
+        r"% \usepackage{booktabs}",
+        r"\begin{tabular}{lccccc}",
+        r"\toprule",
+        r"Method & Success & 95\% CI & $p$ & Pred.\ / Grasp fail & Attempts \\",
+    ]
+    block = None
+    for r in table.rows:
+        if (r.cloth, r.target_k) != block:
+            block = (r.cloth, r.target_k)
+            layers = "layer" if r.target_k == 1 else "layers"
+            lines.append(r"\midrule")
+            lines.append(rf"\multicolumn{{6}}{{l}}{{\emph{{{_tex(r.cloth)}, $k = {r.target_k}$ {layers}}}}} \\")
+        attempts = attempts_cell(r, pm=r"\pm")
+        attempts = attempts if r.fixed or r.attempts_mean is None else f"${attempts}$"
+        p = p_cell(r).replace("<", "$<$")
+        method = rf"\textbf{{{_tex(r.method)}}}" if r.method == table.reference else _tex(r.method)
+        lines.append(f"{method} & {r.successes}/{r.n} & {ci_cell(r)} & {p} & "
+                     f"{r.prediction_failures}/{r.n} / {r.grasp_failures}/{r.n} & {attempts} \\\\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(lines) + "\n"
