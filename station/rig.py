@@ -183,3 +183,165 @@ class Rig(ABC):
 
     def __exit__(self, *exc):
         self.close()
+
+
+# ---------------------------------------------------------------- over the wire
+
+
+class DaemonRig(Rig):
+    """The rig over the wire: franka, delta, reskin (and ``world`` in the simulator).
+
+    Parameters
+    ----------
+    config : hw_daemons.config.Config
+        Endpoints come from ``config.endpoint(name, "cmd" | "pub")``.
+    motion_timeout : float
+        Real seconds a motion command may take before the daemon counts as
+        not answering.
+    stream_timeout : float
+        Real seconds without a ReSkin reading before the skin counts as gone.
+
+    Every command runs in a helper thread while the caller waits, so an
+    abort (``cancel``) or a heartbeat going ``gone`` ends the wait at once
+    (``RigInterrupted`` / ``RigUnavailable``); ``stop()`` uses its own
+    connections and may be called from any thread.
+    """
+
+    DEVICES = ("franka", "delta", "reskin")
+
+    def __init__(self, config, motion_timeout: float = 20.0, stream_timeout: float = 2.0,
+                 keep_s: float = 30.0):
+        from concurrent.futures import ThreadPoolExecutor
+
+        from hw_daemons.commands import CommandClient
+        from hw_daemons.heartbeat import Liveness
+        from hw_daemons.streams import Subscriber
+        from station.recorder import Recorder
+
+        self.config = config
+        self.simulated = bool(getattr(config, "sim", False))
+        self.motion_timeout = motion_timeout
+        self.stream_timeout = stream_timeout
+        names = [n for n in config.daemons if n in self.DEVICES or (n == "world" and self.simulated)]
+        missing = [n for n in self.DEVICES if n not in names]
+        if missing:
+            raise ValueError(f"DaemonRig needs the {', '.join(missing)} daemon(s); "
+                             "they are disabled in the config")
+        self._names = names
+        self._clients = {n: CommandClient(config.endpoint(n, "cmd"), timeout=2.0, retries=2, name=n)
+                         for n in names}
+        self._stop_clients = {n: CommandClient(config.endpoint(n, "cmd"), timeout=1.0, retries=1,
+                                               name=n) for n in ("franka", "delta")}
+        self._pools = {n: ThreadPoolExecutor(1, thread_name_prefix=f"rig-{n}") for n in names}
+        self.liveness = Liveness(names)
+        sub = Subscriber([config.endpoint(n, "pub") for n in names], ["reskin"],
+                         prefix_topics=["hb."])
+        self.recorder = Recorder(keep_s=keep_s, subscriber=sub, liveness=self.liveness).start()
+        self._start_z: float | None = None
+
+    # ------------------------------------------------------------ commands
+
+    def _call(self, daemon: str, cmd: str, timeout: float = 5.0, **args) -> dict:
+        from hw_daemons.commands import CommandFailed, DaemonUnavailable
+
+        client = self._clients[daemon]
+        future = self._pools[daemon].submit(client.call, cmd, timeout=timeout, retries=2, **args)
+        seen = self.liveness.daemons[daemon].last_seen is not None
+        while True:
+            try:
+                return future.result(timeout=0.02)
+            except DaemonUnavailable as exc:
+                raise RigUnavailable(daemon, str(exc)) from None
+            except CommandFailed as exc:
+                if exc.code == "timeout":
+                    raise RigUnavailable(daemon, f"{cmd}: {exc.message}") from None
+                raise RigRefused(daemon, exc.code, f"{cmd}: {exc.message}") from None
+            except TimeoutError:
+                pass
+            if self.cancel is not None and self.cancel.is_set():
+                raise RigInterrupted(f"{daemon}.{cmd} interrupted")
+            if seen and self.liveness.state(daemon) == "gone":
+                raise RigUnavailable(daemon, f"heartbeat gone while waiting for {cmd}")
+
+    def start_pose(self) -> None:
+        result = self._call("franka", "start_pose", timeout=self.motion_timeout)
+        z = _z_of(result)
+        if z is not None:
+            self._start_z = z
+
+    def move(self, dx: float, dy: float, dz: float) -> None:
+        self._call("franka", "move", timeout=self.motion_timeout,
+                   dx=float(dx), dy=float(dy), dz=float(dz))
+
+    def close_gripper(self) -> None:
+        self._call("delta", "close", timeout=self.motion_timeout)
+
+    def open_gripper(self) -> None:
+        self._call("delta", "open", timeout=self.motion_timeout)
+
+    def start_z(self) -> float:
+        if self._start_z is None:
+            try:
+                self._start_z = _z_of(self._call("franka", "status"))
+            except RigRefused:
+                self._start_z = None
+        if self._start_z is None:
+            start = self.config.get("sim.start") or [0.0, 0.0, 0.26]
+            self._start_z = float(start[2])
+        return self._start_z
+
+    def record(self, duration_s: float, cancel: threading.Event | None = None) -> Readings:
+        out = self.recorder.record(duration_s, self.stream_timeout, cancel or self.cancel)
+        if out is None:
+            raise RigUnavailable("reskin", f"no readings for {self.stream_timeout:g} s")
+        return out
+
+    def stop(self) -> None:
+        """Stop the arm and open the gripper, on connections of their own."""
+        errors = []
+        for daemon, cmd in (("franka", "stop"), ("delta", "open")):
+            try:
+                self._stop_clients[daemon].call(cmd)
+            except Exception as exc:  # keep going: opening the gripper matters too
+                errors.append(f"{daemon}.{cmd}: {exc}")
+        if errors:
+            raise RigUnavailable("franka" if "franka" in errors[0] else "delta", "; ".join(errors))
+
+    # ------------------------------------------------------------ simulator only
+
+    def set_cloth(self, cloth: str | None = None) -> None:
+        if not self.simulated:
+            raise NotSimulated("set_cloth needs the simulator; the operator lays the cloth by hand")
+        self._call("world", "reset_stack", cloth=cloth)
+
+    def ground_truth(self) -> dict:
+        if not self.simulated:
+            raise NotSimulated("ground truth exists only in the simulator")
+        return self._call("world", "ground_truth")
+
+    def health(self) -> list[DaemonState]:
+        return [DaemonState(row["daemon"], row["liveness"], str(row.get("state", "")),
+                            {k: v for k, v in row.items() if k not in ("daemon", "liveness")})
+                for row in self.liveness.table()]
+
+    def close(self) -> None:
+        self.recorder.stop()
+        for pool in self._pools.values():
+            pool.shutdown(wait=False, cancel_futures=True)
+        for c in list(self._clients.values()) + list(self._stop_clients.values()):
+            c.close()
+
+
+def _z_of(result: dict | None) -> float | None:
+    """The end effector's z from a franka reply (``z``, ``position`` or ``pose``)."""
+    if not result:
+        return None
+    if "z" in result:
+        return float(result["z"])
+    for key in ("position", "ee_position", "pose"):
+        value = result.get(key)
+        if isinstance(value, (list, tuple)) and len(value) >= 3:
+            return float(value[2])
+        if isinstance(value, dict) and "z" in value:
+            return float(value["z"])
+    return None
