@@ -140,6 +140,14 @@ class SimulatedSkin:
         self.t0 = self.clock.now()
         self.index = 0  # index of the next reading since start
 
+    def skip_to_now(self) -> None:
+        """Forget the backlog: the next reading is due at the clock's now.
+
+        For a daemon started a while after the skin was made, so its first
+        poll doesn't emit a burst of readings from the past.
+        """
+        self.t0 = self.clock.now() - self.index / self.rate_hz
+
     def due(self, until_t: float | None = None) -> int:
         """How many readings are due up to ``until_t`` (default: the clock's now)."""
         until_t = self.clock.now() if until_t is None else until_t
