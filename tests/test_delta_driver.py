@@ -7,7 +7,7 @@ import pytest
 
 from hw_daemons.delta.driver import DeltaSerial, GripperGone, GripperTimeout
 from hw_daemons.delta.kinematics import close_fingertips, inverse
-from mocks.fake_delta import FakeDeltaFirmware
+from tests.mocks.fake_delta import FakeDeltaFirmware
 
 STROKES = inverse(close_fingertips())
 
