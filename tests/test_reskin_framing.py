@@ -1,0 +1,213 @@
+"""The ReSkin frame decoders, fed byte streams built from the real recordings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hw_daemons.reskin.framing import (
+    FRAME_BYTES,
+    AsciiFrameDecoder,
+    FrameDecoder,
+    b_channels,
+    encode_ascii,
+    encode_binary,
+    frame_health,
+    make_decoder,
+    temperatures,
+)
+from tests.mocks.fake_reskin import REAL_DATA, float_with_crlf, real_frames, shock_frames
+
+pytestmark = pytest.mark.skipif(not REAL_DATA.exists(), reason="needs ../shared/data")
+
+
+def bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32).view(np.uint32)
+
+
+def feed_chunks(dec, data: bytes, seed: int = 0, max_chunk: int = 700) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    parts, i = [], 0
+    while i < len(data):
+        k = int(rng.integers(1, max_chunk))
+        parts.append(dec.feed(data[i : i + k]).readings)
+        i += k
+    return np.concatenate(parts) if parts else np.empty((0, 20), np.float32)
+
+
+def test_real_frames_decode_bit_identical_in_one_feed():
+    frames = real_frames(5000)
+    dec = FrameDecoder()
+    out = dec.feed(encode_binary(frames))
+    assert out.frames == 5000
+    assert np.array_equal(bits(out.readings), bits(frames))
+    assert dec.totals["dropped_bytes"] == 0 and dec.totals["parse_errors"] == 0
+    assert dec.pending_bytes == 0
+
+
+def test_any_chunking_gives_the_same_readings_and_keeps_the_partial_frame():
+    frames = real_frames(3000, start=20000)
+    data = encode_binary(frames)
+    dec = FrameDecoder()
+    got = feed_chunks(dec, data[:-30], seed=3)
+    assert np.array_equal(bits(got), bits(frames[:-1]))
+    assert dec.pending_bytes == FRAME_BYTES - 30
+    last = dec.feed(data[-30:])
+    assert np.array_equal(bits(last.readings), bits(frames[-1:]))
+
+
+def test_binary_and_feature_order():
+    frames = real_frames(10)
+    assert np.array_equal(temperatures(frames), frames[:, [0, 4, 8, 12, 16]])
+    assert np.array_equal(b_channels(frames)[:, :3], frames[:, 1:4])
+    assert b_channels(frames).shape == (10, 15)
+
+
+def test_joining_mid_stream_drops_only_the_partial_frame():
+    frames = real_frames(200)
+    dec = FrameDecoder()
+    out = dec.feed(encode_binary(frames)[37:])
+    assert np.array_equal(bits(out.readings), bits(frames[1:]))
+    assert out.dropped_bytes == FRAME_BYTES - 37 and out.dropped_runs == 1
+
+
+def test_garbage_between_frames_loses_no_good_frame_and_every_run_is_counted():
+    rng = np.random.default_rng(7)
+    frames = real_frames(1200, start=3000)
+    groups = np.split(frames, np.sort(rng.choice(np.arange(3, 1197), 40, replace=False)))
+    groups = [g for g in groups if len(g)]
+    data, n_garbage, n_runs = b"", 0, 0
+    for i, g in enumerate(groups):
+        data += encode_binary(g)
+        if i < len(groups) - 1 and len(groups[i + 1]) >= 3:
+            junk = rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
+            data += junk
+            n_garbage += len(junk)
+            n_runs += 1
+    kept = np.concatenate(groups)
+    dec = FrameDecoder()
+    got = feed_chunks(dec, data, seed=1)
+    assert np.array_equal(bits(got), bits(kept))
+    assert dec.totals["dropped_bytes"] == n_garbage
+    assert dec.totals["dropped_runs"] == n_runs
+
+
+def test_truncated_frame_is_dropped_and_the_next_ones_kept():
+    frames = real_frames(60)
+    data = encode_binary(frames[:20]) + encode_binary(frames[20:21])[:50] + encode_binary(frames[21:])
+    dec = FrameDecoder()
+    out = dec.feed(data)
+    assert np.array_equal(bits(out.readings), bits(np.delete(frames, 20, axis=0)))
+    assert out.dropped_bytes == 50 and out.dropped_runs == 1 and out.parse_errors == 1
+
+
+def test_crlf_bytes_inside_floats_do_not_fool_the_lock():
+    # every frame carries a plausible Bx0 whose bytes are 0d 0a, so a
+    # line-ending-only check sees a "frame end" 6 bytes into each frame
+    frames = real_frames(300).copy()
+    frames[:, 1] = float_with_crlf(-540.0, at=0)
+    frames[:, 6] = float_with_crlf(2735.0, at=1)
+    assert abs(float(frames[0, 1]) + 540.0) < 1.0
+    data = encode_binary(frames)
+    for start in (0, 3, 5, 6, 7, 40, 81):
+        dec = FrameDecoder()
+        got = feed_chunks(dec, data[start:], seed=start, max_chunk=200)
+        skip = 0 if start == 0 else 1
+        assert np.array_equal(bits(got), bits(frames[skip:])), start
+        assert dec.totals["dropped_bytes"] == (FRAME_BYTES - start) % FRAME_BYTES
+
+
+def test_static_shock_burst_is_counted_flagged_and_survived():
+    good = real_frames(120, start=500)
+    shock = shock_frames(40, seed=2)
+    noise = np.random.default_rng(5).integers(0, 256, 333, dtype=np.uint8).tobytes()
+    data = encode_binary(good[:60]) + encode_binary(shock[:20]) + noise + encode_binary(shock[20:]) \
+        + encode_binary(good[60:])
+    dec = FrameDecoder()
+    got = feed_chunks(dec, data, seed=9)
+    assert np.array_equal(bits(got), bits(good))
+    t = dec.totals
+    # the 20 shocked frames before the noise are framed, so counted as invalid,
+    # not as dropped bytes; after the noise the decoder relocks on structure
+    assert t["invalid_frames"] >= 20 + 12
+    assert t["dropped_runs"] >= 1 and t["dropped_bytes"] >= 333
+    assert t["dropped_bytes"] + t["invalid_frames"] * FRAME_BYTES == 333 + 40 * FRAME_BYTES
+
+
+def test_health_reports_the_reason_of_each_invalid_frame():
+    frames = real_frames(10).copy()
+    frames[1, [1, 2, 3, 5, 6, 7]] = 0.0  # 6 exact zeros
+    frames[2, 5] = np.inf
+    frames[3, 8] = 45.0  # too hot
+    frames[4, [1, 2, 3, 5]] = 0.0  # 4 zeros: still a good frame
+    h = frame_health(frames)
+    assert h["bad"].tolist() == [False, True, True, True] + [False] * 6
+    out = FrameDecoder().feed(encode_binary(frames))
+    assert out.frames == 7 and out.invalid_frames == 3
+    assert (out.health["zeros"], out.health["nonfinite"], out.health["temp_range"]) == (1, 1, 1)
+
+
+def test_stuck_stream_is_flagged_and_clears_when_readings_move():
+    frames = np.repeat(real_frames(1), 80, axis=0)
+    dec = FrameDecoder()
+    assert not dec.feed(encode_binary(frames[:30])).health["stuck"]
+    assert dec.feed(encode_binary(frames[30:])).health["stuck"]
+    assert not dec.feed(encode_binary(real_frames(5, start=100))).health["stuck"]
+
+
+def test_reset_counts_held_back_bytes_and_relocks():
+    frames = real_frames(20)
+    data = encode_binary(frames)
+    dec = FrameDecoder()
+    dec.feed(data[: 4 * FRAME_BYTES + 18])
+    assert dec.reset() == 18
+    out = dec.feed(data[3 * FRAME_BYTES :])
+    assert np.array_equal(bits(out.readings), bits(frames[3:]))
+
+
+# -- ASCII -----------------------------------------------------------------
+
+
+def test_ascii_decodes_to_binary_order_within_the_printed_precision():
+    frames = real_frames(2000, start=7000)
+    dec = AsciiFrameDecoder(skip_first_line=False)
+    got = feed_chunks(dec, encode_ascii(frames), seed=4, max_chunk=900)
+    assert got.shape == frames.shape
+    assert np.abs(got - frames).max() <= 0.0051
+    # temperature is first in binary order although last on an ASCII line
+    assert np.allclose(got[:, 0], frames[:, 0], atol=0.006)
+
+
+def test_ascii_line_fields_are_reordered():
+    line = b"\t".join(f"{v:.2f}".encode() for v in range(11, 31)) + b"\t\r\n"
+    out = AsciiFrameDecoder(skip_first_line=False).feed(line)
+    # chip 0 prints x=11, y=12, z=13, t=14
+    assert out.readings[0, :4].tolist() == [14.0, 11.0, 12.0, 13.0]
+
+
+def test_ascii_malformed_lines_are_counted_and_good_ones_kept():
+    frames = real_frames(50)
+    lines = encode_ascii(frames).split(b"\r\n")[:-1]
+    bad = [b"12.30\tabc\t", b"1.00\t" * 19, b"", b"1.00\t\t" * 10, b"1..2\t" * 20]
+    stream = b"\r\n".join(lines[:20] + bad + lines[20:]) + b"\r\n"
+    dec = AsciiFrameDecoder(skip_first_line=False)
+    out = dec.feed(stream)
+    assert out.frames == 50
+    assert np.abs(out.readings - frames).max() <= 0.0051
+    assert out.parse_errors == len(bad)
+    assert out.dropped_runs == 1
+    assert out.dropped_bytes == sum(len(b) + 2 for b in bad)
+
+
+def test_ascii_first_line_after_joining_is_dropped_not_misread():
+    frames = real_frames(30)
+    dec = AsciiFrameDecoder()
+    out = dec.feed(encode_ascii(frames)[5:])  # a cut line can look well formed
+    assert np.abs(out.readings - frames[1:]).max() <= 0.0051
+    assert out.parse_errors == 0 and out.dropped_runs == 1
+
+
+def test_make_decoder_rejects_unknown_format():
+    assert make_decoder("ascii").format == "ascii"
+    with pytest.raises(ValueError, match="binary' or 'ascii"):
+        make_decoder("hex")
