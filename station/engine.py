@@ -436,8 +436,8 @@ class Engine:
                     self._subscribers.remove(callback)
         return unsubscribe
 
-    def _emit(self, kind: str, message: str = "", **data) -> None:
-        event = EngineEvent(kind, message, data)
+    def _emit(self, _kind: str, _message: str = "", **data) -> None:
+        event = EngineEvent(_kind, _message, data)
         for callback in list(self._subscribers):
             try:
                 callback(event)
@@ -763,8 +763,10 @@ class Engine:
         """
         if target_k not in (1, 2):
             raise ValueError(f"target_k must be 1 or 2, got {target_k!r}")
-        for m in methods:
-            make_policy(m, target_k, self.heights)  # unknown method -> ValueError now
+        policies = [make_policy(m, target_k, self.heights) for m in methods]  # unknown -> ValueError
+        if self.model is None and any(p.uses_feedback for p in policies):
+            raise EngineError("the tactile methods need a classifier: load a model "
+                              "(or bootstrap one) before starting the experiment")
         if seed is None:
             seed = self._seed_source.getrandbits(31)
         with self._lock:
