@@ -1,0 +1,200 @@
+"""The arm daemon over ZeroMQ: limits refuse and nothing moves, bad arguments are named, stop, stream."""
+
+import threading
+import time
+
+import pytest
+
+from hw_daemons.commands import CommandClient, CommandFailed
+from hw_daemons.config import load_config
+from hw_daemons.franka.backend import LimitViolation, SafetyLimits
+from hw_daemons.franka.daemon import FrankaDaemon, build
+from hw_daemons.franka.sim import SimArm
+from hw_daemons.streams import Subscriber
+from hw_daemons.world.clock import ManualClock, SimClock
+from tests.helpers import free_port
+
+
+class RecordingWorld:
+    def __init__(self, clock):
+        self.clock = clock
+        self.positions = []
+
+    def set_ee_position(self, x, y, z):
+        self.positions.append((x, y, z))
+
+
+def _start(limits=None, clock=None, **kw):
+    world = RecordingWorld(clock or ManualClock())
+    arm = SimArm(world=world, start=(0.45, 0.0, 0.26))
+    pub, cmd = f"tcp://127.0.0.1:{free_port()}", f"tcp://127.0.0.1:{free_port()}"
+    d = FrankaDaemon("franka", pub, cmd, arm, limits=limits or SafetyLimits(), clock=world.clock, **kw)
+    d.start()
+    return d, CommandClient(cmd, timeout=3.0, retries=1), world, pub
+
+
+@pytest.fixture
+def arm_daemon():
+    d, client, world, pub = _start(SafetyLimits(max_step=0.1))
+    yield d, client, world, pub
+    client.close()
+    d.stop()
+
+
+# ---- the limits themselves
+
+def test_limits_name_the_limit_and_value():
+    lim = SafetyLimits()
+    with pytest.raises(LimitViolation, match=r"target z = 0.1000 m is below the table floor limits.z_min = 0.108"):
+        lim.check_move([0.45, 0, 0.26], [0, 0, -0.16])
+    with pytest.raises(LimitViolation, match=r"step of 0.3100 m is longer than limits.max_step = 0.3"):
+        lim.check_move([0.45, 0, 0.4], [0, 0, -0.31])
+    with pytest.raises(LimitViolation, match=r"target y = 0.3500 m is above limits.y_max = 0.3"):
+        lim.check_move([0.45, 0.25, 0.26], [0, 0.1, 0])
+    with pytest.raises(LimitViolation, match="above limits.max_speed_factor = 0.2"):
+        lim.check_speed(0.5)
+    assert lim.check_move([0.45, 0, 0.26], [0.04, 0, -0.02]) == pytest.approx([0.49, 0, 0.24])
+    with pytest.raises(ValueError, match="z_min"):
+        SafetyLimits(z_min=0.5, z_max=0.4)
+
+
+def test_limits_from_config_defaults_are_the_originals():
+    cfg = load_config(sim=True)
+    lim = SafetyLimits.from_config(cfg.section("limits"))
+    assert lim.z_min == 0.108 and lim.max_step == 0.3 and lim.max_speed_factor == 0.2
+
+
+# ---- refusals over the wire: nothing moves
+
+@pytest.mark.parametrize("args, needle", [
+    ({"dz": -0.2}, "limits.max_step = 0.1"),                       # lab setting: 0.1 m steps
+    ({"dz": -0.08, "dy": 0.0}, None),                               # fine: 0.26 -> 0.18
+    ({"dx": 0.09, "speed": 0.5}, "limits.max_speed_factor = 0.2"),
+])
+def test_moves_outside_limits_are_refused_and_nothing_moves(arm_daemon, args, needle):
+    d, client, world, _ = arm_daemon
+    before, n_updates = d.backend.pose(), len(world.positions)
+    if needle is None:
+        client.call("move", **args)
+        assert d.backend.pose() != before
+        return
+    with pytest.raises(CommandFailed) as err:
+        client.call("move", **args)
+    assert err.value.code == "refused" and needle in err.value.message
+    assert d.backend.pose() == before and len(world.positions) == n_updates
+
+
+def test_table_floor_refused_after_reaching_down(arm_daemon):
+    d, client, world, _ = arm_daemon
+    client.call("move", dz=-0.1)
+    client.call("move", dz=-0.05)                                    # z = 0.11
+    before = d.backend.pose()
+    with pytest.raises(CommandFailed) as err:
+        client.call("move", dz=-0.003)
+    assert err.value.code == "refused"
+    assert "below the table floor limits.z_min = 0.108" in err.value.message and "z = 0.1070" in err.value.message
+    assert d.backend.pose() == before
+    assert client.call("status")["health"]["refusals"] == 1
+
+
+@pytest.mark.parametrize("args, needle", [
+    ({"dz": "down"}, "argument 'dz'"),
+    ({"dx": True}, "argument 'dx'"),
+    ({"dz": -0.01, "height": 0.2}, "unknown argument 'height'"),
+    ({"speed": -0.1}, "argument 'speed'"),
+    ({"dz": float("nan")}, "argument 'dz'"),
+])
+def test_bad_move_arguments_are_named(arm_daemon, args, needle):
+    d, client, _, _ = arm_daemon
+    before = d.backend.pose()
+    with pytest.raises(CommandFailed) as err:
+        client.call("move", **args)
+    assert err.value.code == "bad_argument" and needle in err.value.message
+    assert d.backend.pose() == before
+
+
+def test_move_and_start_pose_results(arm_daemon):
+    d, client, _, _ = arm_daemon
+    r = client.call("move", dx=0.04, dz=-0.02)
+    assert r["completed"] is True and r["stopped"] is False
+    assert r["pose"] == pytest.approx([0.49, 0.0, 0.24]) and r["target"] == pytest.approx([0.49, 0.0, 0.24])
+    r = client.call("start_pose")
+    assert r["pose"] == pytest.approx([0.45, 0.0, 0.26])
+    with pytest.raises(CommandFailed) as err:
+        client.call("start_pose", speed=0.9)
+    assert err.value.code == "refused"
+
+
+def test_stop_is_immediate_mid_move_and_latches_until_recover():
+    # A real-time clock so the move takes real time and the stop lands mid-way.
+    d, client, world, _ = _start(SafetyLimits(), clock=SimClock(speed=1.0))
+    try:
+        out = {}
+        t = threading.Thread(target=lambda: out.setdefault("r", client.call("move", dz=-0.1, timeout=10)))
+        t.start()
+        while not d.backend.moving:
+            time.sleep(0.005)
+        time.sleep(0.2)
+        with CommandClient(d.cmd_endpoint, timeout=2.0, retries=1) as other:
+            stop = other.call("stop")
+            assert stop["state"] == "stopped"
+            t.join(timeout=3)
+            assert out["r"]["completed"] is False and out["r"]["stopped"] is True
+            z = d.backend.pose()[2]
+            assert 0.16 < z < 0.26
+            with pytest.raises(CommandFailed) as err:
+                other.call("move", dz=0.01)
+            assert err.value.code == "refused" and "recover" in err.value.message
+            assert d.backend.pose()[2] == z
+            assert other.call("recover")["state"] == "idle"
+            assert other.call("move", dz=0.01)["completed"] is True
+    finally:
+        client.close()
+        d.stop()
+
+
+def test_arm_stream_at_least_50_hz_with_pose_and_state():
+    d, client, world, pub = _start(SafetyLimits(), clock=SimClock(speed=1.0))
+    try:
+        with Subscriber(pub, ["arm"]) as sub:
+            first = sub.recv(timeout=3.0)
+            assert first is not None
+            msgs = [first]
+            while msgs[-1].t_mono - first.t_mono < 0.5:
+                m = sub.recv(timeout=1.0)
+                assert m is not None
+                msgs.append(m)
+        span = msgs[-1].t_mono - first.t_mono
+        assert (len(msgs) - 1) / span >= 50
+        f = msgs[-1].fields
+        assert f["pose"] == pytest.approx([0.45, 0.0, 0.26]) and f["moving"] is False
+        assert f["state"] == "idle" and f["last_error"] is None
+    finally:
+        client.close()
+        d.stop()
+
+
+def test_reflex_is_a_device_error_then_recover(arm_daemon):
+    d, client, _, _ = arm_daemon
+    d.backend.inject_reflex(after_m=0.005)
+    with pytest.raises(CommandFailed) as err:
+        client.call("move", dz=-0.02)
+    assert err.value.code == "device_error" and "reflex" in err.value.message
+    assert client.call("status")["arm"]["state"] == "error"
+    with pytest.raises(CommandFailed, match="recover"):
+        client.call("move", dz=-0.01)
+    client.call("recover")
+    assert client.call("move", dz=-0.01)["completed"] is True
+
+
+def test_build_from_config_sim_and_missing_franky():
+    cfg = load_config(sim=True)
+    d = build(cfg, world=None)
+    assert isinstance(d.backend, SimArm) and d.limits.z_min == 0.108
+    real = load_config()
+    try:
+        import franky  # noqa: F401
+    except ImportError:
+        from hw_daemons.daemon import DeviceError
+        with pytest.raises(DeviceError, match="franky-control"):
+            build(real)
