@@ -129,7 +129,7 @@ class AttemptView:
     n: int
     height_m: float
     decision: int | None
-    counts: Mapping[int, int]
+    counts: tuple[int, ...]   # readings predicted 0, 1, 2, 3 layers
     action: str
     n_readings: int
 
@@ -253,26 +253,26 @@ class _Trial:
 # ---------------------------------------------------------------- classifier glue
 
 
-def window_decision(model, readings: Readings, baseline: Readings | None = None
-                    ) -> tuple[int | None, list[int], dict[int, int]]:
+def window_decision(model, readings: Readings) -> tuple[int | None, list[int], tuple[int, ...]]:
     """Classify every reading of a window; the decision is the mode.
 
-    Returns ``(decision, predictions, counts)``; ``(None, [], {})`` for an
-    empty window or no model. Ties go to the fewer layers (the smaller class).
+    Returns ``(decision, predictions, counts)`` with ``counts[c]`` the readings
+    predicted c layers (c = 0..3); ``(None, [], ())`` for an empty window or
+    no model. Ties go to the fewest layers (``analysis.classifier.Decision``).
     """
     if model is None or len(readings) == 0:
-        return None, [], {}
-    preds = _predict(model, readings, baseline)
-    counts = Counter(int(p) for p in preds)
-    decision = min(counts, key=lambda c: (-counts[c], c))
-    return decision, [int(p) for p in preds], dict(sorted(counts.items()))
+        return None, [], ()
+    if hasattr(model, "decide"):
+        d = model.decide(readings.b)
+        return int(d.mode), [int(p) for p in d.predictions], tuple(int(c) for c in d.counts)
+    preds = np.asarray(model.predict(readings.b)).astype(np.int64)
+    counts = np.bincount(preds, minlength=4)
+    return int(np.argmax(counts)), [int(p) for p in preds], tuple(int(c) for c in counts)
 
 
-def _predict(model, readings: Readings, baseline: Readings | None) -> np.ndarray:
-    base_b = baseline.b if baseline is not None and len(baseline) else None
-    if hasattr(model, "predict_readings"):
-        return np.asarray(model.predict_readings(readings.b, baseline=base_b))
-    return np.asarray(model.predict(readings.b))
+#: Ground-truth fields kept in the log (the world's full state is larger).
+TRUTH_FIELDS = ("cloth", "layers_pinched", "layers_held", "slipped", "crumpled",
+                "entry_height_m", "holding")
 
 
 # ---------------------------------------------------------------- auto judge
@@ -499,9 +499,10 @@ class Engine:
         if not self.rig.simulated:
             return None
         try:
-            return dict(self.rig.ground_truth())
+            truth = self.rig.ground_truth()
         except NotSimulated:
             return None
+        return {k: truth[k] for k in TRUTH_FIELDS if k in truth}
 
     def _claim(self) -> None:
         if self._stopped:
@@ -886,11 +887,11 @@ class Engine:
             n = len(trial.attempts) + 1
             baseline, window, truth = self._with_pause(lambda: self._one_grasp(height))
             self._emit("step", "decide", step="decide")
-            decision, preds, counts = window_decision(self.model, window, baseline)
+            decision, preds, counts = window_decision(self.model, window)
             next_h = policy.next_height(decision)
             action = policy.last_action or "stop"
             record = {"type": "attempt", "trial": trial.trial_id, "n": n, "height_m": height,
-                      "predictions": preds, "counts": {str(c): v for c, v in counts.items()},
+                      "predictions": preds, "counts": list(counts),
                       "decision": decision, "action": action, "n_readings": len(window),
                       "gaps": window.gaps}
             if truth is not None:
@@ -1074,7 +1075,7 @@ class Engine:
                 self._trial = trial
             elif kind == "attempt" and rec.get("trial") in trials:
                 t = trials[rec["trial"]]
-                counts = {int(c): int(v) for c, v in (rec.get("counts") or {}).items()}
+                counts = tuple(int(v) for v in (rec.get("counts") or ()))
                 t.attempts.append(AttemptView(int(rec["n"]), float(rec["height_m"]),
                                               rec.get("decision"), counts, rec.get("action", ""),
                                               int(rec.get("n_readings", 0))))

@@ -123,7 +123,7 @@ def test_trial_records_attempts_with_decisions_and_actions(engine):
     assert [a.action for a in view.attempts] == ["deeper", "deeper", "lift"]
     att = records(engine, "attempt")
     assert [r["n"] for r in att] == [1, 2, 3]
-    assert att[0]["counts"] == {"1": 180} and len(att[0]["predictions"]) == 180
+    assert att[0]["counts"] == [0, 180, 0, 0] and len(att[0]["predictions"]) == 180
     assert engine.auto_judge().outcome == "success"
     assert engine.record_outcome("success") == FEEDBACK_TACTILE
     assert records(engine, "outcome")[0]["attempts"] == 3

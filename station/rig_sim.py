@@ -1,0 +1,152 @@
+"""The simulated rig, in-process: the world, arm, gripper and skin on one manual clock.
+
+No daemons, no sockets, no sleeping: every motion advances a ``ManualClock``
+by the time the real device would take, so large simulation studies run much
+faster than real time. The pieces are the same simulated backends the
+daemons use (``hw_daemons.franka.sim.SimArm``, ``hw_daemons.delta.sim.SimDelta``,
+``hw_daemons.reskin.sim.SimulatedSkin``) sharing one ``hw_daemons.world.World``.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from station.rig import DaemonState, Readings, Rig, RigInterrupted
+
+# where the readings' wall time starts (an arbitrary fixed epoch keeps runs reproducible)
+_T_WALL0 = 1.7e9
+_CHUNK_S = 0.05  # the skin reads the world's contact this often while recording
+
+
+def _cfg(config, key, default):
+    if config is None:
+        return default
+    try:
+        value = config.get(key, None)
+    except Exception:
+        value = None
+    return default if value is None else value
+
+
+class SimRig(Rig):
+    """The simulated lab without daemons, for studies and tests.
+
+    Parameters
+    ----------
+    seed : int
+        Seeds the world (stack, grasps, tactile patterns) and the skin's noise.
+    cloth : str
+        The first stack's cloth.
+    config : hw_daemons.config.Config, optional
+        ``[sim] start``, the arm's speed (``daemons.franka.speed``,
+        ``sim_max_velocity``, ``sim_max_acceleration``, ``sim_rate_hz``) and the
+        gripper's (``daemons.delta.sim_actuator_speed_m_s``, ``sim_settle_s``).
+    board : {1, 2, 3}
+        Which real ReSkin board's baselines the skin has.
+    """
+
+    simulated = True
+
+    def __init__(self, seed: int = 0, cloth: str = "gray_towel", config=None, board: int = 1):
+        from hw_daemons.delta.kinematics import close_fingertips, inverse, open_fingertips
+        from hw_daemons.delta.sim import SimDelta
+        from hw_daemons.franka.sim import SimArm
+        from hw_daemons.reskin.sim import SimulatedSkin
+        from hw_daemons.world import ManualClock, World
+
+        self.seed = int(seed)
+        self.clock = ManualClock()
+        start = tuple(float(v) for v in _cfg(config, "sim.start", (0.45, 0.0, 0.26)))
+        self.world = World(seed=self.seed, cloth=cloth, clock=self.clock, start=start)
+        self.arm = SimArm(self.world, start=start,
+                          max_velocity=float(_cfg(config, "daemons.franka.sim_max_velocity", 0.75)),
+                          max_acceleration=float(_cfg(config, "daemons.franka.sim_max_acceleration", 3.0)),
+                          rate_hz=float(_cfg(config, "daemons.franka.sim_rate_hz", 100.0)))
+        self.speed = float(_cfg(config, "daemons.franka.speed", 0.1))
+        self.gripper = SimDelta(self.world,
+                                actuator_speed_m_s=float(_cfg(config, "daemons.delta.sim_actuator_speed_m_s", 0.015)),
+                                settle_s=float(_cfg(config, "daemons.delta.sim_settle_s", 0.05)))
+        push = float(_cfg(config, "daemons.delta.push_cm", 1.7))
+        tip_z = float(_cfg(config, "daemons.delta.fingertip_z_cm", 3.0))
+        self._open_strokes = inverse(open_fingertips(push, tip_z))
+        self._close_strokes = inverse(close_fingertips(push, tip_z))
+        self.skin = SimulatedSkin(seed=self.seed, board=board, contact=self.world.tactile_delta,
+                                  clock=self.clock)
+        self.arm.connect()
+        self.gripper.connect()
+        self._start = start
+        self._lock = threading.Lock()
+        self.stops = 0
+
+    # ------------------------------------------------------------ motion
+
+    def start_pose(self) -> None:
+        self.arm.move_to_start(self.speed)
+
+    def move(self, dx: float, dy: float, dz: float) -> None:
+        self.arm.move_relative(float(dx), float(dy), float(dz), self.speed)
+
+    def close_gripper(self) -> None:
+        self.gripper.send_strokes(self._close_strokes, pinch=True)
+
+    def open_gripper(self) -> None:
+        self.gripper.send_strokes(self._open_strokes, pinch=False)
+
+    def start_z(self) -> float:
+        return self._start[2]
+
+    def stop(self) -> None:
+        self.stops += 1
+        self.arm.stop()
+        self.gripper.send_strokes(self._open_strokes, pinch=False)
+
+    # ------------------------------------------------------------ skin
+
+    def record(self, duration_s: float, cancel: threading.Event | None = None) -> Readings:
+        """Readings with ``now <= t < now + duration_s`` on the simulated clock."""
+        cancel = cancel or self.cancel
+        with self._lock:
+            t0 = self.clock.now()
+            t1 = t0 + float(duration_s)
+            # what streamed before now is no one's: skip it rather than synthesize it
+            self.skin.index = max(self.skin.index, self._index_at(t0))
+            end = self._index_at(t1)
+            parts = []
+            while True:
+                if cancel is not None and cancel.is_set():
+                    raise RigInterrupted("recording cut short")
+                t = min(self.clock.now() + _CHUNK_S, t1)
+                self.clock.advance(max(0.0, t - self.clock.now()))
+                n = min(self._index_at(t) if t < t1 else end, end) - self.skin.index
+                if n > 0:
+                    parts.append(self.skin.read(n))
+                if t >= t1:
+                    break
+        if not parts:
+            out = Readings.empty()
+        else:
+            frames = np.concatenate([p.readings for p in parts])
+            t_mono = np.concatenate([p.t for p in parts])
+            b = frames[:, [c for c in range(20) if c % 4 != 0]]
+            temp = frames[:, ::4]
+            out = Readings(np.ascontiguousarray(b), np.ascontiguousarray(temp), t_mono,
+                           t_mono + _T_WALL0)
+        out.t_start, out.t_end = t0, t1
+        return out
+
+    def _index_at(self, t: float) -> int:
+        """Index of the first reading at or after ``t`` (readings are at t0 + i / rate)."""
+        return int(np.ceil((t - self.skin.t0) * self.skin.rate_hz - 1e-6))
+
+    # ------------------------------------------------------------ the world
+
+    def set_cloth(self, cloth: str | None = None) -> None:
+        self.world.reset_stack(cloth)
+
+    def ground_truth(self) -> dict:
+        return self.world.ground_truth()
+
+    def health(self) -> list[DaemonState]:
+        return [DaemonState("sim", "alive", "running", {"sim_time": round(self.clock.now(), 3)})]
