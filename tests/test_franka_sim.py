@@ -79,7 +79,7 @@ class StopAtClock(ManualClock):
             self.arm.stop()
 
 
-def test_stop_halts_mid_motion_and_latches_until_recover():
+def test_stop_halts_mid_motion_and_the_next_motion_runs():
     clock = StopAtClock(at=0.3)
     world = RecordingWorld(clock)
     arm = SimArm(world=world, clock=clock, start=(0.45, 0.0, 0.26))
@@ -88,13 +88,22 @@ def test_stop_halts_mid_motion_and_latches_until_recover():
     assert arm.move_relative(0.1, 0.0, 0.0, speed=0.1) is False
     x = arm.pose()[0]
     assert 0.45 < x < 0.55 and not arm.moving
+    assert world.positions[-1][1][0] == x                         # the world saw where it stopped
     assert clock.now() == pytest.approx(0.3, abs=0.011)           # within one update of the stop
     clock.arm = None
-    assert arm.move_relative(0.01, 0.0, 0.0, speed=0.1) is False   # latched: does not move
-    assert arm.pose()[0] == x
-    arm.recover()
-    assert arm.move_relative(0.01, 0.0, 0.0, speed=0.1) is True
+    assert arm.move_relative(0.01, 0.0, 0.0, speed=0.1) is True   # the backend itself does not latch
     assert arm.pose()[0] == pytest.approx(x + 0.01)
+
+
+def test_a_set_halt_event_means_no_motion():
+    arm = SimArm(clock=ManualClock())
+    arm.connect()
+    halt = threading.Event()
+    halt.set()
+    before = arm.pose()
+    assert arm.move_relative(0.0, 0.0, -0.02, 0.1, halt=halt) is False
+    assert arm.move_to_start(0.1, halt=halt) is False
+    assert arm.pose() == before
 
 
 def test_stop_from_another_thread_with_a_real_clock():

@@ -9,6 +9,7 @@ is refused and the arm does not move.
 from __future__ import annotations
 
 import math
+import threading
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -124,25 +125,27 @@ class ArmBackend(ABC):
     def is_connected(self) -> bool: ...
 
     @abstractmethod
-    def move_relative(self, dx: float, dy: float, dz: float, speed: float) -> bool:
+    def move_relative(self, dx: float, dy: float, dz: float, speed: float,
+                      halt: threading.Event | None = None) -> bool:
         """Translate the end effector by (dx, dy, dz) m at dynamics factor ``speed``.
 
-        Returns True when the motion completed, False when ``stop()`` cut it
-        short. Raises :class:`ArmError` when the arm failed.
+        Returns True when the motion completed, False when ``stop()`` or the
+        caller's ``halt`` event cut it short (a ``halt`` already set means no
+        motion at all: the daemon's stop latch). Raises :class:`ArmError`
+        when the arm failed.
         """
 
     @abstractmethod
-    def move_to_start(self, speed: float) -> bool:
+    def move_to_start(self, speed: float, halt: threading.Event | None = None) -> bool:
         """Joint motion to the start joints (the 30 degree tilt); returns as ``move_relative``."""
 
     @abstractmethod
     def stop(self) -> None:
-        """Halt any motion now (thread-safe). Latches: later motions return
-        False without moving until :meth:`recover`."""
+        """Halt the running motion now (thread-safe); the next motion runs normally."""
 
     @abstractmethod
     def recover(self) -> None:
-        """Clear the arm's error state and a latched stop."""
+        """Clear the arm's error state (after a reflex)."""
 
     @abstractmethod
     def pose(self) -> list[float]:

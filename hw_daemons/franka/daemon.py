@@ -72,6 +72,7 @@ class FrankaDaemon(Daemon):
         self._pose = [math.nan] * 3
         self._last_publish: tuple[float, float] | None = None
         self._state_lock = threading.Lock()
+        self._halt = threading.Event()   # the stop latch: set by stop, cleared by recover
 
     # -- device lifecycle
     def open(self) -> None:
@@ -162,7 +163,8 @@ class FrankaDaemon(Daemon):
             target = self.limits.check_move(self.backend.pose(), (dx, dy, dz))
         except LimitViolation as exc:
             raise self._refuse(f"move ({dx:+.4f}, {dy:+.4f}, {dz:+.4f}) m: {exc}") from None
-        result = self._motion("move", lambda: self.backend.move_relative(float(dx), float(dy), float(dz), speed))
+        result = self._motion("move", lambda: self.backend.move_relative(
+            float(dx), float(dy), float(dz), speed, halt=self._halt))
         result["target"] = target
         return result
 
@@ -170,13 +172,14 @@ class FrankaDaemon(Daemon):
     def cmd_start_pose(self, speed: float | None = None) -> dict:
         """Joint motion to the start pose (the 30 degree tilt)."""
         speed = self._ready_speed("start_pose", speed)
-        return self._motion("start_pose", lambda: self.backend.move_to_start(speed))
+        return self._motion("start_pose", lambda: self.backend.move_to_start(speed, halt=self._halt))
 
     @command(immediate=True)
     def cmd_stop(self) -> dict:
         """Halt now (also mid-motion); further motion is refused until ``recover``."""
         with self._state_lock:
             self.arm_state = "stopped"
+            self._halt.set()
         try:
             self.backend.stop()
         except ArmError as exc:
@@ -195,6 +198,7 @@ class FrankaDaemon(Daemon):
         with self._state_lock:
             self.arm_state = "idle"
             self.arm_error = None
+            self._halt.clear()
         return {"state": self.arm_state, "pose": self.backend.pose()}
 
 

@@ -86,10 +86,11 @@ class FrankyArm(ArmBackend):
             raise ArmError(f"the Franka at {self.host} is not connected")
         return self._robot
 
-    def _run(self, motion, speed: float, kind: str) -> bool:
+    def _run(self, motion, speed: float, kind: str, halt: threading.Event | None) -> bool:
         robot = self._need_robot()
-        if self._stop.is_set():      # a stop latches until recover()
+        if halt is not None and halt.is_set():
             return False
+        self._stop.clear()   # a stop halts the motion it lands in, not the next one
         self._kind = kind
         self._moving = True
         try:
@@ -97,6 +98,8 @@ class FrankyArm(ArmBackend):
             robot.move(motion, asynchronous=True)
             # Wait in short slices so a stop request can preempt the motion.
             while not robot.join_motion(self.poll_s):
+                if halt is not None and halt.is_set() and not self._stop.is_set():
+                    self.stop()
                 if self._stop.is_set():
                     robot.join_motion(2.0)
                     return False
@@ -106,13 +109,14 @@ class FrankyArm(ArmBackend):
         finally:
             self._moving = False
 
-    def move_relative(self, dx: float, dy: float, dz: float, speed: float) -> bool:
+    def move_relative(self, dx: float, dy: float, dz: float, speed: float,
+                      halt: threading.Event | None = None) -> bool:
         f = self._franky
         motion = f.CartesianMotion(f.Affine([float(dx), float(dy), float(dz)]), f.ReferenceType.Relative)
-        return self._run(motion, speed, "Cartesian")
+        return self._run(motion, speed, "Cartesian", halt)
 
-    def move_to_start(self, speed: float) -> bool:
-        return self._run(self._franky.JointMotion(self.start_joints), speed, "Joint")
+    def move_to_start(self, speed: float, halt: threading.Event | None = None) -> bool:
+        return self._run(self._franky.JointMotion(self.start_joints), speed, "Joint", halt)
 
     def stop(self) -> None:
         self._stop.set()
@@ -137,4 +141,3 @@ class FrankyArm(ArmBackend):
             robot.recover_from_errors()
         except Exception as exc:
             raise ArmError(f"the Franka at {self.host} did not recover: {exc}") from exc
-        self._stop.clear()

@@ -4,8 +4,7 @@ Speeds scale with the dynamics factor like franky's: at factor 0.1 the
 defaults give 0.075 m/s cruise and 0.3 m/s^2 acceleration, so the 4 cm slide
 takes ~0.78 s. The end-effector position goes to ``world.set_ee_position`` at
 ``rate_hz`` of simulated time while moving; ``stop()`` from another thread
-halts the arm where it is, within one update, and latches: motions return at
-once (not moving) until ``recover()``.
+halts the arm where it is, within one update.
 """
 
 from __future__ import annotations
@@ -115,19 +114,21 @@ class SimArm(ArmBackend):
         if self.world is not None:
             self.world.set_ee_position(*pose)
 
-    def move_relative(self, dx: float, dy: float, dz: float, speed: float) -> bool:
+    def move_relative(self, dx: float, dy: float, dz: float, speed: float,
+                      halt: threading.Event | None = None) -> bool:
         p = self.pose()
-        return self._line_to([p[0] + dx, p[1] + dy, p[2] + dz], speed)
+        return self._line_to([p[0] + dx, p[1] + dy, p[2] + dz], speed, halt)
 
-    def move_to_start(self, speed: float) -> bool:
+    def move_to_start(self, speed: float, halt: threading.Event | None = None) -> bool:
         # The real arm does a joint motion; a straight line in the same time is enough here.
-        return self._line_to(list(self.start), speed)
+        return self._line_to(list(self.start), speed, halt)
 
-    def _line_to(self, target: list[float], speed: float) -> bool:
+    def _line_to(self, target: list[float], speed: float, halt: threading.Event | None) -> bool:
         if not self._connected:
             raise ArmError("the simulated arm is not connected")
         if self._in_error:
             raise ArmError(f"the arm is in error ({self._in_error}); recover first")
+        self._stop.clear()   # a stop halts the motion it lands in, not the next one
         origin = self.pose()
         delta = [t - o for t, o in zip(target, origin)]
         distance = math.sqrt(sum(d * d for d in delta))
@@ -138,7 +139,7 @@ class SimArm(ArmBackend):
         try:
             t0 = self.clock.now()
             while True:
-                if self._stop.is_set():
+                if self._stop.is_set() or (halt is not None and halt.is_set()):
                     return False
                 self.clock.sleep(self.dt)
                 # From the clock, not from counting steps: sleeps may overshoot.
@@ -161,4 +162,3 @@ class SimArm(ArmBackend):
 
     def recover(self) -> None:
         self._in_error = None
-        self._stop.clear()
