@@ -1,0 +1,163 @@
+"""``singulate analysis plot``: episodes, confusion matrices and success rates, in the terminal or to a file.
+
+    singulate analysis plot episode SESSION/ID [--save ep.png]
+    singulate analysis plot confusion --cv cv.json | --model models/knn.npz [--save conf.svg]
+    singulate analysis plot success [--cloth C] [--k K] [--save success.png]
+
+``--save`` writes the same figure to a file: ``.png`` and ``.svg`` are images,
+``.txt`` and ``.html`` the terminal figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from analysis import plots
+from analysis.logs import read_logs
+
+HELP = "terminal plots of episodes, confusion matrices and success rates (--save FILE.png|.svg|.txt|.html)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="what", metavar="WHAT", required=True)
+    ep = sub.add_parser("episode", help="an episode's 15 B channels over time")
+    ep.add_argument("episode", metavar="EPISODE_ID", help="SESSION_ID/ID, or the bare id if only one session has it")
+    ep.add_argument("--baseline", action="store_true", help="plot the baseline readings instead")
+    conf = sub.add_parser("confusion", help="a confusion matrix from a cv --json file or a model")
+    src = conf.add_mutually_exclusive_group(required=True)
+    src.add_argument("--cv", type=Path, metavar="FILE", help="JSON written by `singulate analysis cv --json`")
+    src.add_argument("--model", type=Path, metavar="FILE",
+                     help="model file: its stored CV confusion, else its predictions on the episodes in --logs")
+    succ = sub.add_parser("success", help="success rate by method, per cloth and k (Wilson 95%% CI)")
+    succ.add_argument("--cloth", help="only this cloth")
+    succ.add_argument("--k", type=int, help="only this target number of layers")
+    for p in (ep, conf, succ):
+        p.add_argument("--save", type=Path, metavar="FILE", help="also write the figure (.png, .svg, .txt, .html)")
+        p.add_argument("--width", type=int, default=None, help="terminal columns (default: the terminal's)")
+        p.add_argument("--height", type=int, default=None, help="terminal rows (default: the terminal's)")
+        # The lead's dispatcher adds --logs/--json on the verb; accept them after WHAT too.
+        p.add_argument("--logs", type=Path, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+        p.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+
+class PlotError(Exception):
+    """A figure cannot be made (the message says why)."""
+
+
+def _episode(args):
+    logs = read_logs(args.logs)
+    try:
+        ep = logs.episode(args.episode)
+    except KeyError as exc:
+        raise PlotError(exc.args[0]) from None
+    if args.baseline:
+        from analysis.logs import Episode
+
+        ep = Episode(ep.session_id, ep.id, {**ep.record, "readings": ep.baseline}, ep.label, ep.original_label)
+    if ep.n_readings == 0:
+        raise PlotError(f"episode {ep.key} has no {'baseline ' if args.baseline else ''}readings")
+    fig = plots.episode_figure(ep)
+    if args.baseline:
+        fig.title = fig.title.replace("readings", "baseline readings")
+    data = {"episode": ep.key, "label": ep.label, "cloth": ep.cloth, "n_readings": ep.n_readings,
+            "channel_means": np.asarray(ep.readings["b"], float).mean(axis=0).round(3).tolist()}
+    return fig, data
+
+
+def _confusion_from_json(d: dict, where: str):
+    for cand in (d, d.get("cv") if isinstance(d.get("cv"), dict) else None,
+                 (d.get("training") or {}).get("cv") if isinstance(d.get("training"), dict) else None):
+        if isinstance(cand, dict) and "confusion" in cand and "classes" in cand:
+            conf = np.array([[np.nan if v is None else float(v) for v in row] for row in cand["confusion"]])
+            classes = [int(c) for c in cand["classes"]]
+            if conf.shape != (len(classes), len(classes)):
+                raise PlotError(f"{where}: confusion is {conf.shape}, expected {len(classes)} x {len(classes)}")
+            return conf, classes, cand
+    raise PlotError(f"{where}: no 'confusion' and 'classes' in it")
+
+
+def _confusion(args):
+    if args.cv is not None:
+        try:
+            d = json.loads(args.cv.read_text())
+        except (OSError, ValueError) as exc:
+            raise PlotError(f"{args.cv}: cannot read JSON ({exc})") from None
+        conf, classes, src = _confusion_from_json(d, str(args.cv))
+        bal = src.get("balanced_accuracy")
+        title = f"cross-validated confusion ({src.get('model', 'model')})"
+        if isinstance(bal, dict) and bal.get("mean") is not None:
+            title += f", balanced accuracy {bal['mean']:.2f} +- {bal.get('std') or 0:.2f}"
+        fig = plots.confusion_figure(conf, classes, title)
+        return fig, {"source": str(args.cv), "classes": classes, "confusion": src["confusion"]}
+    from analysis.classifier import ModelFileError, load_model  # only this path needs the classifier
+
+    try:
+        model = load_model(args.model)
+    except (ModelFileError, OSError) as exc:
+        raise PlotError(str(exc)) from None
+    meta = getattr(model, "metadata", {}) or {}
+    try:
+        conf, classes, _ = _confusion_from_json(meta, str(args.model))
+        fig = plots.confusion_figure(conf, classes, f"stored CV confusion of {args.model.name}")
+        return fig, {"source": str(args.model), "classes": classes, "confusion": conf.tolist()}
+    except PlotError:
+        pass
+    classes = [int(c) for c in model.classes]
+    counts = np.zeros((len(classes), len(classes)), np.int64)
+    n_eps = 0
+    for ep in read_logs(args.logs).episodes():
+        if ep.label not in classes or ep.n_readings == 0:
+            continue
+        pred = np.asarray(model.predict(ep.readings["b"]))
+        idx = np.searchsorted(classes, pred)
+        np.add.at(counts[classes.index(ep.label)], idx, 1)
+        n_eps += 1
+    if n_eps == 0:
+        raise PlotError(f"{args.model}: no stored confusion, and no labelled episodes in {args.logs} to evaluate it on")
+    tot = counts.sum(axis=1, keepdims=True)
+    conf = np.where(tot > 0, counts / np.maximum(tot, 1), np.nan)
+    fig = plots.confusion_figure(conf, classes, f"{args.model.name} on {n_eps} episodes in {args.logs} "
+                                 "(per reading; not cross-validated)", counts=counts)
+    return fig, {"source": str(args.model), "logs": str(args.logs), "episodes": n_eps, "classes": classes,
+                 "counts": counts.tolist()}
+
+
+def _success(args):
+    from analysis.results import results_table
+
+    trials = [t for t in read_logs(args.logs).trials()
+              if (args.cloth is None or t.cloth == args.cloth) and (args.k is None or t.target_k == args.k)]
+    table = results_table(trials)
+    rows = [r for r in table.rows if r.n]
+    if not rows:
+        raise PlotError(f"no completed trials in {args.logs}")
+    return plots.success_figure(rows), {"rows": [r.to_dict() for r in rows]}
+
+
+def run(args) -> int:
+    makers = {"episode": _episode, "confusion": _confusion, "success": _success}
+    try:
+        fig, data = makers[args.what](args)
+        if args.save is not None:
+            plots.save(fig, args.save)
+            data["saved"] = str(args.save)
+    except FileNotFoundError as exc:
+        print(f"plot {args.what}: {exc}", file=sys.stderr)
+        return 1
+    except (PlotError, ValueError) as exc:
+        print(f"plot {args.what}: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(data, indent=2))
+        return 0
+    cols, rows = shutil.get_terminal_size((100, 30))
+    print(plots.to_terminal(fig, args.width or min(cols, 160), args.height or max(20, rows - 4)), end="")
+    if args.save is not None:
+        print(f"saved {args.save}", file=sys.stderr)
+    return 0

@@ -1,0 +1,131 @@
+"""Plots: terminal figures and the files --save writes (PNG decoded back, SVG parsed)."""
+
+import argparse
+import json
+import struct
+import xml.etree.ElementTree as ET
+import zlib
+
+import numpy as np
+import pytest
+
+from analysis import plots
+from analysis.logs import SessionLog
+from analysis.verbs import plot as plot_verb
+
+
+def _decode_png(data: bytes) -> np.ndarray:
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    pos, idat, size = 8, b"", None
+    while pos < len(data):
+        (n,) = struct.unpack(">I", data[pos:pos + 4])
+        kind, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]
+        (crc,) = struct.unpack(">I", data[pos + 8 + n:pos + 12 + n])
+        assert crc == zlib.crc32(kind + body) & 0xFFFFFFFF, kind
+        if kind == b"IHDR":
+            w, h, depth, ctype = struct.unpack(">IIBB", body[:10])
+            assert (depth, ctype) == (8, 2)
+            size = (h, w)
+        elif kind == b"IDAT":
+            idat += body
+        pos += 12 + n
+    h, w = size
+    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, 1 + 3 * w)
+    assert (raw[:, 0] == 0).all()
+    return raw[:, 1:].reshape(h, w, 3)
+
+
+def test_png_writer_round_trips_pixels(tmp_path):
+    img = np.random.default_rng(0).integers(0, 256, size=(7, 11, 3), dtype=np.uint8)
+    plots.write_png(tmp_path / "x.png", img)
+    np.testing.assert_array_equal(_decode_png((tmp_path / "x.png").read_bytes()), img)
+    with pytest.raises(ValueError, match="shape"):
+        plots.write_png(tmp_path / "y.png", np.zeros((3, 3)))
+
+
+def _log_with_episode_and_trials(tmp_path):
+    rng = np.random.default_rng(1)
+    n = 120
+    b = (rng.normal(size=(n, 15)) * 5 + np.arange(15) * 100).astype(np.float32)
+    with SessionLog.create(tmp_path, cloth="gray_towel", operator="o") as log:
+        eid = log.append({"type": "episode", "cloth": "gray_towel", "label": 2,
+                          "readings": {"b": b, "t_mono": np.arange(n) * 0.01}})
+        for i, (method, ok) in enumerate([("Feedback-Tactile", True)] * 4 + [("Fixed-Open-Loop", False)] * 2
+                                         + [("Fixed-Open-Loop", True)] * 2):
+            log.append({"type": "trial_start", "trial": f"t{i}", "method": method, "cloth": "gray_towel",
+                        "target_k": 1})
+            log.append({"type": "outcome", "trial": f"t{i}", "outcome": "success" if ok else "grasp_failure",
+                        "failure_type": None if ok else "slipped", "attempts": 1})
+    return log, eid
+
+
+def _args(tmp_path, what, **kw):
+    base = dict(logs=tmp_path, json=False, what=what, save=None, width=100, height=30)
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+def test_plot_episode_in_terminal_and_as_png(tmp_path, capsys):
+    log, eid = _log_with_episode_and_trials(tmp_path)
+    out = tmp_path / "ep.png"
+    args = _args(tmp_path, "episode", episode=f"{log.session_id}/{eid}", baseline=False, save=out)
+    assert plot_verb.run(args) == 0
+    text = capsys.readouterr().out
+    assert f"episode {log.session_id}/{eid}" in text and "120 readings" in text
+    img = _decode_png(out.read_bytes())
+    assert img.shape[1] == 900
+    # Five chip colours are drawn somewhere on the white canvas.
+    colours = {tuple(c) for c in img.reshape(-1, 3)}
+    assert sum(tuple(c) in colours for c in plots.PALETTE[:5]) == 5
+    # By bare id works when unambiguous; a missing one is a clear error.
+    assert plot_verb.run(_args(tmp_path, "episode", episode=str(eid), baseline=False)) == 0
+    capsys.readouterr()
+    assert plot_verb.run(_args(tmp_path, "episode", episode="77", baseline=False)) == 1
+    assert "no episode '77'" in capsys.readouterr().err
+
+
+def test_plot_success_svg_and_json(tmp_path, capsys):
+    _log_with_episode_and_trials(tmp_path)
+    out = tmp_path / "s.svg"
+    assert plot_verb.run(_args(tmp_path, "success", cloth=None, k=None, save=out, json=True)) == 0
+    data = json.loads(capsys.readouterr().out)
+    rates = {r["method"]: (r["successes"], r["n"]) for r in data["rows"]}
+    assert rates == {"Feedback-Tactile": (4, 4), "Fixed-Open-Loop": (2, 4)}
+    root = ET.fromstring(out.read_text())
+    texts = [t.text for t in root.iter("{http://www.w3.org/2000/svg}text")]
+    assert "4/4" in texts and "2/4" in texts and "Fixed-Open-Loop" in texts
+
+
+def test_plot_confusion_from_cv_json(tmp_path, capsys):
+    cv = tmp_path / "cv.json"
+    cv.write_text(json.dumps({"model": "knn", "classes": [0, 1, 2, 3],
+                              "confusion": [[1, 0, 0, 0], [0, 0.75, 0.25, 0], [0, 0.5, 0.5, 0], [0, 0, 0, None]],
+                              "balanced_accuracy": {"mean": 0.75, "std": 0.1}}))
+    txt = tmp_path / "c.txt"
+    assert plot_verb.run(_args(tmp_path, "confusion", cv=cv, model=None, save=txt)) == 0
+    text = capsys.readouterr().out
+    assert "75%" in text and "balanced accuracy 0.75" in text and "predicted layers" in text
+    assert txt.read_text() == text
+    png = tmp_path / "c.png"
+    assert plot_verb.run(_args(tmp_path, "confusion", cv=cv, model=None, save=png)) == 0
+    img = _decode_png(png.read_bytes())
+    assert (img == plots._cell_color(1.0)).all(axis=2).sum() > 1000  # the dark diagonal cell
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"classes": [0, 1]}')
+    assert plot_verb.run(_args(tmp_path, "confusion", cv=bad, model=None)) == 1
+    assert "no 'confusion'" in capsys.readouterr().err
+
+
+def test_unsupported_suffix_names_the_supported_ones(tmp_path):
+    fig = plots.confusion_figure(np.eye(2), [0, 1])
+    with pytest.raises(ValueError, match=r"\.png, \.svg, \.txt, \.html"):
+        plots.save(fig, tmp_path / "x.jpg")
+
+
+def test_terminal_figures_do_not_leak_into_each_other():
+    line = plots.LineFigure("first", [plots.Panel("a", [("s", np.arange(5.0), np.arange(5.0))]),
+                                      plots.Panel("b", [("s", np.arange(5.0), -np.arange(5.0))])])
+    bars = plots.BarFigure("second", ["m1", "m2"], ["g"], [[0.5, 1.0]])
+    plots.to_terminal(line, 80, 20)
+    text = plots.to_terminal(bars, 80, 15)
+    assert "second" in text and "first" not in text
