@@ -13,8 +13,8 @@ limit and the value, and the arm does not move.
 reply says ``completed: false, stopped: true``) and the arm refuses further
 motion until ``recover``. An arm error (a reflex) also needs ``recover``.
 
-Stream ``arm`` (at least ``publish_hz`` in both the daemon's clock and real
-time): fields ``pose`` [x, y, z] (m), ``moving`` (bool), ``state`` ("idle" |
+Stream ``arm`` (``publish_hz`` in simulated time with a SimClock, else in
+real time): fields ``pose`` [x, y, z] (m), ``moving`` (bool), ``state`` ("idle" |
 "moving" | "stopped" | "error"), ``last_error`` (str or None).
 """
 
@@ -70,7 +70,8 @@ class FrankaDaemon(Daemon):
         self.arm_error: str | None = None
         self.refusals = 0
         self._pose = [math.nan] * 3
-        self._last_publish: tuple[float, float] | None = None
+        self._due: float | None = None
+        self._sim_speed = getattr(self.clock, "speed", None)
         self._state_lock = threading.Lock()
         self._halt = threading.Event()   # the stop latch: set by stop, cleared by recover
 
@@ -85,17 +86,26 @@ class FrankaDaemon(Daemon):
     def close(self) -> None:
         self.backend.disconnect()
 
+    def _timeline(self) -> float:
+        # A SimClock's time when there is one (the rate holds in simulated
+        # time, however fast the simulation runs), else real time (the real
+        # arm, or a manual clock that only moves when told).
+        return self.clock.now() if self._sim_speed else time.monotonic()
+
     def poll(self) -> bool:
-        now, real = self.clock.now(), time.monotonic()
-        if self._last_publish is not None and (now - self._last_publish[0] < self.publish_period
-                                               and real - self._last_publish[1] < self.publish_period):
+        t = self._timeline()
+        if self._due is not None and t < self._due:
+            wait = (self._due - t) / (self._sim_speed or 1.0)
+            self.poll_idle_s = max(0.0002, min(0.005, wait))
             return False
-        self._last_publish = (now, real)
+        # Fixed-rate schedule: late wake-ups do not lower the average rate.
+        nxt = (self._due or t) + self.publish_period
+        self._due = nxt if nxt > t else t + self.publish_period
         try:
             self._pose = self.backend.pose()
         except ArmError as exc:
             self.error(f"reading the arm's pose: {exc}")   # publish the last known pose
-        self.publish(fields=self.arm_fields(), t_mono=now)
+        self.publish(fields=self.arm_fields())
         self.counters["frames"] += 1
         return True
 
