@@ -18,6 +18,7 @@ is all NaN. ``t_mono`` and ``t_wall`` are both the ROS time in seconds.
 
 from __future__ import annotations
 
+import io
 import re
 import time
 import warnings
@@ -95,43 +96,42 @@ def parse_reskin_csv(path: str | Path) -> tuple[np.ndarray, list[Problem]]:
     and reported (file, 1-based line); every good row is kept. Blank lines are
     ignored.
 
-    Fast path: the whole file is parsed at once with ``np.fromstring``; only
-    when the token count does not add up is it parsed line by line to find
-    the bad rows.
+    Fast path: numpy's C parser (``np.loadtxt``, fast since numpy 1.23) on
+    the whole file; only if that fails is the file checked line by line to
+    find and report the bad rows.
     """
     path = Path(path)
     file = str(path)
     text = path.read_bytes().decode("utf-8", errors="replace")
-    lines = text.split("\n")
-    counts = [len(line.split()) for line in lines]
-    problems: list[Problem] = []
-    good = []
-    for i, (line, c) in enumerate(zip(lines, counts)):
-        if c == N_COLUMNS:
-            good.append(line)
-        elif c:
-            problems.append(_line_problem(file, i + 1, f"{c} columns, expected {N_COLUMNS} (row skipped)"))
-    if not good:
-        return np.empty((0, N_COLUMNS)), problems
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # older numpy warns (and stops) at the first non-number
-            flat = np.fromstring(" ".join(good), dtype=np.float64, sep=" ")
-    except ValueError:  # numpy >= 2.3 raises at the first non-number
-        flat = np.empty(0)
-    if flat.size == N_COLUMNS * len(good):
-        return flat.reshape(-1, N_COLUMNS), problems
-    # Some row holds a non-number: find it, keep the others.
+            warnings.simplefilter("ignore")  # "input contained no data" for empty files
+            data = np.loadtxt(io.StringIO(text), dtype=np.float64, ndmin=2, comments=None)
+        if data.shape[1] == N_COLUMNS:
+            return data, []
+        if data.size == 0:
+            return np.empty((0, N_COLUMNS)), []
+    except ValueError:
+        pass
+    return _parse_checking_lines(text, file)
+
+
+def _parse_checking_lines(text: str, file: str) -> tuple[np.ndarray, list[Problem]]:
+    """The slow path: find rows with a wrong column count or a non-number, keep the rest."""
+    problems: list[Problem] = []
     rows = []
-    for i, (line, c) in enumerate(zip(lines, counts)):
-        if c != N_COLUMNS:
+    for i, line in enumerate(text.split("\n")):
+        tokens = line.split()
+        if not tokens:
+            continue
+        if len(tokens) != N_COLUMNS:
+            problems.append(_line_problem(file, i + 1, f"{len(tokens)} columns, expected {N_COLUMNS} (row skipped)"))
             continue
         try:
-            rows.append([float(tok) for tok in line.split()])
+            rows.append([float(tok) for tok in tokens])
         except ValueError:
-            bad = next(tok for tok in line.split() if not _is_float(tok))
+            bad = next(tok for tok in tokens if not _is_float(tok))
             problems.append(_line_problem(file, i + 1, f"non-numeric value {bad[:30]!r} (row skipped)"))
-    problems.sort(key=lambda p: p.offset_or_line)
     return np.array(rows, dtype=np.float64).reshape(-1, N_COLUMNS), problems
 
 
