@@ -1,0 +1,356 @@
+"""Episode-grouped cross-validation of the tactile classifiers.
+
+As the paper: N folds (default 100), each a random 80/20 split *of episodes*
+(never readings of one episode on both sides); per fold the row-normalized
+confusion matrix; the matrices averaged over folds; balanced accuracy mean ± std.
+
+Choices (see docs/classifiers.md):
+- Splits are stratified by episode label: each class keeps ~20 % of its
+  episodes (at least one when it has two or more) on the test side, so every
+  fold measures every class.
+- ``train_cloth``/``test_cloth`` (generalization to an unseen cloth): each fold
+  trains on a random 80 % of the train cloth's episodes and tests on a random
+  20 % of the test cloth's.
+- A class absent from a fold's test side leaves that row out of that fold's
+  average (NaN-aware mean); balanced accuracy per fold is the mean recall over
+  the classes present (sklearn's ``balanced_accuracy_score``).
+- std is the sample standard deviation over folds (ddof = 1).
+- kNN folds run on a fast exact path (``knn_cv_predictions``) whose
+  predictions equal the plain per-fold sklearn loop (asserted in
+  bench/bench_cv.py, tested in tests/test_cv_*.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from analysis.classifier import MODEL_KINDS, fit_model, knn_vote, make_params
+from analysis.dataset import Dataset, DatasetError
+
+
+@dataclass(frozen=True)
+class Fold:
+    """One split: episode indices on each side."""
+
+    train: np.ndarray
+    test: np.ndarray
+
+
+def episode_folds(episode_labels: np.ndarray, n_folds: int = 100, test_fraction: float = 0.2,
+                  seed: int = 0, train_pool: np.ndarray | None = None,
+                  test_pool: np.ndarray | None = None) -> list[Fold]:
+    """Random stratified splits of episodes.
+
+    Parameters
+    ----------
+    episode_labels : (n_episodes,) label of each episode.
+    train_pool, test_pool : episode indices each side may draw from. Default:
+        both all episodes, and a fold is a partition. If they differ (another
+        cloth), train takes ``1 - test_fraction`` of its pool and test
+        ``test_fraction`` of its pool.
+    """
+    if n_folds < 1:
+        raise ValueError(f"folds must be >= 1, got {n_folds}")
+    if not 0.0 < test_fraction < 1.0:
+        raise ValueError(f"test fraction must be in (0, 1), got {test_fraction}")
+    labels = np.asarray(episode_labels)
+    all_eps = np.arange(labels.size)
+    same = train_pool is None and test_pool is None
+    train_pool = all_eps if train_pool is None else np.asarray(train_pool, dtype=np.int64)
+    test_pool = all_eps if test_pool is None else np.asarray(test_pool, dtype=np.int64)
+    rng = np.random.default_rng(seed)
+    folds = []
+    for _ in range(n_folds):
+        if same:
+            test = stratified_episode_sample(labels, all_eps, test_fraction, rng)
+            train = np.setdiff1d(all_eps, test)
+        else:
+            test = stratified_episode_sample(labels, test_pool, test_fraction, rng)
+            held = stratified_episode_sample(labels, train_pool, test_fraction, rng)
+            train = np.setdiff1d(np.setdiff1d(train_pool, held), test)
+        if train.size == 0 or test.size == 0:
+            raise DatasetError(f"too few episodes to split: {train.size} train / {test.size} test")
+        folds.append(Fold(np.sort(train), np.sort(test)))
+    return folds
+
+
+def stratified_episode_sample(labels, pool, fraction, rng) -> np.ndarray:
+    picked = []
+    for c in np.unique(labels[pool]):
+        eps = pool[labels[pool] == c]
+        n = int(round(fraction * eps.size))
+        if eps.size >= 2:
+            n = min(max(n, 1), eps.size - 1)  # each side keeps at least one episode of the class
+        else:
+            n = 0
+        picked.append(rng.permutation(eps)[:n])
+    return np.sort(np.concatenate(picked)) if picked else np.empty(0, dtype=np.int64)
+
+
+def rows_of(groups: np.ndarray, episodes: np.ndarray) -> np.ndarray:
+    """Row indices (in dataset order) of the readings of these episodes."""
+    return np.flatnonzero(np.isin(groups, episodes))
+
+
+# --------------------------------------------------------------------------- metrics
+
+def confusion_counts(y_true, y_pred, classes) -> np.ndarray:
+    classes = np.asarray(classes)
+    ti = np.searchsorted(classes, y_true)
+    pi = np.searchsorted(classes, y_pred)
+    n = classes.size
+    return np.bincount(ti * n + pi, minlength=n * n).reshape(n, n)
+
+
+def row_normalized(counts: np.ndarray) -> np.ndarray:
+    """Each row divided by its sum; rows with no readings are NaN."""
+    tot = counts.sum(axis=1, keepdims=True).astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(tot > 0, counts / np.where(tot > 0, tot, 1), np.nan)
+
+
+@dataclass
+class CvResult:
+    """Cross-validation summary (``to_dict`` is the ``--json`` output)."""
+
+    model: str
+    params: dict
+    classes: list[int]
+    folds: int
+    confusion: np.ndarray                # (C, C) mean of row-normalized fold matrices
+    confusion_std: np.ndarray
+    recall: dict[int, float]
+    balanced_accuracy_folds: np.ndarray
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def balanced_accuracy_mean(self) -> float:
+        return float(np.mean(self.balanced_accuracy_folds))
+
+    @property
+    def balanced_accuracy_std(self) -> float:
+        b = self.balanced_accuracy_folds
+        return float(np.std(b, ddof=1)) if b.size > 1 else 0.0
+
+    def to_dict(self) -> dict:
+        def clean(a):
+            return [[None if np.isnan(v) else round(float(v), 6) for v in row] for row in a]
+        return {"model": self.model, "params": self.params, "classes": self.classes, "folds": self.folds,
+                "confusion": clean(self.confusion), "confusion_std": clean(self.confusion_std),
+                "balanced_accuracy": {"mean": round(self.balanced_accuracy_mean, 6),
+                                      "std": round(self.balanced_accuracy_std, 6)},
+                "recall": {str(c): (None if np.isnan(r) else round(float(r), 6)) for c, r in self.recall.items()},
+                **self.settings}
+
+
+def summarize(fold_confusions: Sequence[np.ndarray], classes, model: str, params: dict,
+              settings: dict | None = None) -> CvResult:
+    norm = np.stack([row_normalized(c) for c in fold_confusions])
+    with np.errstate(invalid="ignore"), _quiet():
+        mean = np.nanmean(norm, axis=0)
+        std = np.nanstd(norm, axis=0)
+    diag = np.diagonal(norm, axis1=1, axis2=2)             # (folds, C) recall per fold, NaN if absent
+    with _quiet():
+        bal = np.nanmean(diag, axis=1)
+    recall = {int(c): float(mean[i, i]) for i, c in enumerate(classes)}
+    return CvResult(model, params, [int(c) for c in classes], len(fold_confusions), mean, std, recall,
+                    bal, dict(settings or {}))
+
+
+class _quiet:
+    """Silence numpy's 'mean of empty slice' for classes absent from every fold."""
+
+    def __enter__(self):
+        import warnings
+        self._w = warnings.catch_warnings()
+        self._w.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc):
+        return self._w.__exit__(*exc)
+
+
+# --------------------------------------------------------------------------- running folds
+
+def fold_predictions(ds: Dataset, folds: Sequence[Fold], kind: str = "knn", params: dict | None = None,
+                     on_fold: Callable[[], None] | None = None, fast: bool = True) -> list[np.ndarray]:
+    """Predicted class of every test reading of every fold (test rows in dataset order)."""
+    params = make_params(kind, **(params or {}))
+    if kind == "knn" and fast:
+        return knn_cv_predictions(ds.X, ds.y, ds.groups, folds, params["n_neighbors"], params["weights"],
+                                  on_fold=on_fold)
+    out = []
+    for fold in folds:
+        tr, te = rows_of(ds.groups, fold.train), rows_of(ds.groups, fold.test)
+        model = fit_model(ds.X[tr], ds.y[tr], kind, params)
+        out.append(model.predict(ds.X[te]))
+        if on_fold:
+            on_fold()
+    return out
+
+
+def cross_validate(ds: Dataset, kind: str = "knn", params: dict | None = None, n_folds: int = 100,
+                   test_fraction: float = 0.2, seed: int = 0, train_cloth: str | None = None,
+                   test_cloth: str | None = None, on_fold: Callable[[], None] | None = None,
+                   folds: Sequence[Fold] | None = None) -> CvResult:
+    """Run episode-grouped CV of one model kind; see the module docstring for the choices."""
+    if kind not in MODEL_KINDS:
+        raise ValueError(f"unknown model kind {kind!r}; choose one of {', '.join(MODEL_KINDS)}")
+    params = make_params(kind, **(params or {}))
+    if folds is None:
+        folds = make_folds(ds, n_folds, test_fraction, seed, train_cloth, test_cloth)
+    classes = np.unique(ds.y)
+    preds = fold_predictions(ds, folds, kind, params, on_fold=on_fold)
+    conf = [confusion_counts(ds.y[rows_of(ds.groups, f.test)], p, classes) for f, p in zip(folds, preds)]
+    settings = {"seed": seed, "test_fraction": test_fraction, "tared": ds.tared,
+                "episodes": ds.n_episodes, "readings": ds.n_readings,
+                "train_cloth": train_cloth, "test_cloth": test_cloth}
+    return summarize(conf, classes, kind, params, settings)
+
+
+def make_folds(ds: Dataset, n_folds: int = 100, test_fraction: float = 0.2, seed: int = 0,
+               train_cloth: str | None = None, test_cloth: str | None = None) -> list[Fold]:
+    """Folds for ``ds``; with a train/test cloth, each side draws from that cloth's episodes."""
+    if train_cloth is None and test_cloth is None:
+        return episode_folds(ds.episode_labels, n_folds, test_fraction, seed)
+    cloth = np.asarray(ds.episode_cloth)
+    present = ", ".join(sorted(set(ds.episode_cloth)))
+    pools = []
+    for side, name in (("train", train_cloth), ("test", test_cloth)):
+        if name is None:
+            pools.append(np.arange(ds.n_episodes))
+            continue
+        pool = np.flatnonzero(cloth == name)
+        if pool.size == 0:
+            raise DatasetError(f"--{side}-cloth {name}: no episodes of that cloth (cloths present: {present})")
+        pools.append(pool)
+    if train_cloth is not None and train_cloth == test_cloth:
+        return _same_pool_folds(ds, pools[0], n_folds, test_fraction, seed)
+    return episode_folds(ds.episode_labels, n_folds, test_fraction, seed, train_pool=pools[0], test_pool=pools[1])
+
+
+def _same_pool_folds(ds, pool, n_folds, test_fraction, seed):
+    sub = episode_folds(ds.episode_labels[pool], n_folds, test_fraction, seed)
+    return [Fold(pool[f.train], pool[f.test]) for f in sub]
+
+
+# --------------------------------------------------------------------------- fast exact kNN folds
+
+def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights: str = "distance",
+                       on_fold: Callable[[], None] | None = None, chunk: int = 32) -> list[np.ndarray]:
+    """kNN predictions of every fold, identical to fitting StandardScaler + kNN per fold.
+
+    Why it is fast: readings of one episode taken one after another sit close
+    together. Each episode is cut into chunks of ``chunk`` consecutive
+    readings; per fold (in that fold's standardized space) each chunk gets a
+    centre and a radius, and the triangle inequality bounds which training
+    chunks can hold any of a test chunk's k nearest neighbours. Only those are
+    compared, with a BLAS pre-selection and exact float64 distances for the
+    final order (equal distances by training index, as sklearn's brute force).
+    The bounds carry a margin for rounding, so no neighbour is ever missed:
+    the result is exact whatever the data; only the speed depends on it.
+
+    Rows of ``X`` must be grouped by episode (as ``Dataset`` builds them) for
+    the chunks to be tight; any order is still correct.
+    """
+    from threadpoolctl import threadpool_limits
+
+    from analysis.classifier import Standardizer
+
+    X = np.asarray(X, dtype=np.float64)
+    classes = np.unique(y)
+    y_idx = np.searchsorted(classes, y)
+    groups = np.asarray(groups)
+    # chunks: runs of consecutive rows of one episode, at most `chunk` long
+    starts = [0]
+    for i in range(1, X.shape[0] + 1):
+        if i == X.shape[0] or groups[i] != groups[i - 1] or i - starts[-1] >= chunk:
+            starts.append(i)
+    bounds = np.asarray(starts)
+    c_start, c_end = bounds[:-1], bounds[1:]
+    c_size = c_end - c_start
+    c_group = groups[c_start]
+    row_chunk = np.repeat(np.arange(c_start.size), c_size)
+    out = []
+    with threadpool_limits(1):  # small GEMMs: one thread is faster, and the machine is shared
+        for fold in folds:
+            tr_mask = np.isin(groups, fold.train)
+            std = Standardizer.fit(X[tr_mask])
+            Z = std.transform(X)              # elementwise, so rows equal sklearn's on the subsets
+            out.append(classes[_knn_fold(Z, y_idx, tr_mask, np.isin(c_group, fold.train),
+                                         np.isin(c_group, fold.test), c_start, c_end, c_size,
+                                         row_chunk, k, weights)])
+            if on_fold:
+                on_fold()
+    return out
+
+
+def _knn_fold(Z, y_idx, tr_mask, tr_chunks, te_chunks, c_start, c_end, c_size, row_chunk, k, weights):
+    n_cls = int(y_idx[tr_mask].max()) + 1
+    centre = np.add.reduceat(Z, c_start, axis=0) / c_size[:, None]
+    off = Z - centre[row_chunk]
+    radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", off, off), c_start))
+    sqn = np.einsum("ij,ij->i", Z, Z)
+    tr_ids = np.flatnonzero(tr_chunks)
+    tr_c, tr_r, tr_n = centre[tr_ids], radius[tr_ids], c_size[tr_ids]
+    te_ids = np.flatnonzero(te_chunks)
+    n_te_rows = int(c_size[te_ids].sum())
+    dist = np.empty((n_te_rows, k))
+    nbr = np.empty((n_te_rows, k), dtype=np.int64)
+    at = 0
+    for q in te_ids:
+        qr = np.arange(c_start[q], c_end[q])
+        rq = radius[q]
+        dcc = tr_c - centre[q]
+        dcc = np.sqrt(np.einsum("ij,ij->i", dcc, dcc))
+        # every point of chunk t is within dcc + rq + r_t of every reading of q:
+        # walk chunks by that bound until k points are covered -> an upper bound on the k-th distance
+        ub_each = dcc + rq + tr_r
+        order = np.argsort(ub_each, kind="stable")
+        enough = np.searchsorted(np.cumsum(tr_n[order]), k)
+        ub = ub_each[order[enough]]
+        lb = dcc - rq - tr_r
+        keep = tr_ids[lb <= ub * (1 + 1e-7) + 1e-9]
+        rows = _ranges(c_start[keep], c_end[keep])
+        A = Z[rows]
+        approx = sqn[qr][:, None] + sqn[rows][None, :] - 2.0 * (Z[qr] @ A.T)
+        kth = np.partition(approx, k - 1, axis=1)[:, k - 1] if rows.size > k else approx.max(axis=1)
+        slack = 1e-9 * (sqn[qr] + sqn[rows].max()) + 1e-300
+        r, c = np.nonzero(approx <= (kth + 2 * slack)[:, None])
+        d2 = Z[qr[r]] - A[c]
+        d2 = np.einsum("ij,ij->i", d2, d2)
+        g = rows[c]
+        o = np.lexsort((g, d2, r))
+        r, g, d2 = r[o], g[o], d2[o]
+        first = np.searchsorted(r, np.arange(qr.size))
+        take = first[:, None] + np.arange(k)[None, :]
+        dist[at:at + qr.size] = np.sqrt(d2[take])
+        nbr[at:at + qr.size] = g[take]
+        at += qr.size
+    return knn_vote(dist, y_idx[nbr], n_cls, weights)
+
+
+def _ranges(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Concatenation of arange(s, e) for each pair, in order."""
+    lens = ends - starts
+    if lens.size == 0:
+        return np.empty(0, dtype=np.int64)
+    offs = np.repeat(starts - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
+    return np.arange(lens.sum()) + offs
+
+
+def knn_cv_predictions_plain(X, y, groups, folds: Sequence[Fold], k: int = 10,
+                             weights: str = "distance") -> list[np.ndarray]:
+    """The straightforward loop: sklearn StandardScaler + brute-force kNN fitted per fold."""
+    from analysis.classifier import sklearn_estimator
+
+    X = np.asarray(X, dtype=np.float64)
+    out = []
+    for fold in folds:
+        tr, te = rows_of(groups, fold.train), rows_of(groups, fold.test)
+        est = sklearn_estimator("knn", {"n_neighbors": k, "weights": weights}).fit(X[tr], y[tr])
+        out.append(est.predict(X[te]))
+    return out

@@ -1,0 +1,202 @@
+"""Tactile classifiers: behaviour, equality with sklearn, model files, the window decision."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from analysis.classifier import (FEATURE_NAMES, MODEL_KINDS, Decision, ModelFileError, fit_model, load_model,
+                                 sklearn_estimator)
+
+
+def gaussian_classes(rng, n_per_class, centres, sd):
+    X = np.concatenate([rng.normal(c, sd, (n_per_class, 15)) for c in centres])
+    y = np.repeat(np.arange(len(centres)), n_per_class)
+    return X.astype(np.float32), y
+
+
+@pytest.fixture(scope="module")
+def overlapping():
+    """Four classes, 2 and 3 overlapping, offsets of hundreds of µT like real readings."""
+    rng = np.random.default_rng(7)
+    centres = [np.full(15, 500.0) + d for d in (0.0, 40.0, 70.0, 75.0)]
+    X, y = gaussian_classes(rng, 150, centres, 12.0)
+    Xq, yq = gaussian_classes(rng, 60, centres, 12.0)
+    return X, y, Xq, yq
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_well_separated_classes_are_recognized(kind):
+    rng = np.random.default_rng(0)
+    centres = [np.full(15, 100.0 * c) for c in range(4)]
+    X, y = gaussian_classes(rng, 60, centres, 3.0)
+    Xq, yq = gaussian_classes(rng, 30, centres, 3.0)
+    model = fit_model(X, y, kind)
+    assert (model.predict(Xq) == yq).mean() == 1.0
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_predictions_equal_sklearn(kind, overlapping):
+    X, y, Xq, _ = overlapping
+    ours = fit_model(X, y, kind).predict(Xq)
+    theirs = sklearn_estimator(kind).fit(X.astype(np.float64), y).predict(Xq.astype(np.float64))
+    np.testing.assert_array_equal(ours, theirs)
+
+
+@pytest.mark.parametrize("weights", ["distance", "uniform"])
+@pytest.mark.parametrize("order", [0, 1, 2])
+def test_knn_equal_distances_break_by_training_index_as_sklearn(weights, order):
+    # Copies of one reading are at exactly the same distance whatever the scaling: the 10th
+    # neighbour falls inside a group of 4 copies with different labels, so the index decides.
+    rng = np.random.default_rng(order)
+    base = rng.normal(0, 10, (3, 15))
+    X = np.concatenate([np.repeat(base[:1], 3, 0), np.repeat(base[1:2], 4, 0), np.repeat(base[2:3], 4, 0),
+                        rng.normal(300, 10, (6, 15))])
+    y = np.array([1, 0, 2] + [0, 1, 1, 0] + list(rng.permutation([2, 2, 3, 3])) + [3] * 6)
+    q = base[0] + 0.3 * (base[1] - base[0]) + 0.1 * (base[2] - base[0])
+    Xq = q[None, :]
+    ours = fit_model(X, y, "knn", {"weights": weights}).predict(Xq)
+    theirs = sklearn_estimator("knn", {"weights": weights}).fit(X, y).predict(Xq)
+    np.testing.assert_array_equal(ours, theirs)
+
+
+def test_knn_reading_equal_to_a_training_reading_takes_its_class():
+    rng = np.random.default_rng(3)
+    X, y = gaussian_classes(rng, 40, [np.zeros(15), np.full(15, 1.0)], 5.0)
+    model = fit_model(X, y, "knn")
+    np.testing.assert_array_equal(model.predict(X[:5]), y[:5])
+
+
+def test_window_predictions_use_all_training_points_when_the_window_is_spread(overlapping):
+    X, y, Xq, _ = overlapping
+    model = fit_model(X, y, "knn")
+    spread = np.concatenate([Xq[:80], Xq[-80:]])     # two different classes in one window
+    expected = sklearn_estimator("knn").fit(X.astype(np.float64), y).predict(spread.astype(np.float64))
+    np.testing.assert_array_equal(model.predict(spread), expected)
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_save_load_round_trip_predicts_the_same(kind, overlapping, tmp_path):
+    X, y, Xq, _ = overlapping
+    model = fit_model(X, y, kind, training={"note": "test"})
+    path = model.save(tmp_path / f"{kind}.npz")
+    loaded = load_model(path)
+    np.testing.assert_array_equal(loaded.predict(Xq), model.predict(Xq))
+    meta = loaded.metadata
+    assert meta["kind"] == kind and meta["classes"] == [0, 1, 2, 3]
+    assert meta["feature_names"] == list(FEATURE_NAMES)
+    assert meta["training"]["readings"] == len(X) and meta["training"]["data_hash"].startswith("sha256:")
+    assert meta["training"]["note"] == "test"
+    assert "software_version" in meta and meta["params"] == model.params
+    with np.load(path, allow_pickle=False) as npz:   # plain arrays only
+        assert all(npz[k].dtype != object for k in npz.files)
+
+
+def test_decision_is_the_mode_and_ties_go_to_fewer_layers():
+    rng = np.random.default_rng(1)
+    centres = [np.full(15, 100.0 * c) for c in range(4)]
+    X, y = gaussian_classes(rng, 30, centres, 2.0)
+    model = fit_model(X, y, "knn")
+    window = np.concatenate([rng.normal(centres[2], 2.0, (90, 15)), rng.normal(centres[1], 2.0, (70, 15))])
+    d = model.decide(window)
+    assert isinstance(d, Decision)
+    assert d.mode == 2 and d.counts == (0, 70, 90, 0) and d.predictions.shape == (160,)
+    tie = np.concatenate([rng.normal(centres[3], 2.0, (5, 15)), rng.normal(centres[1], 2.0, (5, 15))])
+    assert model.decide(tie).mode == 1
+    rec = d.to_record()
+    assert rec["decision"] == 2 and rec["counts"] == [0, 70, 90, 0] and len(rec["predictions"]) == 160
+    json.dumps(rec)
+
+
+def test_empty_window_and_bad_readings_are_refused(overlapping):
+    X, y, _, _ = overlapping
+    model = fit_model(X, y, "lr")
+    with pytest.raises(ValueError, match="no readings"):
+        model.decide(np.empty((0, 15)))
+    with pytest.raises(ValueError, match=r"shape \(n, 15\)"):
+        model.predict(np.zeros((3, 14)))
+    bad = np.zeros((3, 15))
+    bad[1, 4] = np.nan
+    with pytest.raises(ValueError, match="reading 1 is not finite"):
+        model.predict(bad)
+
+
+def test_fit_refuses_a_single_class():
+    with pytest.raises(ValueError, match="at least 2"):
+        fit_model(np.zeros((20, 15)), np.zeros(20, dtype=int), "knn")
+
+
+# ---------------------------------------------------------------- bad model files
+
+@pytest.fixture
+def model_file(overlapping, tmp_path):
+    X, y, _, _ = overlapping
+    return fit_model(X, y, "knn").save(tmp_path / "good.npz")
+
+
+def _rewrite(src, dst, change):
+    with np.load(src, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    change(arrays)
+    with open(dst, "wb") as f:
+        np.savez(f, **arrays)
+    return dst
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ModelFileError, match="nope.npz: does not exist"):
+        load_model(tmp_path / "nope.npz")
+
+
+def test_corrupt_file(model_file, tmp_path):
+    bad = tmp_path / "corrupt.npz"
+    bad.write_bytes(model_file.read_bytes()[:500])
+    with pytest.raises(ModelFileError, match="corrupt.npz: not a readable"):
+        load_model(bad)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"hello")
+    with pytest.raises(ModelFileError, match="junk.npz"):
+        load_model(junk)
+
+
+def test_other_feature_layout(model_file, tmp_path):
+    def change(a):
+        meta = json.loads(str(a["metadata_json"]))
+        meta["feature_layout_version"] = 99
+        a["metadata_json"] = np.array(json.dumps(meta))
+    bad = _rewrite(model_file, tmp_path / "layout.npz", change)
+    with pytest.raises(ModelFileError, match="layout.npz: made for feature layout 99"):
+        load_model(bad)
+
+
+def test_file_without_metadata_or_with_missing_arrays(model_file, tmp_path):
+    bad = _rewrite(model_file, tmp_path / "nometa.npz", lambda a: a.pop("metadata_json"))
+    with pytest.raises(ModelFileError, match="no metadata_json"):
+        load_model(bad)
+    bad = _rewrite(model_file, tmp_path / "noarr.npz", lambda a: a.pop("knn_train"))
+    with pytest.raises(ModelFileError, match="missing arrays: knn_train"):
+        load_model(bad)
+    bad = _rewrite(model_file, tmp_path / "shape.npz", lambda a: a.update(knn_train=a["knn_train"][:, :14]))
+    with pytest.raises(ModelFileError, match="inconsistent knn arrays"):
+        load_model(bad)
+
+
+def test_file_needing_pickle_is_refused(model_file, tmp_path):
+    bad = tmp_path / "pickle.npz"
+    with open(bad, "wb") as f:
+        np.savez(f, metadata_json=np.array([{"evil": 1}], dtype=object))
+    with pytest.raises(ModelFileError, match="pickle.npz"):
+        load_model(bad)
+
+
+def test_zip_with_a_damaged_member(model_file, tmp_path):
+    bad = tmp_path / "member.npz"
+    with zipfile.ZipFile(model_file) as src, zipfile.ZipFile(bad, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            dst.writestr(info, data[:40] if info.filename == "knn_train.npy" else data)
+    with pytest.raises(ModelFileError, match="member.npz"):
+        load_model(bad)
