@@ -14,7 +14,7 @@ same file (see ``shared/data/README.md``).  Temperatures come out in steps of
 1/45.2 deg C, as in the file (``T * 45.2`` is an integer there).
 
 Drift: baselines wander by tens of uT over minutes, temperatures by about a
-degree; both are Ornstein-Uhlenbeck processes sampled on a 1 s grid and
+degree; both are Ornstein-Uhlenbeck processes sampled on a 30 s grid and
 interpolated linearly, so a reading depends only on the seed and its index,
 never on how the caller chunks its reads.
 """
@@ -47,9 +47,11 @@ RANGE_XY_UT, RANGE_Z_UT = 6500.0, 10500.0
 TEMP_LSB_C = 1.0 / 45.2
 NOISE_T_C = 0.09
 TEMP_RANGE_C = (19.0, 25.0)
-DRIFT_B_UT, DRIFT_B_TAU_S = 20.0, 120.0  # OU std and time constant
-DRIFT_T_C, DRIFT_T_TAU_S = 0.8, 600.0
-DRIFT_STEP_S = 1.0
+DRIFT_B_UT, DRIFT_B_TAU_S = 20.0, 300.0  # OU std and time constant
+DRIFT_T_C, DRIFT_T_TAU_S = 0.8, 900.0
+# knots 30 s apart, linearly interpolated: smooth ramps (~1 uT per 10 s),
+# so over a 1 s grasp the drift is far below the 3-5 uT noise
+DRIFT_STEP_S = 30.0
 
 # per B column: is it a Z axis (every third B channel)
 _IS_Z = np.array([(c % 4) == 3 for c in _B_COLS])
