@@ -129,3 +129,20 @@ def test_terminal_figures_do_not_leak_into_each_other():
     plots.to_terminal(line, 80, 20)
     text = plots.to_terminal(bars, 80, 15)
     assert "second" in text and "first" not in text
+
+
+def test_plot_confusion_from_a_model_evaluates_it_on_the_logs(tmp_path, capsys):
+    from analysis.classifier import fit_model
+
+    rng = np.random.default_rng(3)
+    with SessionLog.create(tmp_path / "logs", cloth="gray_towel", operator="o") as log:
+        for label in (0, 1, 2, 3) * 2:
+            log.append({"type": "episode", "cloth": "gray_towel", "label": label,
+                        "readings": {"b": rng.normal(100 * label, 1, size=(20, 15)).astype(np.float32)}})
+    X = np.vstack([rng.normal(100 * k, 1, size=(30, 15)) for k in range(4)]).astype(np.float32)
+    y = np.repeat(np.arange(4), 30)
+    model_file = fit_model(X, y).save(tmp_path / "m.npz")
+    args = _args(tmp_path / "logs", "confusion", cv=None, model=model_file, json=True)
+    assert plot_verb.run(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["episodes"] == 8 and out["counts"] == (np.eye(4, dtype=int) * 40).tolist()
