@@ -19,8 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", choices=MODEL_KINDS, default="knn",
                         help="classifier: knn (the paper's, default), svm, lr or rf")
     parser.add_argument("--train-fraction", type=float, default=0.95, metavar="F",
-                        help="fraction of episodes to train on, by class (default 0.95, as the paper); "
-                             "the rest is held out and scored; 1 = all")
+                        help="fraction of episodes to train on (default 0.95, as the paper); "
+                             "the rest (random episodes, never a class's last) is held out and scored; 1 = all")
     parser.add_argument("--tare", action="store_true",
                         help="subtract each episode's pre-contact baseline mean (episodes without one are skipped)")
     parser.add_argument("--cloth", help="only episodes of this cloth")
@@ -37,9 +37,24 @@ def default_out(kind: str, cloth: str | None, tare: bool, when: float | None = N
     return Path("models") / f"{kind}_{cloth or 'all'}{'_tare' if tare else ''}_{stamp}.npz"
 
 
+def held_out_episodes(episode_labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+    """round(fraction x episodes) random episodes to hold out, never a class's last training episode."""
+    labels = np.asarray(episode_labels)
+    n_hold = int(round(fraction * labels.size))
+    left = {int(c): int(n) for c, n in zip(*np.unique(labels, return_counts=True))}
+    held = []
+    for e in np.random.default_rng(seed).permutation(labels.size):
+        if len(held) == n_hold:
+            break
+        if left[int(labels[e])] > 1:
+            left[int(labels[e])] -= 1
+            held.append(int(e))
+    return np.sort(np.asarray(held, dtype=np.int64))
+
+
 def run(args) -> int:
     from analysis.classifier import fit_model
-    from analysis.cv import confusion_counts, row_normalized, rows_of, stratified_episode_sample
+    from analysis.cv import confusion_counts, row_normalized, rows_of
     from analysis.dataset import DatasetError, load_dataset
     from analysis.progress import stop_on_interrupt
 
@@ -52,10 +67,7 @@ def run(args) -> int:
         except (FileNotFoundError, DatasetError) as exc:
             print(f"train: {exc}", file=sys.stderr)
             return 1
-        held = np.empty(0, dtype=np.int64)
-        if args.train_fraction < 1.0:
-            rng = np.random.default_rng(args.seed)
-            held = stratified_episode_sample(ds.episode_labels, np.arange(ds.n_episodes), 1.0 - args.train_fraction, rng)
+        held = held_out_episodes(ds.episode_labels, 1.0 - args.train_fraction, args.seed)
         train_eps = np.setdiff1d(np.arange(ds.n_episodes), held)
         train = ds.select_episodes(train_eps)
         params = {}
