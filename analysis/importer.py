@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import io
 import re
+import signal
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -258,8 +260,12 @@ def import_cloth_reskin(
     log = SessionLog.create(logs_dir, cloth=cloth, operator=operator,
                             config={"importer": SOURCE, "source_dir": str(root.resolve())}, source=SOURCE)
     report.session_id, report.path = log.session_id, log.path
+    stop = _StopOnCtrlC()
     try:
         for i, csv_path in enumerate(csvs):
+            if stop.requested:
+                report.interrupted = True
+                break
             try:
                 data, problems = parse_reskin_csv(csv_path)
             except OSError as exc:
@@ -282,8 +288,29 @@ def import_cloth_reskin(
     except KeyboardInterrupt:
         report.interrupted = True
     finally:
+        stop.restore()
         log.close()
     return report
+
+
+class _StopOnCtrlC:
+    """While importing, Ctrl-C asks to stop after the current episode instead of raising mid-write."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum, frame):
+        if self.requested:  # a second Ctrl-C: the user means it
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def restore(self) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
 
 
 class ProgressPrinter:

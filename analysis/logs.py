@@ -425,6 +425,7 @@ class SessionLog:
             fh.write(tail)
             fh.flush()
             os.fsync(fh.fileno())
+        _fsync_dir(file.parent)
         os.ftruncate(fd, offset)
         os.fsync(fd)
         return {
@@ -470,11 +471,26 @@ class SessionLog:
             rec = {"type": rtype, "id": self._next_id, "t_wall": record.get("t_wall", time.time())}
             rec.update((k, v) for k, v in record.items() if k not in ("type", "t_wall"))
             line = encode_record(rec)  # raises before anything is written
-            _write_all(self._fd, line)
-            os.fsync(self._fd)
+            start = os.fstat(self._fd).st_size
+            try:
+                _write_all(self._fd, line)
+                os.fsync(self._fd)
+            except BaseException:
+                # e.g. disk full mid-line, or Ctrl-C: take the partial line back so the
+                # next record never lands glued onto it.
+                self._take_back(start)
+                raise
             self._next_id += 1
             self.records.append(rec)
             return rec["id"]
+
+    def _take_back(self, size: int) -> None:
+        try:
+            if os.fstat(self._fd).st_size > size:
+                os.ftruncate(self._fd, size)
+                os.fsync(self._fd)
+        except OSError:
+            pass  # the reader will report the torn line; open() repairs it
 
     def close(self) -> None:
         """Close the log (further appends raise LogError)."""

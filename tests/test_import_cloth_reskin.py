@@ -123,3 +123,20 @@ def test_interrupted_import_leaves_a_valid_session(dataset, tmp_path):
     assert report.interrupted and report.episodes == 3
     logs = read_logs(tmp_path / "logs")
     assert len(logs.episodes()) == 3 and not logs.problems
+
+
+def test_ctrl_c_stops_after_the_current_episode(dataset, tmp_path):
+    import os
+    import signal
+
+    root, _ = dataset
+
+    def ctrl_c_after_two(done, total, report):
+        if report.episodes == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    report = import_cloth_reskin(root, tmp_path / "logs", progress=ctrl_c_after_two)
+    assert report.interrupted and report.episodes == 2
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    logs = read_logs(tmp_path / "logs")
+    assert len(logs.episodes()) == 2 and not logs.problems

@@ -253,3 +253,27 @@ def test_writer_killed_mid_stream_loses_at_most_one_record(tmp_path):
     assert [r["id"] for r in s2.records[: len(s.records)]] == [r["id"] for r in s.records]
     assert s2.records[-1]["type"] == "label" and len(s2.records) >= len(s.records) + 1
     np.testing.assert_array_equal(s2.records[1]["readings"]["b"], s.records[1]["readings"]["b"])
+
+
+def test_failed_write_is_taken_back_so_the_next_record_is_clean(tmp_path, monkeypatch):
+    import errno
+
+    import analysis.logs as logs_mod
+
+    log = SessionLog.create(tmp_path, cloth="c", operator="o")
+    real = logs_mod._write_all
+
+    def half_then_disk_full(fd, data):
+        real(fd, data[: len(data) // 2])
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(logs_mod, "_write_all", half_then_disk_full)
+    with pytest.raises(OSError, match="space"):
+        log.append({"type": "label", "episode": 0, "label": 1})
+    monkeypatch.setattr(logs_mod, "_write_all", real)
+    rid = log.append({"type": "label", "episode": 0, "label": 2})
+    log.close()
+    s = read_session(log.path)
+    assert not s.problems
+    assert [(r["type"], r["id"]) for r in s.records] == [("session", 0), ("label", rid)]
+    assert len(log.records) == 2
