@@ -253,19 +253,35 @@ class _Trial:
 # ---------------------------------------------------------------- classifier glue
 
 
-def window_decision(model, readings: Readings) -> tuple[int | None, list[int], tuple[int, ...]]:
+def model_is_tared(model) -> bool:
+    """True when the model was trained on tared readings (each episode's baseline mean subtracted)."""
+    meta = getattr(model, "metadata", None) or {}
+    return bool((meta.get("training") or {}).get("tared", False))
+
+
+def window_decision(model, readings: Readings, baseline: Readings | None = None
+                    ) -> tuple[int | None, list[int], tuple[int, ...]]:
     """Classify every reading of a window; the decision is the mode.
 
-    Returns ``(decision, predictions, counts)`` with ``counts[c]`` the readings
-    predicted c layers (c = 0..3); ``(None, [], ())`` for an empty window or
-    no model. Ties go to the fewest layers (``analysis.classifier.Decision``).
+    A model trained on tared readings (``model_is_tared``) gets the window
+    minus the mean of ``baseline`` (the readings just before the close), as
+    its training episodes had. Returns ``(decision, predictions, counts)``
+    with ``counts[c]`` the readings predicted c layers (c = 0..3);
+    ``(None, [], ())`` for an empty window or no model. Ties go to the fewest
+    layers (``analysis.classifier.Decision``).
     """
     if model is None or len(readings) == 0:
         return None, [], ()
+    b = readings.b
+    if model_is_tared(model):
+        if baseline is None or len(baseline) == 0:
+            raise EngineError("the classifier was trained on tared readings but this attempt "
+                              "has no baseline readings to tare with")
+        b = (b.astype(np.float64) - baseline.b.astype(np.float64).mean(axis=0)).astype(np.float32)
     if hasattr(model, "decide"):
-        d = model.decide(readings.b)
+        d = model.decide(b)
         return int(d.mode), [int(p) for p in d.predictions], tuple(int(c) for c in d.counts)
-    preds = np.asarray(model.predict(readings.b)).astype(np.int64)
+    preds = np.asarray(model.predict(b)).astype(np.int64)
     counts = np.bincount(preds, minlength=4)
     return int(np.argmax(counts)), [int(p) for p in preds], tuple(int(c) for c in counts)
 
@@ -887,7 +903,7 @@ class Engine:
             n = len(trial.attempts) + 1
             baseline, window, truth = self._with_pause(lambda: self._one_grasp(height))
             self._emit("step", "decide", step="decide")
-            decision, preds, counts = window_decision(self.model, window)
+            decision, preds, counts = window_decision(self.model, window, baseline)
             next_h = policy.next_height(decision)
             action = policy.last_action or "stop"
             record = {"type": "attempt", "trial": trial.trial_id, "n": n, "height_m": height,
