@@ -106,7 +106,9 @@ def test_renderings_show_the_paper_cells(tmp_path):
     md = tables.render(table, "markdown")
     assert md.splitlines()[0].startswith("| Cloth | k | Method")
     tex = tables.render(table, "latex")
-    assert r"\toprule" in tex and r"\bottomrule" in tex and r"$3.1 \pm 1.0$" in tex and "gray\\_towel" in tex
+    assert r"\toprule" in tex and r"\bottomrule" in tex and r"3.1$\pm$1.0" in tex and "gray\\_towel" in tex
+    assert r"\textbf{10/10}" in tex and r"\multirow{3}{*}{gray\_towel}" in tex
+    assert "Fixed-Open-Loop & 6/10 & [0.31, 0.83] & 0.087 & - & 4/10 & 1 (fixed)" in tex
     csv_text = tables.render(table, "csv")
     assert csv_text.splitlines()[0].startswith("cloth,target_k,method,n,successes")
     assert len(csv_text.splitlines()) == 4

@@ -67,7 +67,15 @@ def attempts_cell(r: ResultRow, pm: str = "±") -> str:
         return "1 (fixed)"
     if r.attempts_mean is None:
         return "-"
-    return f"{r.attempts_mean:.1f} {pm} {r.attempts_std:.1f}"
+    sep = " " if pm == "±" else ""
+    return f"{r.attempts_mean:.1f}{sep}{pm}{sep}{r.attempts_std:.1f}"
+
+
+def _pred_cell(r: ResultRow) -> str:
+    """Fixed-Open-Loop has no classifier: '-' (as in the paper) unless something was recorded."""
+    if r.fixed and r.prediction_failures == 0:
+        return "-"
+    return f"{r.prediction_failures}/{r.n}"
 
 
 HEADER = ["Cloth", "k", "Method", "Success", "95% CI", "p vs ref", "Pred. fail", "Grasp fail", "Attempts"]
@@ -75,7 +83,7 @@ HEADER = ["Cloth", "k", "Method", "Success", "95% CI", "p vs ref", "Pred. fail",
 
 def _cells(r: ResultRow, pm: str = "±") -> list[str]:
     return [r.cloth, "?" if r.target_k is None else str(r.target_k), r.method, success_cell(r), ci_cell(r),
-            p_cell(r), f"{r.prediction_failures}/{r.n}", f"{r.grasp_failures}/{r.n}", attempts_cell(r, pm)]
+            p_cell(r), _pred_cell(r), f"{r.grasp_failures}/{r.n}", attempts_cell(r, pm)]
 
 
 # ----------------------------------------------------------------- formats
@@ -152,25 +160,32 @@ def _tex(s: str) -> str:
 
 
 def _latex(table: ResultsTable) -> str:
-    """Booktabs, one block per cloth and k, like the paper's Tables II/III."""
-    lines = [
-        r"% \usepackage{booktabs}",
-        r"\begin{tabular}{lccccc}",
-        r"\toprule",
-        r"Method & Success & 95\% CI & $p$ & Pred.\ / Grasp fail & Attempts \\",
-    ]
-    block = None
-    for r in table.rows:
-        if (r.cloth, r.target_k) != block:
-            block = (r.cloth, r.target_k)
-            layers = "layer" if r.target_k == 1 else "layers"
-            lines.append(r"\midrule")
-            lines.append(rf"\multicolumn{{6}}{{l}}{{\emph{{{_tex(r.cloth)}, $k = {r.target_k}$ {layers}}}}} \\")
-        attempts = attempts_cell(r, pm=r"\pm")
-        attempts = attempts if r.fixed or r.attempts_mean is None else f"${attempts}$"
-        p = p_cell(r).replace("<", "$<$")
-        method = rf"\textbf{{{_tex(r.method)}}}" if r.method == table.reference else _tex(r.method)
-        lines.append(f"{method} & {r.successes}/{r.n} & {ci_cell(r)} & {p} & "
-                     f"{r.prediction_failures}/{r.n} / {r.grasp_failures}/{r.n} & {attempts} \\\\")
-    lines += [r"\bottomrule", r"\end{tabular}"]
-    return "\n".join(lines) + "\n"
+    """Booktabs, one table per k, laid out like the paper's Tables II/III (plus CI and p columns)."""
+    out = []
+    for k in sorted({r.target_k for r in table.rows}, key=lambda v: -1 if v is None else v):
+        rows = [r for r in table.rows if r.target_k == k]
+        layers = "layer" if k == 1 else "layers"
+        out += [
+            f"% k = {k} {layers}. Needs \\usepackage{{booktabs,multirow}}.",
+            r"\begin{tabular}{llrccrrc}",
+            r"\toprule",
+            r"\multirow{2}{*}{Cloth Type} & \multirow{2}{*}{Method} & Success & \multirow{2}{*}{95\% CI} & "
+            rf"$p$ vs & Prediction & Grasp & \multirow{{2}}{{*}}{{Attempts $\downarrow$}} \\",
+            rf"{{}} & {{}} & Rate $\uparrow$ & {{}} & {_tex(table.reference)} & Failure & Failure & \\",
+        ]
+        cloths = list(dict.fromkeys(r.cloth for r in rows))
+        for cloth in cloths:
+            block = [r for r in rows if r.cloth == cloth]
+            best = max((r.successes / r.n for r in block if r.n), default=None)
+            out.append(r"\midrule")
+            out.append(rf"\multirow{{{len(block)}}}{{*}}{{{_tex(cloth)}}}")
+            for r in block:
+                success = f"{r.successes}/{r.n}"
+                if best is not None and r.n and r.successes / r.n == best and best > 0:
+                    success = rf"\textbf{{{success}}}"
+                attempts = attempts_cell(r, pm=r"$\pm$")
+                p = p_cell(r).replace("<", "$<$")
+                out.append(f"    & {_tex(r.method)} & {success} & {ci_cell(r)} & {p} & {_pred_cell(r)} & "
+                           f"{r.grasp_failures}/{r.n} & {attempts} \\\\")
+        out += [r"\bottomrule", r"\end{tabular}", ""]
+    return "\n".join(out)
