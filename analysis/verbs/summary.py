@@ -60,11 +60,11 @@ def summarize(logs: LogSet) -> dict:
     }
 
 
-def _grid(title: str, rows: dict[str, dict[str, int]], cols: list[str]) -> list[str]:
+def _grid(title: str, rows: dict[str, dict[str, int]], cols: list[str], w0: int = 0) -> list[str]:
     if not rows:
         return [f"{title}: none"]
     names = sorted(rows)
-    w0 = max(len(title), *(len(n) for n in names))
+    w0 = max(w0, len(title), *(len(n) for n in names))
     widths = [max(len(c), 3) for c in cols]
     out = [title.ljust(w0) + "  " + "  ".join(c.rjust(w) for c, w in zip(cols, widths)) + "  total"]
     for n in names:
@@ -85,9 +85,10 @@ def render(summary: dict, max_problems: int = 50) -> str:
                  f"{ep['relabeled']} relabeled")
     labels = sorted({lab for d in (ep["by_cloth_and_label"], ep["discarded_by_cloth_and_label"])
                      for row in d.values() for lab in row}, key=lambda x: (not x.isdigit(), x))
-    lines += ["  " + line for line in _grid("cloth \\ layers", ep["by_cloth_and_label"], labels)]
+    w0 = max([len(c) for d in (ep["by_cloth_and_label"], ep["discarded_by_cloth_and_label"]) for c in d] + [14])
+    lines += ["  " + line for line in _grid("cloth \\ layers", ep["by_cloth_and_label"], labels, w0)]
     if ep["discarded"]:
-        lines += ["  " + line for line in _grid("discarded", ep["discarded_by_cloth_and_label"], labels)]
+        lines += ["  " + line for line in _grid("discarded", ep["discarded_by_cloth_and_label"], labels, w0)]
     tr = summary["trials"]
     lines.append("")
     lines.append(f"Trials: {tr['total']} ({tr['corrected']} with a corrected outcome)")
