@@ -580,7 +580,8 @@ class Engine:
                     self._abort(trial, f"emergency stop: {self._stopped}")
 
     def clear_stop(self) -> None:
-        """Release the emergency stop (the operator checked the robot)."""
+        """Release the emergency stop (the operator checked the robot): the arm may move again."""
+        self.rig.recover()
         self._stopped = None
         self._cancel.clear()
 

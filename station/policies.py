@@ -190,7 +190,7 @@ class RandomTactile(Policy):
     name = RANDOM_TACTILE
 
     def _draw(self) -> float:
-        return self.rng.uniform(self.heights.random_low, self.heights.random_high)
+        return round(self.rng.uniform(self.heights.random_low, self.heights.random_high), 6)
 
     def _first(self) -> float:
         return self._draw()

@@ -158,6 +158,9 @@ class Rig(ABC):
     def start_z(self) -> float:
         """Absolute z (m) of the fingertips at the start pose."""
 
+    def recover(self) -> None:
+        """After an emergency stop: let the arm move again (the operator checked it)."""
+
     def set_cloth(self, cloth: str | None = None) -> None:
         """Simulator: re-lay the stack (``world.reset_stack``). Real robot: ``NotSimulated``."""
         raise NotSimulated("set_cloth needs the simulator; the operator lays the cloth by hand")
@@ -210,7 +213,7 @@ class DaemonRig(Rig):
     DEVICES = ("franka", "delta", "reskin")
 
     def __init__(self, config, motion_timeout: float = 20.0, stream_timeout: float = 2.0,
-                 keep_s: float = 30.0):
+                 keep_s: float = 30.0, simulated: bool | None = None):
         from concurrent.futures import ThreadPoolExecutor
 
         from hw_daemons.commands import CommandClient
@@ -219,10 +222,14 @@ class DaemonRig(Rig):
         from station.recorder import Recorder
 
         self.config = config
-        self.simulated = bool(getattr(config, "sim", False))
+        if simulated is None:
+            simulated = bool(getattr(config, "sim", False)) or _world_answers(config)
+        self.simulated = bool(simulated)
         self.motion_timeout = motion_timeout
         self.stream_timeout = stream_timeout
-        names = [n for n in config.daemons if n in self.DEVICES or (n == "world" and self.simulated)]
+        names = [n for n in config.daemons if n in self.DEVICES]
+        if self.simulated:
+            names.append("world")
         missing = [n for n in self.DEVICES if n not in names]
         if missing:
             raise ValueError(f"DaemonRig needs the {', '.join(missing)} daemon(s); "
@@ -265,13 +272,20 @@ class DaemonRig(Rig):
 
     def start_pose(self) -> None:
         result = self._call("franka", "start_pose", timeout=self.motion_timeout)
+        if result.get("stopped"):
+            raise RigInterrupted("the arm was stopped on its way to the start pose")
         z = _z_of(result)
         if z is not None:
             self._start_z = z
 
     def move(self, dx: float, dy: float, dz: float) -> None:
-        self._call("franka", "move", timeout=self.motion_timeout,
-                   dx=float(dx), dy=float(dy), dz=float(dz))
+        result = self._call("franka", "move", timeout=self.motion_timeout,
+                            dx=float(dx), dy=float(dy), dz=float(dz))
+        if result.get("stopped"):
+            raise RigInterrupted("the arm was stopped during the move")
+
+    def recover(self) -> None:
+        self._call("franka", "recover")
 
     def close_gripper(self) -> None:
         self._call("delta", "close", timeout=self.motion_timeout)
@@ -330,6 +344,19 @@ class DaemonRig(Rig):
             pool.shutdown(wait=False, cancel_futures=True)
         for c in list(self._clients.values()) + list(self._stop_clients.values()):
             c.close()
+
+
+def _world_answers(config) -> bool:
+    """True when the simulator's ``world`` daemon answers (the daemons run with ``--sim``)."""
+    from hw_daemons.commands import CommandClient
+
+    try:
+        with CommandClient(config.endpoint("world", "cmd"), timeout=0.5, retries=1,
+                           name="world") as client:
+            client.call("ping")
+        return True
+    except Exception:
+        return False
 
 
 def _z_of(result: dict | None) -> float | None:

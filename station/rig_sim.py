@@ -97,6 +97,9 @@ class SimRig(Rig):
     def start_z(self) -> float:
         return self._start[2]
 
+    def recover(self) -> None:
+        self.arm.recover()
+
     def stop(self) -> None:
         self.stops += 1
         self.arm.stop()
