@@ -465,6 +465,7 @@ class SessionLog:
             raise ValueError(f"unknown record type {rtype!r}; known: {', '.join(sorted(RECORD_TYPES))}")
         if "id" in record:
             raise ValueError("record ids are assigned by the log; do not pass 'id'")
+        _validate(record)
         with self._lock:
             if self._fd < 0:
                 raise LogError(f"{self.file}: log is closed")
@@ -507,6 +508,30 @@ class SessionLog:
 
     def __repr__(self) -> str:
         return f"SessionLog({str(self.path)!r}, records={len(self.records)})"
+
+
+# The field each correction or trial event refers by.
+_REFERS_TO = {
+    "label": "episode", "discard": "episode", "restore": "episode",
+    "attempt": "trial", "outcome": "trial", "outcome_correction": "trial",
+    "trial_interrupted": "trial", "trial_aborted": "trial",
+}
+
+
+def _validate(record: dict) -> None:
+    """Refuse records the reader would have to ignore (so the writer's bug shows where it happens)."""
+    rtype = record["type"]
+    ref = _REFERS_TO.get(rtype)
+    if ref is not None and record.get(ref) is None:
+        raise ValueError(f"{rtype} record needs {ref!r} (the id of the {ref} it is about)")
+    if rtype in ("episode", "label") and "label" in record:
+        label = record["label"]
+        if label is not None and (isinstance(label, bool) or label not in LABELS):
+            raise ValueError(f"{rtype} record: label {label!r} is not one of {LABELS} or None")
+    if rtype in ("outcome", "outcome_correction"):
+        msg = _check_outcome(record)
+        if msg:
+            raise ValueError(f"{rtype} record: {msg}")
 
 
 def open_session(session_dir: str | os.PathLike) -> SessionLog:

@@ -277,3 +277,18 @@ def test_failed_write_is_taken_back_so_the_next_record_is_clean(tmp_path, monkey
     assert not s.problems
     assert [(r["type"], r["id"]) for r in s.records] == [("session", 0), ("label", rid)]
     assert len(log.records) == 2
+
+
+@pytest.mark.parametrize("record, message", [
+    ({"type": "label", "label": 1}, "needs 'episode'"),
+    ({"type": "label", "episode": 1, "label": 4}, "label 4"),
+    ({"type": "episode", "label": True}, "label True"),
+    ({"type": "outcome", "trial": "t", "outcome": "win"}, "outcome 'win'"),
+    ({"type": "outcome", "trial": "t", "outcome": "success", "failure_type": "slipped"}, "does not go with"),
+    ({"type": "attempt", "n": 1}, "needs 'trial'"),
+])
+def test_append_refuses_records_the_reader_would_ignore(tmp_path, record, message):
+    with SessionLog.create(tmp_path, cloth="c", operator="o") as log:
+        with pytest.raises(ValueError, match=message):
+            log.append(record)
+        assert len(read_session(log.path).records) == 1
