@@ -83,6 +83,7 @@ FAILURE_TYPES = {
     "grasp_failure": ("wrong_layers", "slipped", None),
 }
 
+_SESSION_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _PREFIX = re.compile(rb'^\{"crc":"([0-9a-f]{8})","rec":')
 _PREFIX_LEN = len(b'{"crc":"00000000","rec":')
 _SUFFIX = b"}"
@@ -338,8 +339,22 @@ class SessionLog:
             More fields for the session record (e.g. ``source`` for imports).
         """
         logs_dir = Path(logs_dir)
-        logs_dir.mkdir(parents=True, exist_ok=True)
         base = session_id or make_session_id(cloth)
+        if not _SESSION_ID.match(base):
+            raise ValueError(f"session id {base!r}: use letters, digits, '_', '-', '.' (a folder name, no path)")
+        fields = {
+            "type": "session",
+            "session_id": base,
+            "cloth": cloth,
+            "operator": operator,
+            "config": config or {},
+            "software_version": software_version or _software_version(),
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "format_version": FORMAT_VERSION,
+            **extra,
+        }
+        encode_record({**fields, "id": 0, "t_wall": 0.0})  # a bad config fails here, before any folder exists
+        logs_dir.mkdir(parents=True, exist_ok=True)
         candidate, n = base, 1
         while True:
             try:
@@ -355,19 +370,7 @@ class SessionLog:
         _fsync_dir(logs_dir)
         log = cls(path, fd, [], [], 0)
         log.session_id = candidate
-        log.append(
-            {
-                "type": "session",
-                "session_id": candidate,
-                "cloth": cloth,
-                "operator": operator,
-                "config": config or {},
-                "software_version": software_version or _software_version(),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "format_version": FORMAT_VERSION,
-                **extra,
-            }
-        )
+        log.append({**fields, "session_id": candidate})
         return log
 
     @classmethod

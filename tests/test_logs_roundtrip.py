@@ -292,3 +292,11 @@ def test_append_refuses_records_the_reader_would_ignore(tmp_path, record, messag
         with pytest.raises(ValueError, match=message):
             log.append(record)
         assert len(read_session(log.path).records) == 1
+
+
+def test_create_refuses_a_bad_session_id_or_config_without_leaving_a_folder(tmp_path):
+    with pytest.raises(ValueError, match="session id"):
+        SessionLog.create(tmp_path, cloth="c", operator="o", session_id="../escape")
+    with pytest.raises(TypeError, match=r"record\.config\.f"):
+        SessionLog.create(tmp_path, cloth="c", operator="o", config={"f": object()})
+    assert list(tmp_path.iterdir()) == []
