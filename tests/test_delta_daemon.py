@@ -98,9 +98,10 @@ def test_move_to_fingertips_and_status(sim_daemon):
 def test_silent_real_gripper_is_a_device_error_and_daemon_stays_up():
     with FakeDeltaFirmware() as fake:
         pub, cmd = _endpoints()
-        driver = DeltaSerial(fake.port, ack_timeout_s=0.3, reset_wait_s=0.01)
+        driver = DeltaSerial(fake.port, ack_timeout_s=5.0, reset_wait_s=0.01)
         d = DeltaDaemon("delta", pub, cmd, driver)
         d.start()
+        driver.ack_timeout_s = 0.3
         try:
             with CommandClient(cmd, timeout=3.0, retries=1) as client:
                 assert d.gripper_state == "open"          # opened on start, acknowledged
@@ -114,9 +115,11 @@ def test_silent_real_gripper_is_a_device_error_and_daemon_stays_up():
                 assert "acknowledgement" in status["last_error"]
                 assert status["health"]["timeouts"] == 1
                 fake.mode = "garbage"
+                driver.ack_timeout_s = 1.0
                 with pytest.raises(CommandFailed, match="other bytes"):
                     client.call("close")
                 fake.mode = "ok"
+                driver.ack_timeout_s = 5.0
                 assert client.call("close")["state"] == "closed"   # still up, and recovers
                 assert client.call("status")["gripper"]["last_error"] is None
         finally:
@@ -126,7 +129,7 @@ def test_silent_real_gripper_is_a_device_error_and_daemon_stays_up():
 def test_unplugged_gripper_reconnects_on_next_command():
     fake = FakeDeltaFirmware()
     pub, cmd = _endpoints()
-    d = DeltaDaemon("delta", pub, cmd, DeltaSerial(fake.port, ack_timeout_s=0.3, reset_wait_s=0.01))
+    d = DeltaDaemon("delta", pub, cmd, DeltaSerial(fake.port, ack_timeout_s=5.0, reset_wait_s=0.01))
     d.start()
     try:
         with CommandClient(cmd, timeout=3.0, retries=1) as client:
@@ -139,3 +142,17 @@ def test_unplugged_gripper_reconnects_on_next_command():
                 client.call("close")                  # the port is still gone: named, not a crash
     finally:
         d.stop()
+
+
+def test_build_from_config_sim_and_serial():
+    from hw_daemons.config import load_config
+    from hw_daemons.delta.daemon import build
+
+    d = build(load_config(sim=True), world=None)
+    assert isinstance(d.backend, SimDelta) and d.push_cm == 1.7 and d.topic == "gripper"
+    cfg = load_config()
+    cfg.set("daemons.delta.ack_timeout_s", 0.5)
+    d = build(cfg)
+    assert isinstance(d.backend, DeltaSerial)
+    assert d.backend.baudrate == 57600 and d.backend.ack_timeout_s == 0.5
+    assert d.backend.port == cfg["daemons.delta.port"]

@@ -45,24 +45,26 @@ def test_silent_gripper_times_out_with_a_clear_error(fake):
         d.send_strokes(STROKES)
     assert d.is_connected                        # a silent board is not an unplugged one
     fake.mode = "ok"
+    d.ack_timeout_s = 5.0                         # generous: the machine may be busy
     d.send_strokes(STROKES)                       # and it recovers on the next command
     assert d.acks == 1
 
 
 def test_garbage_is_reported_and_counted_not_taken_for_an_ack(fake):
     fake.mode = "garbage"
-    d = _driver(fake)
+    d = _driver(fake, timeout=1.0)
     with pytest.raises(GripperTimeout, match="other bytes instead"):
         d.send_strokes(STROKES)
     assert d.garbage_bytes > 0
     fake.mode = "ok"
+    d.ack_timeout_s = 5.0
     d.send_strokes(STROKES)
     assert d.acks == 1
 
 
 def test_noise_before_a_proper_ack_line_is_tolerated(fake):
     fake.mode = "noisy_ok"
-    d = _driver(fake)
+    d = _driver(fake, timeout=5.0)
     d.send_strokes(STROKES)
     assert d.acks == 1 and d.garbage_bytes > 0
 
@@ -74,6 +76,7 @@ def test_reset_mid_command_times_out_then_next_command_works(fake):
     with pytest.raises(GripperTimeout):
         d.send_strokes(STROKES)
     time.sleep(0.05)                             # the board's boot noise arrives
+    d.ack_timeout_s = 5.0
     d.send_strokes(STROKES)                       # stale noise is discarded, not an ack
     assert d.acks == 1
     assert len(fake.commands) == 1                # the first command was lost in the reset

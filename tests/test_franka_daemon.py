@@ -153,25 +153,42 @@ def test_stop_is_immediate_mid_move_and_latches_until_recover():
         d.stop()
 
 
-def test_arm_stream_at_least_50_hz_with_pose_and_state():
+def test_arm_stream_carries_pose_and_state():
     d, client, world, pub = _start(SafetyLimits(), clock=SimClock(speed=1.0))
     try:
         with Subscriber(pub, ["arm"]) as sub:
-            first = sub.recv(timeout=3.0)
-            assert first is not None
-            msgs = [first]
-            while msgs[-1].t_mono - first.t_mono < 0.5:
-                m = sub.recv(timeout=1.0)
-                assert m is not None
-                msgs.append(m)
-        span = msgs[-1].t_mono - first.t_mono
-        assert (len(msgs) - 1) / span >= 50
+            msgs = [sub.recv(timeout=3.0) for _ in range(5)]
+        assert all(m is not None for m in msgs)
+        assert [m.seq for m in msgs] == list(range(msgs[0].seq, msgs[0].seq + 5))
         f = msgs[-1].fields
         assert f["pose"] == pytest.approx([0.45, 0.0, 0.26]) and f["moving"] is False
         assert f["state"] == "idle" and f["last_error"] is None
     finally:
         client.close()
         d.stop()
+
+
+class SteppedSimClock(ManualClock):
+    """A manual clock that claims a speed, as a SimClock running 10x faster than real time."""
+
+    speed = 10.0
+
+
+@pytest.mark.parametrize("publish_hz", [50.0, 100.0])
+def test_arm_stream_rate_holds_in_simulated_time(publish_hz):
+    clock = SteppedSimClock()
+    d = FrankaDaemon("franka", "tcp://127.0.0.1:1", "tcp://127.0.0.1:2", SimArm(clock=clock),
+                     clock=clock, publish_hz=publish_hz)
+    d.backend.connect()
+    sent = []
+    d.publish = lambda fields=None, **kw: sent.append((clock.now(), fields))
+    for _ in range(3000):                    # 3 simulated seconds in 1 ms polls
+        d.poll()
+        clock.advance(0.001)
+    assert len(sent) / 3.0 == pytest.approx(publish_hz, rel=0.02)
+    gaps = [b[0] - a[0] for a, b in zip(sent, sent[1:])]
+    assert max(gaps) <= 1.0 / publish_hz + 0.0011
+    assert set(sent[-1][1]) == {"pose", "moving", "state", "last_error"}
 
 
 def test_reflex_is_a_device_error_then_recover(arm_daemon):

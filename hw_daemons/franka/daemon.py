@@ -116,7 +116,7 @@ class FrankaDaemon(Daemon):
     def status(self) -> dict:
         self.health = {"connected": self.backend.is_connected, "refusals": self.refusals}
         lim = self.limits
-        return {"arm": self.arm_fields(), "health": self.health,
+        return {"arm": self.arm_fields(), "pose": list(self._pose), "health": self.health,
                 "limits": {k: getattr(lim, k) for k in lim.__dataclass_fields__},
                 "default_speed": self.default_speed}
 
