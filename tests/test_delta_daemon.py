@@ -137,7 +137,8 @@ def test_unplugged_gripper_reconnects_on_next_command():
             with pytest.raises(CommandFailed) as err:
                 client.call("close")
             assert err.value.code == "device_error"
-            assert not client.call("status")["health"]["connected"]
+            status = client.call("status")
+            assert not status["health"]["connected"] and status["state"] == "device_gone"
             with pytest.raises(CommandFailed, match="cannot open"):
                 client.call("close")                  # the port is still gone: named, not a crash
     finally:

@@ -16,7 +16,7 @@ import time
 
 from ..daemon import CommandError, Daemon, DeviceError, command
 from .. import protocol as P
-from .driver import DeltaSerial, GripperError, GripperTimeout
+from .driver import DeltaSerial, GripperError, GripperGone, GripperTimeout
 from .kinematics import DEFAULT_GEOMETRY, KinematicsError, close_fingertips, forward, inverse, open_fingertips
 
 GRIPPER_STATES = ("open", "closing", "closed", "opening", "error")
@@ -120,10 +120,14 @@ class DeltaDaemon(Daemon):
             self.backend.send_strokes(strokes, pinch=pinch)
         except GripperError as exc:
             self.timeouts += isinstance(exc, GripperTimeout)
+            if isinstance(exc, GripperGone):
+                self.state = "device_gone"      # the heartbeat shows the port is lost
             self.gripper_error = str(exc)
             self.error(f"gripper: {exc}")
             self._set_state("error")
             raise CommandError(P.DEVICE_ERROR, str(exc)) from exc
+        if self.state == "device_gone":
+            self.state = "running"
         self.strokes = strokes
         self.fingertips = forward(strokes, self.geometry)
         self.gripper_error = None

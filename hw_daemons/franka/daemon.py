@@ -104,7 +104,9 @@ class FrankaDaemon(Daemon):
         try:
             self._pose = self.backend.pose()
         except ArmError as exc:
-            self.error(f"reading the arm's pose: {exc}")   # publish the last known pose
+            message = f"reading the arm's pose: {exc}"
+            if message != self.last_error:      # once, not 100 times a second
+                self.error(message)             # and publish the last known pose
         self.publish(fields=self.arm_fields())
         self.counters["frames"] += 1
         return True
