@@ -19,6 +19,7 @@ is all NaN. ``t_mono`` and ``t_wall`` are both the ROS time in seconds.
 from __future__ import annotations
 
 import io
+import math
 import re
 import signal
 import threading
@@ -94,7 +95,7 @@ def _line_problem(file: str, line: int, message: str) -> Problem:
 def parse_reskin_csv(path: str | Path) -> tuple[np.ndarray, list[Problem]]:
     """Parse one ``reskin_data.csv`` into an (n, 17) float64 array.
 
-    Rows with the wrong number of columns or non-numeric values are left out
+    Rows with the wrong number of columns, non-numeric or non-finite values are left out
     and reported (file, 1-based line); every good row is kept. Blank lines are
     ignored.
 
@@ -109,7 +110,7 @@ def parse_reskin_csv(path: str | Path) -> tuple[np.ndarray, list[Problem]]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data" for empty files
             data = np.loadtxt(io.StringIO(text), dtype=np.float64, ndmin=2, comments=None)
-        if data.shape[1] == N_COLUMNS:
+        if data.shape[1] == N_COLUMNS and np.isfinite(data).all():
             return data, []
         if data.size == 0:
             return np.empty((0, N_COLUMNS)), []
@@ -119,7 +120,7 @@ def parse_reskin_csv(path: str | Path) -> tuple[np.ndarray, list[Problem]]:
 
 
 def _parse_checking_lines(text: str, file: str) -> tuple[np.ndarray, list[Problem]]:
-    """The slow path: find rows with a wrong column count or a non-number, keep the rest."""
+    """The slow path: find rows with a wrong column count, a non-number or NaN/inf; keep the rest."""
     problems: list[Problem] = []
     rows = []
     for i, line in enumerate(text.split("\n")):
@@ -130,10 +131,16 @@ def _parse_checking_lines(text: str, file: str) -> tuple[np.ndarray, list[Proble
             problems.append(_line_problem(file, i + 1, f"{len(tokens)} columns, expected {N_COLUMNS} (row skipped)"))
             continue
         try:
-            rows.append([float(tok) for tok in tokens])
+            values = [float(tok) for tok in tokens]
         except ValueError:
             bad = next(tok for tok in tokens if not _is_float(tok))
             problems.append(_line_problem(file, i + 1, f"non-numeric value {bad[:30]!r} (row skipped)"))
+            continue
+        if not all(math.isfinite(v) for v in values):
+            bad = next(tok for tok, v in zip(tokens, values) if not math.isfinite(v))
+            problems.append(_line_problem(file, i + 1, f"non-finite value {bad[:30]!r} (row skipped)"))
+            continue
+        rows.append(values)
     return np.array(rows, dtype=np.float64).reshape(-1, N_COLUMNS), problems
 
 

@@ -95,10 +95,12 @@ def test_import_reports_bad_rows_with_file_and_line(dataset, tmp_path):
 def test_parse_keeps_good_rows_around_bad_ones(tmp_path):
     f = tmp_path / "reskin_data.csv"
     good = " ".join(["1.0"] * 17)
-    f.write_text("\n".join([good, "1 2 3", good, "", good.replace("1.0", "x", 1), good]) + "\n")
+    f.write_text("\n".join([good, "1 2 3", good, "", good.replace("1.0", "x", 1), good,
+                             good.replace("1.0", "nan", 1)]) + "\n")
     data, problems = parse_reskin_csv(f)
     assert data.shape == (3, 17)
-    assert [p.offset_or_line for p in problems] == [2, 5]
+    assert [p.offset_or_line for p in problems] == [2, 5, 7]
+    assert "non-finite value 'nan'" in problems[2].message
 
 
 def test_verb_prints_a_report_and_json(dataset, tmp_path, capsys):
