@@ -99,7 +99,7 @@ class FrankaDaemon(Daemon):
             self.poll_idle_s = max(0.0002, min(0.005, wait))
             return False
         # Fixed-rate schedule: late wake-ups do not lower the average rate.
-        nxt = (self._due or t) + self.publish_period
+        nxt = (t if self._due is None else self._due) + self.publish_period
         self._due = nxt if nxt > t else t + self.publish_period
         try:
             self._pose = self.backend.pose()
@@ -123,6 +123,13 @@ class FrankaDaemon(Daemon):
                 "default_speed": self.default_speed}
 
     # -- checks shared by the motion commands
+    def _read_pose(self) -> list[float]:
+        try:
+            self._pose = self.backend.pose()
+        except ArmError as exc:
+            raise CommandError(P.DEVICE_ERROR, f"reading the arm's pose: {exc}") from exc
+        return list(self._pose)
+
     def _refuse(self, message: str) -> CommandError:
         self.refusals += 1
         self.log.warning("refused: %s", message)
@@ -158,9 +165,7 @@ class FrankaDaemon(Daemon):
             with self._state_lock:
                 if self.arm_state == "moving":
                     self.arm_state = "idle"
-        pose = self.backend.pose()
-        self._pose = pose
-        return {"pose": pose, "completed": bool(completed), "stopped": not completed,
+        return {"pose": self._read_pose(), "completed": bool(completed), "stopped": not completed,
                 "t_mono": self.clock.now()}
 
     # -- commands
@@ -172,7 +177,7 @@ class FrankaDaemon(Daemon):
                 raise CommandError(P.BAD_ARGUMENT, f"move: argument '{name}' = {v!r} must be finite")
         speed = self._ready_speed("move", speed)
         try:
-            target = self.limits.check_move(self.backend.pose(), (dx, dy, dz))
+            target = self.limits.check_move(self._read_pose(), (dx, dy, dz))
         except LimitViolation as exc:
             raise self._refuse(f"move ({dx:+.4f}, {dy:+.4f}, {dz:+.4f}) m: {exc}") from None
         result = self._motion("move", lambda: self.backend.move_relative(
@@ -211,7 +216,7 @@ class FrankaDaemon(Daemon):
             self.arm_state = "idle"
             self.arm_error = None
             self._halt.clear()
-        return {"state": self.arm_state, "pose": self.backend.pose()}
+        return {"state": self.arm_state, "pose": self._read_pose()}
 
 
 def build(config, world=None) -> FrankaDaemon:
