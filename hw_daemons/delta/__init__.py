@@ -1,0 +1,1 @@
+"""The mini-Delta gripper: firmware protocol, kinematics, serial driver, simulation, daemon."""

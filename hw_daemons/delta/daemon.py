@@ -112,7 +112,7 @@ class DeltaDaemon(Daemon):
         try:
             strokes = inverse(fingertips, self.geometry)
         except KinematicsError as exc:
-            raise CommandError(P.BAD_ARGUMENT, f"fingertips: {exc}") from exc
+            raise CommandError(P.BAD_ARGUMENT, f"move: argument 'fingertips': {exc}") from exc
         self._set_state("closing" if pinch else "opening")
         try:
             if not self.backend.is_connected:

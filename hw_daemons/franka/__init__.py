@@ -1,0 +1,1 @@
+"""The Franka arm: backend interface and safety limits, franky backend, simulation, daemon."""
