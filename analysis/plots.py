@@ -457,8 +457,12 @@ def _fmt(v: float, step: float | None = None) -> str:
 
 def _axes(p, x0, y0, w, h, xlo, xhi, ylo, yhi, xlabel="", ylabel="", xticks=True):
     """Frame, grid and tick labels; returns the data->pixel mappers."""
-    fx = lambda v: x0 + (np.asarray(v, float) - xlo) / (xhi - xlo or 1) * w  # noqa: E731
-    fy = lambda v: y0 + h - (np.asarray(v, float) - ylo) / (yhi - ylo or 1) * h  # noqa: E731
+    def fx(v):
+        return x0 + (np.asarray(v, float) - xlo) / (xhi - xlo or 1) * w
+
+    def fy(v):
+        return y0 + h - (np.asarray(v, float) - ylo) / (yhi - ylo or 1) * h
+
     yt = _nice_ticks(ylo, yhi)
     for t in yt:
         yy = float(fy(t))
@@ -487,6 +491,10 @@ def _legend(p, x, y, names):
         p.text(x + 14, y + 12 * k, name)
 
 
+def _finite(arrays: list[np.ndarray]) -> np.ndarray:
+    return np.concatenate([a[np.isfinite(a)] for a in arrays]) if arrays else np.zeros(0)
+
+
 def _draw_lines(p, fig: LineFigure, width: int, height: int):
     p.text(width / 2, 10, fig.title, size=2, anchor="middle")
     top, left, right = 40, 70, 90
@@ -495,8 +503,7 @@ def _draw_lines(p, fig: LineFigure, width: int, height: int):
     for i, panel in enumerate(fig.panels):
         xs = [np.asarray(x, float) for _, x, _ in panel.series if len(x)]
         ys = [np.asarray(y, float) for _, _, y in panel.series if len(y)]
-        finite = lambda arrs: np.concatenate([a[np.isfinite(a)] for a in arrs]) if arrs else np.zeros(0)  # noqa: E731
-        X, Y = finite(xs), finite(ys)
+        X, Y = _finite(xs), _finite(ys)
         xlo, xhi = (float(X.min()), float(X.max())) if X.size else (0.0, 1.0)
         ylo, yhi = (float(Y.min()), float(Y.max())) if Y.size else (0.0, 1.0)
         if yhi == ylo:
