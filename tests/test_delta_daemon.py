@@ -78,6 +78,7 @@ def test_gripper_stream_carries_state_strokes_fingertips(sim_daemon):
     ({"fingertips": "open"}, "argument 'fingertips'"),
     ({"fingertips": [0, 0, 3]}, "argument 'fingertips' needs 6"),
     ({"fingertips": [0, 0, 3, 0, "x", 3]}, "argument 'fingertips'"),
+    ({"fingertips": [0, 0, 3, 0, float("nan"), 3]}, "argument 'fingertips': finger 1"),
 ])
 def test_bad_move_arguments_are_named(sim_daemon, args, needle):
     _, client, _, _ = sim_daemon
