@@ -628,6 +628,13 @@ def read_session(session_dir: str | os.PathLike) -> Session:
             )
         session.records.append(rec)
         session.offsets.append(off)
+    # A crash between cutting a torn tail and logging the repair leaves only the sidecar file.
+    repaired = {r.get("saved_to") for r in session.records if r["type"] == "log_repair"}
+    for side in sorted(path.glob(f"{LOG_FILE}.torn-*")):
+        if side.name not in repaired:
+            offset = side.name.rsplit("-", 1)[-1]
+            session.problems.append(Problem(str(file), int(offset) if offset.isdigit() else None,
+                                            f"a torn record was cut off here on reopen (saved in {side.name})"))
     meta = session.meta
     if not meta:
         session.problems.append(Problem(str(file), 0 if data else None, "no session record"))

@@ -300,3 +300,13 @@ def test_create_refuses_a_bad_session_id_or_config_without_leaving_a_folder(tmp_
     with pytest.raises(TypeError, match=r"record\.config\.f"):
         SessionLog.create(tmp_path, cloth="c", operator="o", config={"f": object()})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_saved_torn_tail_without_its_repair_record_is_still_reported(tmp_path):
+    log = SessionLog.create(tmp_path, cloth="c", operator="o")
+    log.close()
+    size = log.file.stat().st_size
+    # As if the process died right after cutting the tail, before logging the repair.
+    (log.path / f"{LOG_FILE}.torn-{size}").write_bytes(b'{"crc":"0')
+    s = read_session(log.path)
+    assert [(p.offset_or_line, "cut off" in p.message) for p in s.problems] == [(size, True)]
