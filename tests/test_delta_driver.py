@@ -105,3 +105,14 @@ def test_loop_url_works_with_serial_for_url():
     with pytest.raises(GripperTimeout, match="other bytes"):
         d.send_strokes(STROKES)
     d.disconnect()
+
+
+def test_firmware_without_ack_gets_a_blind_wait_not_an_error(fake):
+    fake.mode = "silent"
+    d = DeltaSerial(fake.port, reset_wait_s=0.01, expect_ack=False, no_ack_wait_s=0.05)
+    d.connect()
+    d.send_strokes(STROKES)
+    deadline = time.monotonic() + 5
+    while not fake.commands and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(fake.commands) == 1 and d.acks == 0

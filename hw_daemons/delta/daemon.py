@@ -174,7 +174,8 @@ def build(config, world=None) -> DeltaDaemon:
     elif backend_name == "serial":
         backend = DeltaSerial(sect["port"], baudrate=sect["baudrate"],
                               ack_timeout_s=sect["ack_timeout_s"],
-                              reset_wait_s=sect["reset_wait_s"])
+                              reset_wait_s=sect["reset_wait_s"], expect_ack=sect["expect_ack"],
+                              no_ack_wait_s=sect["no_ack_wait_s"])
     else:
         raise ValueError(f"[daemons.delta] backend = {backend_name!r}: use 'serial' or 'sim'")
     return DeltaDaemon("delta", sect["pub"], sect["cmd"], backend, clock=clock,

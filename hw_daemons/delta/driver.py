@@ -44,6 +44,12 @@ class DeltaSerial:
     reset_wait_s : float
         Opening the port toggles DTR, which resets the Arduino; commands sent
         before it booted are lost, so :meth:`connect` waits this long.
+    expect_ack : bool
+        Wait for the firmware's ``~``. A firmware built without it (one public
+        version has the ack commented out) needs ``False``: each move then
+        waits ``no_ack_wait_s`` blindly, as the original host code did.
+    no_ack_wait_s : float
+        That blind wait.
     serial_factory : callable
         Opens the port (``serial.serial_for_url`` by default); for tests.
 
@@ -58,12 +64,14 @@ class DeltaSerial:
     """
 
     def __init__(self, port: str, baudrate: int = BAUDRATE, ack_timeout_s: float = 3.0,
-                 reset_wait_s: float = 2.0,
+                 reset_wait_s: float = 2.0, expect_ack: bool = True, no_ack_wait_s: float = 1.0,
                  serial_factory: Callable[..., serial.SerialBase] = serial.serial_for_url) -> None:
         self.port = port
         self.baudrate = baudrate
         self.ack_timeout_s = ack_timeout_s
         self.reset_wait_s = reset_wait_s
+        self.expect_ack = expect_ack
+        self.no_ack_wait_s = no_ack_wait_s
         self._factory = serial_factory
         self._ser: serial.SerialBase | None = None
         self.garbage_bytes = 0
@@ -148,7 +156,10 @@ class DeltaSerial:
             raise GripperTimeout(f"writing to the gripper on {self.port} timed out: {exc}") from exc
         except (serial.SerialException, OSError) as exc:
             self._lost(exc)
-        self._wait_for_ack()
+        if self.expect_ack:
+            self._wait_for_ack()
+        else:
+            time.sleep(self.no_ack_wait_s)
 
     def _wait_for_ack(self) -> None:
         # The ack is a '~' at the start of a line (the original host code read
