@@ -612,6 +612,10 @@ class Engine:
         The approach height is drawn uniformly within ± ``episode_jitter``
         (2 mm) of the nominal height for ``intended_layers``. The episode
         record is written at once; label it with ``label_episode``.
+
+        Raises ``RigInterrupted`` when an emergency stop cut it short (nothing
+        is logged for it), ``EngineStopped`` while the stop is engaged and
+        ``RigRefused`` when a daemon refused a motion.
         """
         nominal = self.heights.nominal(int(intended_layers))
         self._claim()
@@ -887,6 +891,11 @@ class Engine:
                 with self._lock:
                     self._abort(trial, str(exc))
                 return trial.view()
+            except Exception as exc:  # refused by a safety limit, a bug: keep the log honest
+                self._safe_open()
+                with self._lock:
+                    self._abort(trial, f"error: {exc}")
+                raise
             with self._lock:
                 trial.state = "awaiting_outcome"
             view = trial.view()
@@ -894,8 +903,6 @@ class Engine:
                        "record the outcome", trial=view)
             return view
         finally:
-            if trial.state == "running":  # an unexpected error: keep the log honest
-                self._abort(trial, "engine error")
             self._busy.release()
 
     def _attempts(self, trial: _Trial, policy: Policy) -> None:

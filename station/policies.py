@@ -200,7 +200,10 @@ class RandomTactile(Policy):
 
 
 class FeedbackTactile(Policy):
-    """The paper's method: start at h(1) + 2 mm; too many layers -> 2 mm higher, too few -> 2 mm deeper."""
+    """The paper's method: start at h(1) + 2 mm; too many layers -> 2 mm higher, too few -> 2 mm deeper.
+
+    Heights stay within [h(3), h(0)] (0.228–0.245 m by default).
+    """
 
     name = FEEDBACK_TACTILE
 
@@ -208,9 +211,12 @@ class FeedbackTactile(Policy):
         return float(self.heights.feedback_start)
 
     def _after(self, decision):
+        # kept within [h(3), h(0)]: a classifier that keeps saying "too few"
+        # must not drive the fingertips into the table
+        low, high = self.heights.open_loop.get(3, 0.228), self.heights.no_layer
         if decision is not None and decision > self.target_k:
-            return round(self.height + self.heights.step, 6), "shallower"
-        return round(self.height - self.heights.step, 6), "deeper"
+            return round(min(self.height + self.heights.step, high), 6), "shallower"
+        return round(max(self.height - self.heights.step, low), 6), "deeper"
 
 
 POLICIES: dict[str, type[Policy]] = {

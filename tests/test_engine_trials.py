@@ -303,3 +303,20 @@ def test_daemon_gone_pauses_until_the_operator_continues(tmp_path):
     assert [e.kind for e in events if e.kind in ("paused", "resumed")] == ["paused", "resumed"]
     assert len(records(eng, "attempt")) == 1  # the interrupted attempt was redone, logged once
     eng.close()
+
+
+def test_refused_motion_aborts_the_trial_with_the_reason(tmp_path):
+    from station.rig import RigRefused
+
+    rig = FakeRig()
+    eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="t", model=FakeModel())
+    eng.start_experiment(1, methods=[FEEDBACK_TACTILE], trials_per_method=2, seed=0)
+    eng.begin_trial()
+    rig.fail_next = RigRefused("franka", "refused", "move: z below limits.z_min")
+    with pytest.raises(RigRefused):
+        eng.run_trial()
+    (ab,) = records(eng, "trial_aborted")
+    assert "z_min" in ab["reason"]
+    assert eng.state == "idle"
+    eng.begin_trial()  # the run goes on with the next trial
+    eng.close()

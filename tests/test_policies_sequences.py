@@ -40,11 +40,14 @@ def test_feedback_too_many_layers_goes_higher():
     assert actions == ["shallower", "shallower", "lift"]
 
 
-def test_feedback_exhausts_after_ten_attempts():
+def test_feedback_exhausts_after_ten_attempts_and_never_goes_below_three_layers():
     heights, actions = run(make_policy(FEEDBACK_TACTILE, 1), [0] * 20)
     assert len(heights) == 10
     assert actions[-1] == "stop" and actions[:-1] == ["deeper"] * 9
-    assert heights[-1] == pytest.approx(0.239 - 9 * 0.002)
+    assert heights[:6] == [0.239, 0.237, 0.235, 0.233, 0.231, 0.229]
+    assert heights[6:] == [0.228] * 4  # clamped at h(3): not into the table
+    up, _ = run(make_policy(FEEDBACK_TACTILE, 1), [3] * 20)
+    assert max(up) == 0.245
 
 
 def test_random_tactile_draws_in_range_until_k_and_is_seeded():
