@@ -34,6 +34,9 @@ def run(args) -> int:
     trials = [t for t in logs.trials()
               if (args.cloth is None or t.cloth == args.cloth) and (args.k is None or t.target_k == args.k)]
     table = results_table(trials, reference=args.reference)
+    if table.rows and not any(r.method == args.reference and r.n for r in table.rows):
+        print(f"tables: no completed trials of the reference method {args.reference!r}; no p-values",
+              file=sys.stderr)
     if args.json:
         out = table.to_dict()
         out["problems"] = [p.to_dict() for p in logs.problems]
