@@ -34,46 +34,77 @@ class HeadlessError(Exception):
     """A headless run cannot start (the message says why)."""
 
 
+def _add(group, parser: argparse.ArgumentParser, *flags: str, **kwargs) -> None:
+    """Add an option unless the station's parser already has it (the UI's --config, --logs...)."""
+    if any(f in parser._option_string_actions for f in flags):
+        return
+    group.add_argument(*flags, **kwargs)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``singulate station --headless`` and ``--study``."""
+    """Options of ``singulate station --headless`` and ``--study``.
+
+    Options the station's UI already defines (``--config``, ``--logs``,
+    ``--models``, ``--session``, ``--cloth``, ``--operator``) are shared, not
+    redefined; ``run`` accepts either form of their values.
+    """
     g = parser.add_argument_group("headless runs and studies")
-    g.add_argument("--auto-judge", action="store_true",
-                   help="judge outcomes from the simulator's ground truth (simulator only)")
-    g.add_argument("--k", type=int, nargs="+", default=[1], choices=[1, 2],
-                   help="target layers; several run one experiment each (default 1)")
-    g.add_argument("--cloth", nargs="+", default=["gray_towel"],
-                   help="cloth(s); several run one experiment each (default gray_towel)")
-    g.add_argument("--methods", nargs="+", default=list(TACTILE_METHODS),
-                   help="methods (default: Fixed-Open-Loop Random-Tactile Feedback-Tactile)")
-    g.add_argument("--trials", type=int, default=None,
-                   help="trials per method (default 10 headless, 100 in a study)")
-    g.add_argument("--seed", type=int, default=None,
-                   help="schedule seed (default: drawn and logged)")
-    g.add_argument("--model", type=Path, default=None,
-                   help="classifier file (default: the newest in --models-dir; in the "
-                        "simulator one is trained on simulated episodes if none exists)")
-    g.add_argument("--models-dir", type=Path, default=Path("models"))
-    g.add_argument("--logs", type=Path, default=Path("logs"), help="sessions folder (default logs/)")
-    g.add_argument("--session", default=None,
-                   help="session name; an existing session is resumed")
-    g.add_argument("--operator", default="headless")
-    g.add_argument("--config", type=Path, default=None, help="config file (default: built-in defaults)")
-    g.add_argument("--pause-timeout", type=float, default=30.0,
-                   help="seconds to wait for a daemon that stopped answering before giving up")
-    g.add_argument("--format", default="terminal", choices=["terminal", "markdown", "csv", "latex"],
-                   help="format of the results table")
-    g.add_argument("--json", action="store_true", help="print the results as JSON")
+    _add(g, parser, "--auto-judge", action="store_true",
+         help="judge outcomes from the simulator's ground truth (simulator only)")
+    _add(g, parser, "--k", type=int, nargs="+", default=[1], choices=[1, 2],
+         help="target layers; several run one experiment each (default 1)")
+    _add(g, parser, "--cloth", nargs="+", default=None,
+         help="cloth(s); several run one experiment each (default gray_towel)")
+    _add(g, parser, "--methods", nargs="+", default=list(TACTILE_METHODS),
+         help="methods (default: Fixed-Open-Loop Random-Tactile Feedback-Tactile)")
+    _add(g, parser, "--trials", type=int, default=None,
+         help="trials per method (default 10 headless, 100 in a study)")
+    _add(g, parser, "--seed", type=int, default=None,
+         help="schedule seed (default: drawn and logged)")
+    _add(g, parser, "--model", type=Path, default=None,
+         help="classifier file (default: the newest in --models; in the simulator one is "
+              "trained on simulated episodes if none exists)")
+    _add(g, parser, "--models", default="models", metavar="DIR",
+         help="folder of trained classifiers (default: ./models)")
+    _add(g, parser, "--logs", default="logs", metavar="DIR", help="sessions folder (default logs/)")
+    _add(g, parser, "--session", default=None, help="session name; an existing session is resumed")
+    _add(g, parser, "--operator", default="headless")
+    _add(g, parser, "--config", default=None, help="config file (default: built-in defaults)")
+    _add(g, parser, "--pause-timeout", type=float, default=30.0,
+         help="seconds to wait for a daemon that stopped answering before giving up")
+    _add(g, parser, "--format", default="terminal", choices=["terminal", "markdown", "csv", "latex"],
+         help="format of the results table")
+    _add(g, parser, "--json", action="store_true", help="print the results as JSON")
+
+
+def normalize_args(args) -> None:
+    """One meaning for options shared with the UI: cloth a list, paths as Path."""
+    cloth = getattr(args, "cloth", None)
+    args.cloth = ["gray_towel"] if not cloth else ([cloth] if isinstance(cloth, str) else list(cloth))
+    args.models = Path(getattr(args, "models", None) or "models")
+    logs = getattr(args, "logs", None)
+    args.logs = None if logs is None else Path(logs)
+    for name, default in (("k", [1]), ("methods", list(TACTILE_METHODS)), ("trials", None),
+                          ("seed", None), ("model", None), ("session", None),
+                          ("operator", "headless"), ("config", None), ("pause_timeout", 30.0),
+                          ("format", "terminal"), ("json", False), ("auto_judge", False)):
+        if not hasattr(args, name):
+            setattr(args, name, default)
+    if isinstance(args.k, int):
+        args.k = [args.k]
 
 
 def run(args) -> int:
     """Entry point for the lead's CLI: ``--study`` runs in-process, else headless over the daemons."""
+    explicit_logs = getattr(args, "logs", "logs") not in (None, "logs", Path("logs"))
+    normalize_args(args)
     if getattr(args, "study", False):
         from station import study
         if args.trials is None:
             args.trials = 100
         if args.seed is None:
             args.seed = 0
-        if args.logs == Path("logs") and not getattr(args, "session", None):
+        if not explicit_logs:
             args.logs = None  # a study stays in memory unless asked
         return study.run(args)
     try:
@@ -85,8 +116,8 @@ def run(args) -> int:
     try:
         table = run_headless(config, target_ks=args.k, cloths=args.cloth, methods=args.methods,
                              trials_per_method=args.trials or 10, seed=args.seed,
-                             auto_judge=args.auto_judge, logs_dir=args.logs,
-                             models_dir=args.models_dir, model_path=args.model,
+                             auto_judge=args.auto_judge, logs_dir=args.logs or Path("logs"),
+                             models_dir=args.models, model_path=args.model,
                              session=args.session, operator=args.operator,
                              pause_timeout=args.pause_timeout)
     except HeadlessError as exc:

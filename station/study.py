@@ -117,38 +117,28 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``singulate station --study``."""
-    parser.add_argument("--k", type=int, nargs="+", default=[1], choices=[1, 2],
-                        help="target layers (one or more; default 1)")
-    parser.add_argument("--cloth", nargs="+", default=["gray_towel"], choices=CLOTHS,
-                        help="cloths (default gray_towel)")
-    parser.add_argument("--methods", nargs="+", default=list(TACTILE_METHODS),
-                        help="methods (default: the three tactile methods)")
-    parser.add_argument("--trials", type=int, default=100, help="trials per method (default 100)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--model", type=Path, default=None,
-                        help="classifier file (default: models/tactile_knn.npz, trained on "
-                             "simulated gray-towel episodes if missing)")
-    parser.add_argument("--models-dir", type=Path, default=Path("models"))
-    parser.add_argument("--logs", type=Path, default=None,
-                        help="also write the study as a session under this folder")
-    parser.add_argument("--format", default="terminal",
-                        choices=["terminal", "markdown", "csv", "latex"])
-    parser.add_argument("--json", action="store_true", help="print the table as JSON")
+    """Options of a study: the same as ``singulate station --headless`` (see ``station.headless``)."""
+    from station.headless import add_arguments as headless_arguments
+
+    headless_arguments(parser)
 
 
 def run(args) -> int:
     """Run a study from parsed arguments; prints the results tables. Returns the exit code."""
     from analysis.classifier import ModelFileError, load_model
     from analysis.verbs.tables import render
+    from station.headless import normalize_args
 
+    normalize_args(args)
+    args.trials = 100 if args.trials is None else args.trials
+    args.seed = 0 if args.seed is None else args.seed
     try:
         if args.model is not None:
             model = load_model(args.model)
         else:
             from station.bootstrap import ensure_model
             logs = args.logs or Path("logs")
-            model, report = ensure_model(SimRig(seed=args.seed + 10_000), logs, args.models_dir)
+            model, report = ensure_model(SimRig(seed=args.seed + 10_000), logs, args.models)
             print(report.message, file=sys.stderr)
         result = run_study(model, target_ks=args.k, cloths=args.cloth, methods=args.methods,
                            trials_per_method=args.trials, seed=args.seed, logs_dir=args.logs,
@@ -180,6 +170,7 @@ def _progress_printer():
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m station.study", description=__doc__.split("\n")[0])
     add_arguments(parser)
+    parser.set_defaults(logs=None)  # in memory unless --logs is given
     return run(parser.parse_args(argv))
 
 
