@@ -62,7 +62,8 @@ def main(argv=None) -> int:
           f"{result.n_trials / result.elapsed_s:.1f} trials/s, "
           f"{1000 * result.elapsed_s / attempts:.1f} ms per attempt; "
           f"{result.sim_time_s / 3600:.1f} simulated hours "
-          f"({result.sim_time_s / result.elapsed_s:.0f}x real time)")
+          f"({result.sim_time_s / result.elapsed_s:.0f}x real time); "
+          f"CPU {result.cpu_s:.1f} s = {result.n_trials / max(result.cpu_s, 1e-9):.1f} trials per CPU-s")
     return 0
 
 

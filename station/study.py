@@ -60,6 +60,7 @@ class StudyResult:
     elapsed_s: float
     sim_time_s: float
     session_dir: Path | None = None
+    cpu_s: float = 0.0       # this process's CPU time (the wall time includes other jobs' load)
 
 
 def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] = ("gray_towel",),
@@ -89,7 +90,7 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
         engine = Engine(rig, MemoryLog(cloths[0]), config=config, model=model, seed=seed)
     total = len(target_ks) * len(cloths) * len(methods) * trials_per_method
     done = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         for ci, cloth in enumerate(cloths):
             for k in target_ks:
@@ -106,11 +107,11 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
                         progress(done, total, f"{cloth} k={k}")
     finally:
         engine.close()
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     records = list(engine.log.records)
     session_dir = Path(engine.log.path) if getattr(engine.log, "path", None) else None
     return StudyResult(records, results_from_records(records), done, elapsed, rig.clock.now(),
-                       session_dir)
+                       session_dir, cpu)
 
 
 # ---------------------------------------------------------------- command line
