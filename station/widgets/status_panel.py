@@ -113,13 +113,13 @@ class StatusPanel(Static):
         line.append("\n")
         line.append("session ", style="dim")
         line.append(status.session or "—", style="bold")
-        line.append("   cloth ", style="dim")
+        line.append("    cloth ", style="dim")
         line.append(status.cloth or "—")
-        line.append("   logs ", style="dim")
+        line.append("    logs ", style="dim")
         line.append(status.log_folder or "—")
-        line.append("   classifier ", style="dim")
+        line.append("    classifier ", style="dim")
         line.append(status.classifier or "none yet")
-        line.append("   ")
+        line.append("    ")
         if status.paused_reason:
             line.append(f" PAUSED: {status.paused_reason} ", style="bold white on red")
         else:

@@ -1,0 +1,389 @@
+"""The operator station: a Textual app over the experiment engine.
+
+Built by :func:`make_app` so tests can make it with a chosen config and an
+in-process rig. Threads follow the Dolphie pattern: one worker per live
+source (the status poll; the robot worker running the engine's blocking
+calls), and the UI changes only on its own thread, when a worker's message
+arrives. Engine events are posted as :class:`EngineEventMessage` (posting is
+thread-safe and never blocks the robot). The live plot is refreshed by a
+timer on the UI thread from the recorder's ring buffer; recording itself
+happens in the recorder's thread, never here.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from textual import work
+from textual.worker import get_current_worker
+from textual.app import App, ComposeResult
+from textual.binding import Binding
+from textual.message import Message
+from textual.widgets import Footer, Header, Static, TabbedContent, TabPane, Tabs
+
+from station.engine import Engine, EngineError, EngineEvent
+from station.rig import RigError
+from station.screens.collect import CollectPane
+from station.screens.results import ResultsPane
+from station.screens.trials import TrialsPane
+from station.widgets.reskin_plot import ReskinPlot
+from station.widgets.status_panel import StationStatus, StatusPanel, summarize_daemon
+
+#: Seconds of ReSkin history the live plot spans (on the skin's own clock).
+PLOT_SECONDS = 4.0
+
+
+class EngineEventMessage(Message):
+    """An engine event, carried from the engine's thread to the UI thread."""
+
+    def __init__(self, event: EngineEvent) -> None:
+        super().__init__()
+        self.event = event
+
+
+class StatusSnapshot(Message):
+    """The status poll's latest snapshot (built in the poll worker)."""
+
+    def __init__(self, status: StationStatus) -> None:
+        super().__init__()
+        self.status = status
+
+
+class RobotFinished(Message):
+    """A robot-moving engine call ended; ``error`` says why if it failed."""
+
+    def __init__(self, what: str, result: Any = None, error: BaseException | None = None) -> None:
+        super().__init__()
+        self.what, self.result, self.error = what, result, error
+
+
+@dataclass
+class StationOptions:
+    """What the station shows about where things are (set by the launcher)."""
+
+    log_folder: str = ""
+    classifier: str = ""
+    status_interval_s: float = 0.25
+    plot_hz: float = 10.0
+
+
+class StationApp(App):
+    """The operator station. Use :func:`make_app` to build one."""
+
+    CSS_PATH = "app.tcss"
+    TITLE = "Singulate station"
+
+    BINDINGS = [
+        # Safety first: both work on every screen. Escape is the panic key and
+        # takes priority over any widget; abort is a plain key so it never
+        # steals a letter typed into the note field.
+        Binding("escape", "emergency_stop", "E-STOP", priority=True),
+        Binding("a", "abort", "Abort"),
+        Binding("r", "resume", "Resume"),
+        # The tab titles name F1-F3; the footer keeps room for the safety keys.
+        Binding("f1", "show_tab('collect')", "Collect", show=False),
+        Binding("f2", "show_tab('trials')", "Trials", show=False),
+        Binding("f3", "show_tab('results')", "Results", show=False),
+        Binding("ctrl+q", "quit", "Quit"),
+    ]
+
+    def __init__(self, engine: Engine | None = None, config: Mapping | None = None,
+                 options: StationOptions | None = None,
+                 on_start: Callable[["StationApp"], None] | None = None) -> None:
+        super().__init__()
+        self.engine: Engine | None = None
+        self.config = config or {}
+        self.options = options or StationOptions()
+        self._on_start = on_start
+        self._unsubscribe: Callable[[], None] | None = None
+        self._station_closing = threading.Event()
+        self.robot_busy = False
+        self.plot_frames = 0            # plot refreshes done (the benchmark reads it)
+        self._pending_engine = engine
+        self._stop_message: str | None = None
+
+    # ------------------------------------------------------------ layout
+
+    def compose(self) -> ComposeResult:
+        yield Header(show_clock=True)
+        yield StatusPanel(id="status")
+        yield Static("", id="pause-banner")
+        yield ReskinPlot(id="plot")
+        with TabbedContent(initial="collect"):
+            with TabPane("Collect (F1)", id="collect"):
+                yield CollectPane(id="collect-pane")
+            with TabPane("Trials (F2)", id="trials"):
+                yield TrialsPane(id="trials-pane")
+            with TabPane("Results (F3)", id="results"):
+                yield ResultsPane(id="results-pane")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        # Kept by reference: while a dialog is open, app.query_one would search the dialog.
+        self.status_panel = self.query_one(StatusPanel)
+        self.plot = self.query_one(ReskinPlot)
+        self.banner = self.query_one("#pause-banner", Static)
+        self.tabs = self.query_one(TabbedContent)
+        self.collect_pane = self.query_one(CollectPane)
+        self.trials_pane = self.query_one(TrialsPane)
+        self.results_pane = self.query_one(ResultsPane)
+        # Tabs switch with F1-F3 or a click; the keyboard always stays in a pane.
+        self.tabs.query_one(Tabs).can_focus = False
+        self.collect_pane.focus_main()
+        self.set_interval(1.0 / max(self.options.plot_hz, 1.0), self._refresh_plot)
+        self._poll_status()
+        if self._pending_engine is not None:
+            self.attach_engine(self._pending_engine)
+            self._pending_engine = None
+        if self._on_start is not None:
+            self._on_start(self)
+
+    def attach_engine(self, engine: Engine) -> None:
+        """Connect the UI to an engine (after the session was chosen)."""
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+        self.engine = engine
+        self._unsubscribe = engine.subscribe(self._engine_callback)
+        self.sub_title = self.session_id
+        for pane in self._panes():
+            pane.engine_attached(engine)
+
+    def _panes(self):
+        return [self.collect_pane, self.trials_pane, self.results_pane]
+
+    @property
+    def session_id(self) -> str:
+        log = getattr(self.engine, "log", None)
+        sid = getattr(log, "session_id", None)
+        if sid:
+            return str(sid)
+        rec = next((r for r in getattr(log, "records", []) if r.get("type") == "session"), {})
+        return str(rec.get("session_id", ""))
+
+    # ------------------------------------------------------------ engine events
+
+    def _engine_callback(self, event: EngineEvent) -> None:
+        # Runs in whichever thread emitted; post_message is thread-safe and non-blocking.
+        self.post_message(EngineEventMessage(event))
+
+    def on_engine_event_message(self, message: EngineEventMessage) -> None:
+        event = message.event
+        if event.kind == "paused":
+            self._show_banner(f"PAUSED — {event.message} Press r when it is back.")
+            self.notify(event.message, title="Run paused", severity="error", timeout=8)
+        elif event.kind == "resumed":
+            self._show_banner(None)
+            self.notify("Continuing the run.", title="Resumed")
+        elif event.kind == "emergency_stop":
+            self._stop_message = ("EMERGENCY STOP engaged: arm stopped, gripper opened. "
+                                  "Check the robot, then press r to release the stop.")
+            self._show_banner(self._stop_message)
+        for pane in self._panes():
+            pane.engine_event(event)
+
+    def _show_banner(self, text: str | None) -> None:
+        banner = self.banner
+        if text is None and self.engine is not None and self.engine.state == "stopped":
+            text = self._stop_message
+        banner.update(text or "")
+        banner.set_class(bool(text), "-shown")
+
+    # ------------------------------------------------------------ robot worker
+
+    def run_robot(self, what: str, fn: Callable[[], Any]) -> bool:
+        """Run a robot-moving engine call in the robot worker thread.
+
+        Returns False (and tells the operator) when the robot is already busy.
+        The result or error comes back as a :class:`RobotFinished` message.
+        """
+        if self.robot_busy:
+            self.notify(f"The robot is busy; {what} not started.", severity="warning")
+            return False
+        self.robot_busy = True
+        self._robot_worker(what, fn)
+        return True
+
+    @work(thread=True, exclusive=False, group="robot", exit_on_error=False)
+    def _robot_worker(self, what: str, fn: Callable[[], Any]) -> None:
+        try:
+            result = fn()
+        except BaseException as exc:  # every failure is shown; none kills the station
+            self.post_message(RobotFinished(what, error=exc))
+        else:
+            self.post_message(RobotFinished(what, result=result))
+
+    def on_robot_finished(self, message: RobotFinished) -> None:
+        self.robot_busy = False
+        if message.error is not None and not isinstance(message.error, (KeyboardInterrupt,)):
+            self.report_error(f"{message.what}: {message.error}")
+        for pane in self._panes():
+            pane.robot_finished(message)
+
+    def report_error(self, text: str) -> None:
+        """An error the operator must see."""
+        self.notify(text, title="Error", severity="error", timeout=10)
+
+    # ------------------------------------------------------------ status and plot
+
+    @work(thread=True, exclusive=True, group="status", exit_on_error=False)
+    def _poll_status(self) -> None:
+        # The next poll starts after the last one finished: polls never pile up.
+        worker = get_current_worker()
+        while not (self._station_closing.is_set() or worker.is_cancelled):
+            try:
+                status = self._build_status()
+            except Exception as exc:  # show it, keep polling
+                status = StationStatus(activity=f"status unavailable: {exc}")
+            self.post_message(StatusSnapshot(status))
+            self._station_closing.wait(self.options.status_interval_s)
+
+    def _build_status(self) -> StationStatus:
+        engine = self.engine
+        if engine is None:
+            return StationStatus(activity="choosing a session…", log_folder=self.options.log_folder)
+        lines = []
+        recorder = getattr(engine.rig, "recorder", None)
+        for d in engine.rig.health():
+            detail = dict(d.detail)
+            if d.name == "reskin" and recorder is not None:
+                detail["missed"] = recorder.missed
+            lines.append(summarize_daemon(d.name, d.liveness, d.state, detail))
+        state = engine.state
+        activity = {"busy": "robot moving", "awaiting_outcome": "waiting for the outcome",
+                    "idle": "idle", "stopped": "EMERGENCY STOP", "paused": "paused"}.get(state, state)
+        return StationStatus(
+            daemons=lines, session=self.session_id, cloth=getattr(engine, "cloth", ""),
+            log_folder=self.options.log_folder,
+            classifier=(self.options.classifier or "loaded") if engine.model is not None else "",
+            activity=activity,
+            paused_reason=engine.pause_reason)
+
+    def on_status_snapshot(self, message: StatusSnapshot) -> None:
+        self.status_panel.show(message.status)
+
+    def _refresh_plot(self) -> None:
+        engine = self.engine
+        recorder = getattr(getattr(engine, "rig", None), "recorder", None)
+        if recorder is None:
+            return
+        newest = recorder.latest_t()
+        if newest is None:
+            return
+        readings = recorder.window(newest - PLOT_SECONDS, newest + 1e-9)
+        self.plot.show_readings(readings.b)
+        self.plot_frames += 1
+
+    # ------------------------------------------------------------ app-level actions
+
+    def action_show_tab(self, tab: str) -> None:
+        self.tabs.active = tab
+
+    def on_tabbed_content_tab_activated(self, event: TabbedContent.TabActivated) -> None:
+        pane = {"collect": self.collect_pane, "trials": self.trials_pane,
+                "results": self.results_pane}.get(event.pane.id or "")
+        if pane is not None:
+            self.call_after_refresh(pane.focus_main)
+
+    def action_emergency_stop(self) -> None:
+        """Stop the arm and open the gripper, whatever is happening (any screen)."""
+        # Close any dialog first: the panic key must never be swallowed by one.
+        while len(self.screen_stack) > 1:
+            self.pop_screen()
+        if self.engine is None:
+            return
+        try:
+            self.engine.emergency_stop("operator pressed E-STOP")
+        except (RigError, EngineError, OSError) as exc:
+            self.report_error(f"Emergency stop: could not reach every device: {exc}. "
+                              "Use the robot's hardware stop.")
+        self._stop_message = ("EMERGENCY STOP engaged: arm stopped, gripper opened. "
+                              "Check the robot, then press r to release the stop.")
+        self._show_banner(self._stop_message)
+        self.notify("Arm stopped, gripper opened.", title="EMERGENCY STOP", severity="error")
+
+    def action_abort(self) -> None:
+        """Abort the current trial, or stop a batch of episodes after the current one."""
+        if self.engine is None:
+            return
+        self.collect_pane.stop_batch()
+        trial = self.engine.current_trial
+        if trial is None:
+            if not self.collect_pane.batch_running:
+                self.notify("Nothing to abort.", severity="warning")
+            return
+        try:
+            self.engine.abort_trial("operator")
+        except EngineError as exc:
+            self.report_error(str(exc))
+            return
+        self.notify(f"Trial {trial.number} aborted.", title="Abort", severity="warning")
+
+    def action_resume(self) -> None:
+        """Release the emergency stop, or continue a paused run once its daemon is back."""
+        engine = self.engine
+        if engine is None:
+            return
+        if engine.state == "stopped":
+            engine.clear_stop()
+            self._stop_message = None
+            self._show_banner(None)
+            self.notify("Emergency stop released.", title="Resume")
+            return
+        if engine.state == "paused":
+            reason = engine.pause_reason or ""
+            daemon = reason.split(":", 1)[0]
+            liveness = {d.name: d.liveness for d in engine.rig.health()}
+            if liveness.get(daemon, "alive") != "alive":
+                self.notify(f"{daemon} is still {liveness[daemon]}; nothing moves until it is back.",
+                            title="Still paused", severity="error")
+                return
+            engine.continue_run()
+            return
+        self.notify("Nothing to resume.", severity="information")
+
+    # ------------------------------------------------------------ shutdown
+
+    async def action_quit(self) -> None:
+        if self.robot_busy and self.engine is not None:
+            # Leave the robot safe: stop and open, then quit.
+            try:
+                self.engine.emergency_stop("station closed")
+            except Exception:
+                pass
+        self._station_closing.set()
+        self.exit()
+
+    def on_unmount(self) -> None:
+        self._station_closing.set()
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+
+
+def make_app(config: Mapping | None = None, *, engine: Engine | None = None,
+             log_folder: str | Path = "", classifier: str = "",
+             status_interval_s: float = 0.25, plot_hz: float = 10.0,
+             on_start: Callable[[StationApp], None] | None = None) -> StationApp:
+    """Build the operator station.
+
+    Parameters
+    ----------
+    config : mapping, optional
+        The station config (``hw_daemons.config.Config`` or a dict).
+    engine : Engine, optional
+        An engine with its rig and session; without one, ``on_start`` must
+        attach one (e.g. after the resume prompt) with ``app.attach_engine``.
+    log_folder, classifier : str
+        Shown in the status panel.
+    status_interval_s, plot_hz : float
+        How often the status is polled and the live plot redrawn.
+    on_start : callable, optional
+        Called with the app once it is mounted (the launcher's session and
+        classifier prompts).
+    """
+    options = StationOptions(log_folder=str(log_folder), classifier=classifier,
+                             status_interval_s=status_interval_s, plot_hz=plot_hz)
+    return StationApp(engine=engine, config=config, options=options, on_start=on_start)

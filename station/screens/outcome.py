@@ -1,0 +1,72 @@
+"""Outcome keys, and the modal that corrects the last recorded outcome."""
+
+from __future__ import annotations
+
+from textual import on
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Vertical
+from textual.screen import ModalScreen
+from textual.widgets import Input, Label, Static
+
+#: One key per outcome and the paper's failure sub-cases.
+OUTCOME_KEYS: dict[str, tuple[str, str | None]] = {
+    "s": ("success", None),
+    "p": ("prediction_failure", "premature"),
+    "e": ("prediction_failure", "exhausted"),
+    "w": ("grasp_failure", "wrong_layers"),
+    "l": ("grasp_failure", "slipped"),
+}
+
+_WORDS = {
+    ("success", None): "success",
+    ("prediction_failure", "premature"): "prediction failure: premature (said k, wasn't)",
+    ("prediction_failure", "exhausted"): "prediction failure: exhausted (k missed, attempts used up)",
+    ("grasp_failure", "wrong_layers"): "grasp failure: wrong layers",
+    ("grasp_failure", "slipped"): "grasp failure: slipped while lifting",
+}
+
+
+def describe_outcome(outcome: str | None, failure_type: str | None) -> str:
+    """The operator's words for an outcome (short enough for one line)."""
+    if outcome is None:
+        return "no outcome"
+    return _WORDS.get((outcome, failure_type), f"{outcome} ({failure_type})" if failure_type else outcome)
+
+
+class OutcomeScreen(ModalScreen[tuple[str, str | None, str] | None]):
+    """Correct a trial's outcome: the same single keys, with the note editable.
+
+    Dismisses with ``(outcome, failure_type, note)`` or ``None`` (ctrl+g).
+    """
+
+    BINDINGS = [Binding(key, f"choose('{key}')", _WORDS[o].split(":")[0], show=False)
+                for key, o in OUTCOME_KEYS.items()] + [Binding("ctrl+g", "cancel", "Cancel")]
+
+    def __init__(self, trial) -> None:
+        super().__init__()
+        self.trial = trial
+
+    def compose(self) -> ComposeResult:
+        with Vertical(classes="dialog", id="outcome-dialog"):
+            yield Label(f"Correct the outcome of trial {self.trial.number}", classes="dialog-title")
+            yield Static(f"Recorded: {describe_outcome(self.trial.outcome, self.trial.failure_type)}")
+            yield Static("\n".join(f"{key}: {_WORDS[o]}" for key, o in OUTCOME_KEYS.items()))
+            yield Label("Note (Tab to edit, Tab again to leave):")
+            yield Input(self.trial.note or "", id="outcome-note")
+            yield Label("ctrl+g: cancel", classes="hint")
+
+    def on_mount(self) -> None:
+        # Start with the keys, not the note field, so one key records.
+        self.set_focus(None)
+
+    def action_choose(self, key: str) -> None:
+        outcome, failure = OUTCOME_KEYS[key]
+        self.dismiss((outcome, failure, self.query_one("#outcome-note", Input).value.strip()))
+
+    def action_cancel(self) -> None:
+        self.dismiss(None)
+
+    @on(Input.Submitted, "#outcome-note")
+    def _leave_note(self) -> None:
+        self.set_focus(None)
