@@ -93,9 +93,11 @@ class StationApp(App):
 
     def __init__(self, engine: Engine | None = None, config: Mapping | None = None,
                  options: StationOptions | None = None,
-                 on_start: Callable[["StationApp"], None] | None = None) -> None:
+                 on_start: Callable[["StationApp"], None] | None = None, rig=None) -> None:
         super().__init__()
         self.engine: Engine | None = None
+        # The rig is known before the session is: status and plot work from the start.
+        self.rig = rig if rig is not None else getattr(engine, "rig", None)
         self.config = config or {}
         self.options = options or StationOptions()
         self._on_start = on_start
@@ -147,6 +149,7 @@ class StationApp(App):
         if self._unsubscribe is not None:
             self._unsubscribe()
         self.engine = engine
+        self.rig = engine.rig
         self._unsubscribe = engine.subscribe(self._engine_callback)
         self.sub_title = self.session_id
         for pane in self._panes():
@@ -242,16 +245,17 @@ class StationApp(App):
             self._station_closing.wait(self.options.status_interval_s)
 
     def _build_status(self) -> StationStatus:
-        engine = self.engine
-        if engine is None:
-            return StationStatus(activity="choosing a session…", log_folder=self.options.log_folder)
+        engine, rig = self.engine, self.rig
         lines = []
-        recorder = getattr(engine.rig, "recorder", None)
-        for d in engine.rig.health():
+        recorder = getattr(rig, "recorder", None)
+        for d in (rig.health() if rig is not None else []):
             detail = dict(d.detail)
             if d.name == "reskin" and recorder is not None:
                 detail["missed"] = recorder.missed
             lines.append(summarize_daemon(d.name, d.liveness, d.state, detail))
+        if engine is None:
+            return StationStatus(daemons=lines, activity="starting up…",
+                                 log_folder=self.options.log_folder)
         state = engine.state
         activity = {"busy": "robot moving", "awaiting_outcome": "waiting for the outcome",
                     "idle": "idle", "stopped": "EMERGENCY STOP", "paused": "paused"}.get(state, state)
@@ -266,8 +270,7 @@ class StationApp(App):
         self.status_panel.show(message.status)
 
     def _refresh_plot(self) -> None:
-        engine = self.engine
-        recorder = getattr(getattr(engine, "rig", None), "recorder", None)
+        recorder = getattr(self.rig, "recorder", None)
         if recorder is None:
             return
         newest = recorder.latest_t()
@@ -363,7 +366,7 @@ class StationApp(App):
             self._unsubscribe()
 
 
-def make_app(config: Mapping | None = None, *, engine: Engine | None = None,
+def make_app(config: Mapping | None = None, *, engine: Engine | None = None, rig=None,
              log_folder: str | Path = "", classifier: str = "",
              status_interval_s: float = 0.25, plot_hz: float = 10.0,
              on_start: Callable[[StationApp], None] | None = None) -> StationApp:
@@ -376,6 +379,8 @@ def make_app(config: Mapping | None = None, *, engine: Engine | None = None,
     engine : Engine, optional
         An engine with its rig and session; without one, ``on_start`` must
         attach one (e.g. after the resume prompt) with ``app.attach_engine``.
+    rig : Rig, optional
+        The rig before an engine exists (status and live plot during start-up).
     log_folder, classifier : str
         Shown in the status panel.
     status_interval_s, plot_hz : float
@@ -386,4 +391,4 @@ def make_app(config: Mapping | None = None, *, engine: Engine | None = None,
     """
     options = StationOptions(log_folder=str(log_folder), classifier=classifier,
                              status_interval_s=status_interval_s, plot_hz=plot_hz)
-    return StationApp(engine=engine, config=config, options=options, on_start=on_start)
+    return StationApp(engine=engine, config=config, options=options, on_start=on_start, rig=rig)

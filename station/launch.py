@@ -195,3 +195,251 @@ def wait_for_daemons(config, daemons, timeout: float, proc: DaemonProcess | None
             if not missing:
                 return []
     return [d for d in daemons if live.state(d) != ALIVE]
+
+
+# -- the session and the classifier, chosen inside the running station --------------
+
+def _session_dirs(logs_dir: Path) -> list[Path]:
+    """Operator sessions under ``logs_dir``, newest first (bootstrap sessions left out)."""
+    from analysis.logs import LOG_FILE
+
+    if not logs_dir.is_dir():
+        return []
+    dirs = [d for d in logs_dir.iterdir()
+            if d.is_dir() and (d / LOG_FILE).is_file() and not d.name.startswith("bootstrap")]
+    return sorted(dirs, key=lambda d: (d / LOG_FILE).stat().st_mtime, reverse=True)
+
+
+def describe_session(session_dir: Path) -> str:
+    """One line about a session for the resume prompt: cloth, episodes, trials."""
+    from analysis.logs import read_session
+
+    records = read_session(session_dir).records
+    kinds = [r.get("type") for r in records]
+    first = next((r for r in records if r.get("type") == "session"), {})
+    return (f"cloth {first.get('cloth', '?')}, operator {first.get('operator', '?') or '?'}: "
+            f"{kinds.count('episode')} episodes, {kinds.count('trial_start')} trials started, "
+            f"{kinds.count('outcome')} with an outcome")
+
+
+class StationStartup:
+    """What the station does once it is on screen: daemons, classifier, session.
+
+    1. wait for every daemon's heartbeat (the status panel shows who is missing);
+    2. load the classifier from ``models_dir``; if there is none and this is the
+       simulator, offer to collect a short simulated training set and train one
+       (the engine's bootstrap, with progress);
+    3. open the session: ``--session NAME`` resumes it (or starts it under that
+       name); otherwise the newest session is offered for resuming;
+    4. attach the engine and say what was done.
+
+    The rig is built by the caller; the engine is created here.
+    """
+
+    def __init__(self, rig, config, *, logs_dir: str | Path, models_dir: str | Path,
+                 session: str | None = None, cloth: str | None = None, operator: str = "",
+                 n_per_label: int = 8, ready_timeout: float = 20.0):
+        self.rig, self.config = rig, config
+        self.logs_dir, self.models_dir = Path(logs_dir), Path(models_dir)
+        self.session, self.cloth, self.operator = session, cloth, operator
+        self.n_per_label = n_per_label
+        self.ready_timeout = ready_timeout
+        self.model = None
+        self.model_name = ""
+        self.engine = None
+        self.said: list[str] = []      # what start-up did, in the operator's words
+
+    def __call__(self, app) -> None:
+        self.app = app
+        self._wait_for_daemons()
+
+    def _say(self, text: str, severity: str = "information") -> None:
+        self.said.append(text)
+        self.app.notify(text, severity=severity, timeout=8)
+
+    # 1. daemons --------------------------------------------------------------------
+    def _wait_for_daemons(self) -> None:
+        def wait():
+            deadline = time.monotonic() + self.ready_timeout
+            names = set(getattr(self.rig, "_names", ()) or ())
+            while time.monotonic() < deadline:
+                health = {d.name: d.liveness for d in self.rig.health()}
+                if health and all(v == "alive" for v in health.values()) and names <= set(health):
+                    return []
+                time.sleep(0.1)
+            health = {d.name: d.liveness for d in self.rig.health()}
+            return sorted(n for n in names | set(health) if health.get(n) != "alive")
+
+        def done(missing):
+            if missing:
+                self._say(f"Daemons not answering: {', '.join(missing)}. Start them "
+                          "(singulate daemons, on the robot PC) — the status line shows when they are back.",
+                          "error")
+            self._load_model()
+
+        self.app.run_worker(lambda: self.app.call_from_thread(done, wait()), thread=True,
+                            group="startup", exit_on_error=False)
+
+    # 2. classifier -----------------------------------------------------------------
+    def _load_model(self) -> None:
+        from analysis.classifier import load_model
+        from station.bootstrap import find_model
+
+        found = find_model(self.models_dir)
+        if found is not None:
+            try:
+                self.model, self.model_name = load_model(found), found.name
+                self._say(f"Classifier {found} loaded.")
+            except Exception as exc:
+                self._say(f"Classifier {found} could not be loaded: {exc}", "error")
+            self._open_session()
+            return
+        if not getattr(self.rig, "simulated", False):
+            self._say(f"No classifier in {self.models_dir}/: collect and label training episodes, "
+                      "then train one (singulate analysis train). Tactile methods wait for it.",
+                      "warning")
+            self._open_session()
+            return
+        from station.screens.bootstrap import BootstrapScreen
+
+        def run(progress):
+            from station.bootstrap import ensure_model
+            return ensure_model(self.rig, self.logs_dir, self.models_dir, progress,
+                                n_per_label=self.n_per_label)
+
+        def finished(model) -> None:
+            screen_report = getattr(self, "_bootstrap_screen", None)
+            report = getattr(screen_report, "report", None)
+            if model is not None:
+                self.model = model
+                self.model_name = Path(getattr(report, "model_path", "") or "").name or "bootstrap"
+                self._say(getattr(report, "message", "") or "Classifier trained.")
+            else:
+                self._say("No classifier: Collect works; the tactile methods need one.", "warning")
+            self._open_session()
+
+        self._bootstrap_screen = BootstrapScreen(run, str(self.models_dir), self.n_per_label)
+        self.app.push_screen(self._bootstrap_screen, finished)
+
+    # 3. session ----------------------------------------------------------------------
+    def _open_session(self) -> None:
+        if self.session:
+            self._attach(self.logs_dir / self.session, resume=(self.logs_dir / self.session).is_dir())
+            return
+        previous = _session_dirs(self.logs_dir)
+        if not previous:
+            self._attach(None, resume=False)
+            return
+        from station.screens.resume import ResumeScreen
+
+        last = previous[0]
+        try:
+            summary = describe_session(last)
+        except Exception as exc:
+            summary = f"(could not read it: {exc})"
+        self.app.push_screen(ResumeScreen(last.name, summary),
+                             lambda resume: self._attach(last if resume else None, bool(resume)))
+
+    def _attach(self, session_dir: Path | None, resume: bool) -> None:
+        from station.engine import Engine
+
+        config = _config_dict(self.config)
+        try:
+            if resume and session_dir is not None:
+                engine = Engine.resume(session_dir, self.rig, config=config, model=self.model)
+                self._say(f"Resumed session {session_dir.name}.")
+            else:
+                engine = Engine.create(self.logs_dir, self.rig, cloth=self.cloth or "gray_towel",
+                                       operator=self.operator, config=config, model=self.model,
+                                       session_id=session_dir.name if session_dir else None)
+                self._say(f"New session {engine.log.session_id} in {self.logs_dir}/.")
+        except Exception as exc:
+            self.app.report_error(f"Could not open the session: {exc}")
+            return
+        self.engine = engine
+        self.app.options.classifier = self.model_name
+        self.app.options.log_folder = str(Path(engine.log.path))
+        self.app.attach_engine(engine)
+
+
+def _config_dict(config) -> dict:
+    to_dict = getattr(config, "to_dict", None)
+    return to_dict() if to_dict else dict(config or {})
+
+
+# -- the two entry points --------------------------------------------------------------
+
+def _load_config(path: str | None, sim: bool = False):
+    from hw_daemons.config import load_config
+    return load_config(path, sim=sim)
+
+
+def _run_app(config, args, ready_timeout: float) -> int:
+    from station.app import make_app
+    from station.rig import DaemonRig
+
+    rig = DaemonRig(config)
+    startup = StationStartup(rig, config, logs_dir=args.logs, models_dir=args.models,
+                             session=args.session, cloth=args.cloth, operator=args.operator,
+                             ready_timeout=ready_timeout)
+    app = make_app(config, rig=rig, log_folder=args.logs, on_start=startup)
+    try:
+        app.run()
+    finally:
+        if startup.engine is not None:
+            startup.engine.close()
+        rig.close()
+    if app.return_code not in (None, 0):
+        return int(app.return_code)
+    return 0
+
+
+def run_station(args) -> int:
+    """``singulate station``: the operator station on daemons that already run."""
+    from hw_daemons.config import ConfigError
+    try:
+        config = _load_config(args.config)
+    except ConfigError as exc:
+        print(f"singulate station: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return _run_app(config, args, ready_timeout=10.0)
+    except ValueError as exc:   # e.g. a daemon disabled in the config
+        print(f"singulate station: {exc}", file=sys.stderr)
+        return 2
+
+
+def run_demo(args) -> int:
+    """``singulate demo``: start the simulated daemons as a child process, then the station.
+
+    The daemons stop when the station exits (also after Ctrl-C or an error).
+    """
+    from hw_daemons.config import ConfigError
+
+    workdir = Path(tempfile.mkdtemp(prefix="singulate-demo-"))
+    try:
+        config_path = write_demo_config(workdir / "demo.toml", args.config,
+                                        getattr(args, "speed", None), getattr(args, "base_port", None))
+        config = _load_config(str(config_path), sim=True)
+    except (ConfigError, OSError) as exc:
+        print(f"singulate demo: {exc}", file=sys.stderr)
+        return 2
+    Path(args.logs).mkdir(parents=True, exist_ok=True)
+    daemon_log = Path(args.logs) / "demo-daemons.log"
+    daemons = DaemonProcess(config_path, log_path=daemon_log).start()
+    try:
+        print(f"singulate demo: starting the simulated daemons (output in {daemon_log})…",
+              file=sys.stderr, flush=True)
+        missing = wait_for_daemons(config, [d for d in config.daemons], args.ready_timeout, daemons)
+        if not daemons.running:
+            print(f"singulate demo: the simulated daemons exited (code {daemons.proc.returncode}); "
+                  f"see {daemon_log}", file=sys.stderr)
+            return 1
+        if missing:
+            print(f"singulate demo: no heartbeat from {', '.join(missing)} after "
+                  f"{args.ready_timeout:g} s; see {daemon_log}", file=sys.stderr)
+            return 1
+        return _run_app(config, args, ready_timeout=args.ready_timeout)
+    finally:
+        daemons.stop()
+        shutil.rmtree(workdir, ignore_errors=True)

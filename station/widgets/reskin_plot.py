@@ -21,7 +21,7 @@ _BLOCKS = np.array(list(" ▁▂▃▄▅▆▇█"))
 _AXIS_STYLES = (Style(color="red"), Style(color="green"), Style(color="dodger_blue1"))
 _LABEL_STYLE = Style(dim=True)
 _LABEL_WIDTH = 9   # "cen Bx  "
-_VALUE_WIDTH = 9   # " ±1234µT"
+_VALUE_WIDTH = 11  # " +12345µT"
 
 
 class ReskinPlot(Widget):
@@ -94,7 +94,7 @@ class ReskinPlot(Widget):
             last = (b[-1] - b[0]).tolist()
         for ch in range(15):
             line = "".join(_BLOCKS[levels[ch]])
-            value = "" if last[ch] is None else f"{last[ch]:+8.0f}µT"
+            value = "" if last[ch] is None else f"{last[ch]:+.0f}µT"
             rows.append(Strip([
                 Segment(f"{CHANNEL_NAMES[ch]:<{_LABEL_WIDTH}}", _LABEL_STYLE),
                 Segment(line, _AXIS_STYLES[ch % 3]),

@@ -1,0 +1,123 @@
+"""The first-run dialog: no classifier yet, so offer to train one in the simulator."""
+
+from __future__ import annotations
+
+from textual import on, work
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical
+from textual.message import Message
+from textual.screen import ModalScreen
+from textual.widgets import Button, Label, ProgressBar, Static
+
+
+class BootstrapScreen(ModalScreen[object]):
+    """Offer, run and report the engine's bootstrap (``station.bootstrap.ensure_model``).
+
+    Parameters
+    ----------
+    run : callable
+        ``run(progress) -> (model, report)``; called in a worker thread,
+        ``progress(done, total, message)`` after each step.
+    models_dir : str
+        Shown in the offer.
+    n_per_label : int
+        Shown in the offer (episodes per label 0–3).
+
+    Dismisses with the model, or ``None`` when the operator declined or it failed.
+    """
+
+    BINDINGS = [Binding("enter", "accept", "Train one", show=True),
+                Binding("q", "decline", "Not now", show=True)]
+
+    class Progress(Message):
+        def __init__(self, done: int, total: int, text: str) -> None:
+            super().__init__()
+            self.done, self.total, self.text = done, total, text
+
+    class Finished(Message):
+        def __init__(self, model=None, report=None, error: BaseException | None = None) -> None:
+            super().__init__()
+            self.model, self.report, self.error = model, report, error
+
+    def __init__(self, run, models_dir: str, n_per_label: int) -> None:
+        super().__init__()
+        self._run = run
+        self.models_dir = models_dir
+        self.n_per_label = n_per_label
+        self.state = "offer"      # offer -> running -> done | failed
+        self.model = None
+        self.report = None
+
+    def compose(self) -> ComposeResult:
+        with Vertical(classes="dialog", id="bootstrap-dialog"):
+            yield Label("No classifier yet", classes="dialog-title")
+            yield Static(
+                f"There is no trained tactile classifier in {self.models_dir}/. The station can "
+                f"collect a short simulated training set now ({self.n_per_label} episodes for each "
+                "of 0, 1, 2 and 3 layers on the gray towel, labelled from the simulator's ground "
+                "truth), train a kNN on it and save it, so trials can run.\n\n"
+                "Enter: collect and train    q: not now (training episodes and the "
+                "Fixed-Open-Loop method still work)", id="bootstrap-text")
+            yield ProgressBar(total=4 * n + 1 if (n := self.n_per_label) else 1, id="bootstrap-progress",
+                              show_eta=True)
+            yield Static("", id="bootstrap-step", classes="hint")
+            with Horizontal(classes="dialog-buttons"):
+                yield Button("Collect and train (Enter)", variant="primary", id="bootstrap-go")
+                yield Button("Not now (q)", id="bootstrap-no")
+
+    def action_accept(self) -> None:
+        if self.state == "offer":
+            self.state = "running"
+            self.query_one("#bootstrap-text", Static).update(
+                "Collecting simulated training episodes… the robot moves; Esc stops everything.")
+            self.query_one("#bootstrap-go", Button).disabled = True
+            self.query_one("#bootstrap-no", Button).disabled = True
+            self._work()
+        elif self.state in ("done", "failed"):
+            self.dismiss(self.model)
+
+    def action_decline(self) -> None:
+        if self.state in ("offer", "done", "failed"):
+            self.dismiss(self.model)
+
+    @on(Button.Pressed, "#bootstrap-go")
+    def _go(self) -> None:
+        self.action_accept()
+
+    @on(Button.Pressed, "#bootstrap-no")
+    def _no(self) -> None:
+        self.action_decline()
+
+    @work(thread=True, exit_on_error=False)
+    def _work(self) -> None:
+        def progress(done, total, text):
+            self.post_message(self.Progress(done, total, text))
+        try:
+            model, report = self._run(progress)
+        except BaseException as exc:   # shown in the dialog; the station stays up
+            self.post_message(self.Finished(error=exc))
+        else:
+            self.post_message(self.Finished(model, report))
+
+    def on_bootstrap_screen_progress(self, message: Progress) -> None:
+        bar = self.query_one("#bootstrap-progress", ProgressBar)
+        bar.update(total=message.total, progress=message.done)
+        self.query_one("#bootstrap-step", Static).update(message.text)
+
+    def on_bootstrap_screen_finished(self, message: Finished) -> None:
+        text = self.query_one("#bootstrap-text", Static)
+        go = self.query_one("#bootstrap-go", Button)
+        go.disabled = False
+        if message.error is not None:
+            self.state = "failed"
+            text.update(f"Training a classifier failed: {message.error}\n\nEnter or q: continue "
+                        "without one.")
+            self.app.notify(f"Bootstrap failed: {message.error}", severity="error")
+            go.label = "Continue (Enter)"
+            return
+        self.state = "done"
+        self.model, self.report = message.model, message.report
+        what = getattr(message.report, "message", "") or "classifier ready"
+        text.update(f"Done: {what}\n\nEnter: continue to the station.")
+        go.label = "Continue (Enter)"
