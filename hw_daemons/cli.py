@@ -75,15 +75,15 @@ def collect_status(cfg, wait: float) -> list[dict]:
     from .heartbeat import Liveness
     from .streams import HEARTBEAT_PREFIX, Subscriber
 
-    names = cfg.daemons
-    live = Liveness(names)
+    names = cfg.reachable_daemons
+    live = Liveness(cfg.daemons)
     with Subscriber([cfg.endpoint(n, "pub") for n in names], [], prefix_topics=[HEARTBEAT_PREFIX]) as sub:
         deadline = time.monotonic() + wait
         while (left := deadline - time.monotonic()) > 0:
             msg = sub.recv(timeout=left)
             if msg is not None:
                 live.observe(msg)
-    return live.table()
+    return live.table()  # the simulator's world daemon appears only when heard from
 
 
 def run_status(args) -> int:
@@ -132,7 +132,7 @@ def run_tap(args) -> int:
     except ConfigError as exc:
         return _fail("tap", str(exc), 2)
     daemon = args.stream[3:] if args.stream.startswith("hb.") else STREAMS.get(args.stream)
-    if daemon is None or daemon not in cfg.daemons:
+    if daemon is None or daemon not in cfg.reachable_daemons:
         return _fail("tap", f"unknown stream '{args.stream}' (streams: {', '.join(STREAMS)}, hb.DAEMON)", 2)
     n = 0
     with Subscriber(cfg.endpoint(daemon, "pub"), [args.stream]) as sub:
@@ -202,8 +202,8 @@ def run_call(args) -> int:
         cmd_args = parse_call_args(args.args)
     except (ConfigError, ValueError) as exc:
         return _fail("call", str(exc), 2)
-    if args.daemon not in cfg.daemons:
-        return _fail("call", f"no daemon '{args.daemon}' (configured: {', '.join(cfg.daemons)})", 2)
+    if args.daemon not in cfg.reachable_daemons:
+        return _fail("call", f"no daemon '{args.daemon}' (configured: {', '.join(cfg.reachable_daemons)})", 2)
     with CommandClient(cfg.endpoint(args.daemon, "cmd"), timeout=args.timeout, retries=2, name=args.daemon) as c:
         try:
             result = c.call(args.command, **cmd_args)

@@ -89,6 +89,13 @@ class Config:
         return names
 
     @property
+    def reachable_daemons(self) -> list[str]:
+        """Every daemon a client may find running: the world's too, since a client
+        can't tell from a config file alone whether the daemons were started with --sim."""
+        d = self.data["daemons"]
+        return [n for n in d if d[n].get("enabled", True)]
+
+    @property
     def sim(self) -> bool:
         return bool(self.data.get("_sim"))
 
