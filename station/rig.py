@@ -214,8 +214,6 @@ class DaemonRig(Rig):
 
     def __init__(self, config, motion_timeout: float = 20.0, stream_timeout: float = 2.0,
                  keep_s: float = 30.0, simulated: bool | None = None):
-        from concurrent.futures import ThreadPoolExecutor
-
         from hw_daemons.commands import CommandClient
         from hw_daemons.heartbeat import Liveness
         from hw_daemons.streams import Subscriber
@@ -239,7 +237,6 @@ class DaemonRig(Rig):
                          for n in names}
         self._stop_clients = {n: CommandClient(config.endpoint(n, "cmd"), timeout=1.0, retries=1,
                                                name=n) for n in ("franka", "delta")}
-        self._pools = {n: ThreadPoolExecutor(1, thread_name_prefix=f"rig-{n}") for n in names}
         self.liveness = Liveness(names)
         sub = Subscriber([config.endpoint(n, "pub") for n in names], ["reskin"],
                          prefix_topics=["hb."])
@@ -252,23 +249,34 @@ class DaemonRig(Rig):
         from hw_daemons.commands import CommandFailed, DaemonUnavailable
 
         client = self._clients[daemon]
-        future = self._pools[daemon].submit(client.call, cmd, timeout=timeout, retries=2, **args)
-        seen = self.liveness.daemons[daemon].last_seen is not None
-        while True:
+        done = threading.Event()
+        outcome: dict = {}
+
+        def call():  # a daemon thread: a call stuck on a dead daemon never holds up exit
             try:
-                return future.result(timeout=0.02)
-            except DaemonUnavailable as exc:
-                raise RigUnavailable(daemon, str(exc)) from None
-            except CommandFailed as exc:
-                if exc.code == "timeout":
-                    raise RigUnavailable(daemon, f"{cmd}: {exc.message}") from None
-                raise RigRefused(daemon, exc.code, f"{cmd}: {exc.message}") from None
-            except TimeoutError:
-                pass
+                outcome["result"] = client.call(cmd, timeout=timeout, retries=2, **args)
+            except BaseException as exc:
+                outcome["error"] = exc
+            finally:
+                done.set()
+        threading.Thread(target=call, name=f"rig-{daemon}-{cmd}", daemon=True).start()
+        health = self.liveness.daemons[daemon]
+        while not done.wait(0.02):
             if self.cancel is not None and self.cancel.is_set():
                 raise RigInterrupted(f"{daemon}.{cmd} interrupted")
-            if seen and self.liveness.state(daemon) == "gone":
+            # a daemon we have heard from whose heartbeat stopped: no need to wait for timeouts
+            if health.last_seen is not None and health.liveness() == "gone":
                 raise RigUnavailable(daemon, f"heartbeat gone while waiting for {cmd}")
+        exc = outcome.get("error")
+        if exc is None:
+            return outcome["result"]
+        if isinstance(exc, DaemonUnavailable):
+            raise RigUnavailable(daemon, str(exc)) from None
+        if isinstance(exc, CommandFailed):
+            if exc.code == "timeout":
+                raise RigUnavailable(daemon, f"{cmd}: {exc.message}") from None
+            raise RigRefused(daemon, exc.code, f"{cmd}: {exc.message}") from None
+        raise exc
 
     def start_pose(self) -> None:
         result = self._call("franka", "start_pose", timeout=self.motion_timeout)
@@ -340,10 +348,9 @@ class DaemonRig(Rig):
 
     def close(self) -> None:
         self.recorder.stop()
-        for pool in self._pools.values():
-            pool.shutdown(wait=False, cancel_futures=True)
-        for c in list(self._clients.values()) + list(self._stop_clients.values()):
-            c.close()
+        clients = list(self._clients.values()) + list(self._stop_clients.values())
+        # a client still waiting on a dead daemon holds its lock: close in the background
+        threading.Thread(target=lambda: [c.close() for c in clients], daemon=True).start()
 
 
 def _world_answers(config) -> bool:
