@@ -159,12 +159,15 @@ class _HealthTracker:
         """Return the valid rows of ``values``; count the rest into ``out``."""
         if len(values) == 0:
             return values
-        h = frame_health(values)
-        for key in ("zeros", "nonfinite", "temp_range"):
-            out.health[key] = out.health.get(key, 0) + int(h[key].sum())
-        bad = h["bad"]
-        out.invalid_frames += int(bad.sum())
-        good = values[~bad] if bad.any() else values
+        if _all_good(values):  # the common case, in a few whole-batch ops
+            good = values
+        else:
+            h = frame_health(values)
+            for key in ("zeros", "nonfinite", "temp_range"):
+                out.health[key] = out.health.get(key, 0) + int(h[key].sum())
+            bad = h["bad"]
+            out.invalid_frames += int(bad.sum())
+            good = values[~bad]
         self._track_stuck(good)
         return good
 
@@ -172,20 +175,29 @@ class _HealthTracker:
         # run length of identical consecutive readings, carried across feeds
         if len(good) == 0:
             return
-        if self._last is not None:
-            seq = np.concatenate([self._last[None], good])
-        else:
-            seq = good
+        prev = good[-2] if len(good) >= 2 else self._last
+        if prev is None or not np.array_equal(good[-1], prev):
+            self._same_run = 0  # the trailing run is broken: cheap exit
+            self._last = good[-1].copy()
+            return
+        seq = good if self._last is None else np.concatenate([self._last[None], good])
         same = (seq[1:] == seq[:-1]).all(axis=1)
-        if self._last is None:
-            same = np.concatenate([[False], same])
-        # length of the trailing run of True in `same`
         breaks = np.flatnonzero(~same)
         if len(breaks) == 0:
             self._same_run += len(same)
         else:
-            self._same_run = len(same) - 1 - breaks[-1]
+            self._same_run = len(same) - 1 - int(breaks[-1])
         self._last = good[-1].copy()
+
+
+def _all_good(values: np.ndarray) -> bool:
+    """Whether no frame of (n, 20) values breaks a health rule (batch-wide test)."""
+    if not np.isfinite(values).all():
+        return False
+    if np.count_nonzero(values == 0.0) > MAX_EXACT_ZEROS:  # maybe spread over frames
+        return False
+    t = values[:, _T_COLS]
+    return bool(t.min() >= TEMP_MIN_C and t.max() <= TEMP_MAX_C)
 
 
 class FrameDecoder:

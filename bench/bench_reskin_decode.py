@@ -1,0 +1,226 @@
+"""ReSkin decoding speed: our bulk decoder vs. the public reskin-sensor 2.0.2 driver.
+
+Run:  python bench/bench_reskin_decode.py [--seconds 2] [--repeats 3]
+
+1. In memory: ``FrameDecoder.feed`` on the real recordings (64,350 frames)
+   in read-sized chunks (4 KiB, as a serial read returns them) and in one
+   piece; ASCII too.
+2. From a pty, a writer process writing as fast as the reader takes: ``ReskinSerial.read()`` loop vs. ``reskin_sensor.ReSkinBase
+   .get_sample()`` loop, same frames, same duration.  The writer blocks when
+   the pty buffer is full, so the rate is the reader's.
+
+Prints medians over the repeats and the ratio ours / public.  One core each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import faulthandler
+import signal
+import contextlib
+import io
+import multiprocessing
+import os
+import statistics
+import sys
+import time
+import tty
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from hw_daemons.reskin.driver import ReskinSerial  # noqa: E402
+from hw_daemons.reskin.framing import FRAME_BYTES, AsciiFrameDecoder, FrameDecoder, encode_ascii, encode_binary  # noqa: E402
+
+DATA = REPO.parent / "shared" / "data" / "reskin_indentation_real.npz"
+
+
+def frames() -> np.ndarray:
+    return np.load(DATA)["reskin"]
+
+
+def bench_memory(data: bytes, n_frames: int, chunk: int | None, repeats: int, decoder=FrameDecoder) -> float:
+    rates = []
+    for _ in range(repeats):
+        dec = decoder() if decoder is FrameDecoder else decoder(skip_first_line=False)
+        t0 = time.perf_counter()
+        if chunk is None:
+            got = dec.feed(data).frames
+        else:
+            got = 0
+            for i in range(0, len(data), chunk):
+                got += dec.feed(data[i : i + chunk]).frames
+        dt = time.perf_counter() - t0
+        assert got == n_frames, (got, n_frames)
+        rates.append(n_frames / dt)
+    return statistics.median(rates)
+
+
+class PtyWriter:
+    """A separate process writing ``data`` round and round into a raw pty's master.
+
+    A process, not a thread: the public driver busy-waits on ``in_waiting``
+    holding the GIL, which would starve a writer thread.
+    """
+
+    def __init__(self, data: bytes):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.master)
+        tty.setraw(self.slave)
+        self.path = os.ttyname(self.slave)
+        self.data = data
+        self.proc = multiprocessing.get_context("fork").Process(target=self._run, daemon=True)
+
+    def _run(self):
+        os.close(self.slave)
+        data = memoryview(self.data)
+        i, n = 0, len(data)
+        while True:
+            try:
+                w = os.write(self.master, data[i : min(i + 4096, n)])
+            except OSError:
+                return
+            i = (i + w) % n
+
+    def __enter__(self):
+        self.proc.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.proc.terminate()
+        self.proc.join(timeout=2)
+        for fd in (self.slave, self.master):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def bench_ours_pty(data: bytes, seconds: float) -> tuple[float, dict]:
+    with PtyWriter(data) as w:
+        drv = ReskinSerial(w.path, timeout=0.01)
+        drv.open()
+        drv.read()  # lock on
+        t0, got = time.perf_counter(), 0
+        while time.perf_counter() - t0 < seconds:
+            got += len(drv.read())
+        dt = time.perf_counter() - t0
+        totals = dict(drv.decoder.totals)
+        drv.close()
+    return got / dt, totals
+
+
+def _interleaved(frames_data: bytes, seconds: float, make_reader) -> float:
+    """Write 40 frames, let the reader take 40, repeat for ``seconds``.
+
+    Writer in the same process, as in hardware.md.  One extra frame is
+    written first and always stays waiting: the public driver spins until
+    *more* than one frame's bytes wait, and resets its buffer above 4,000
+    bytes, so 1 + 40 frames (3,362 bytes) is what it can take.
+    """
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    chunk = 40 * FRAME_BYTES
+    n_chunks = len(frames_data) // chunk - 1
+    reader = None
+    try:
+        reader = make_reader(path)  # opening a port flushes its input: open first
+        os.write(master, frames_data[-FRAME_BYTES:])
+        t0, got, k = time.perf_counter(), 0, 0
+        while time.perf_counter() - t0 < seconds:
+            j = k % n_chunks
+            os.write(master, frames_data[j * chunk : (j + 1) * chunk])
+            got += reader(40)
+            k += 1
+        dt = time.perf_counter() - t0
+    finally:
+        if reader is not None:
+            reader.close()
+        os.close(master)
+        os.close(slave)
+    return got / dt
+
+
+class _OursReader:
+    def __init__(self, path):
+        self.drv = ReskinSerial(path, timeout=0.01)
+        self.drv.open()
+        self.backlog = 0
+
+    def __call__(self, n):
+        # takes everything waiting (including the extra frame, once)
+        while self.backlog < n:
+            self.backlog += len(self.drv.read())
+        self.backlog -= n
+        return n
+
+    def close(self):
+        self.drv.close()
+
+
+class _PublicReader:
+    def __init__(self, path):
+        from reskin_sensor import ReSkinBase
+
+        class Quiet(ReSkinBase):
+            def _initialize(self):  # skips a print and a blocking first read; parsing is unchanged
+                pass
+
+        self.sensor = Quiet(num_mags=5, port=path, baudrate=115200, burst_mode=True)
+
+    def __call__(self, n):
+        for _ in range(n):
+            self.sensor.get_sample()
+        return n
+
+    def close(self):
+        self.sensor.close()
+
+
+def main(argv=None) -> int:
+    faulthandler.register(signal.SIGUSR1)  # kill -USR1 <pid> shows where it is
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=2.0, help="duration of each pty run")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+
+    r = frames()
+    data = encode_binary(r)
+    print(f"real frames: {len(r)} ({len(data) / 1e6:.1f} MB binary)")
+    m4k = bench_memory(data, len(r), 4096, args.repeats)
+    m1 = bench_memory(data, len(r), None, args.repeats)
+    print(f"memory, binary, 4 KiB feeds : {m4k:12,.0f} frames/s (median of {args.repeats})")
+    print(f"memory, binary, one feed    : {m1:12,.0f} frames/s")
+    text = encode_ascii(r)
+    ma = bench_memory(text, len(r), 4096, args.repeats, decoder=AsciiFrameDecoder)
+    print(f"memory, ASCII, 4 KiB feeds  : {ma:12,.0f} frames/s")
+
+    free, ours, pub = [], [], []
+    for _ in range(args.repeats):
+        rate, totals = bench_ours_pty(data, args.seconds)
+        # opening the port flushes its input, so the first frame may be cut
+        assert totals["dropped_runs"] <= 1 and totals["invalid_frames"] == 0, totals
+        free.append(rate)
+        ours.append(_interleaved(data, args.seconds, _OursReader))
+        try:
+            pub.append(_interleaved(data, args.seconds, _PublicReader))
+        except ImportError:
+            pass
+    print(f"pty, ReskinSerial, free-running writer process: {statistics.median(free):10,.0f} frames/s "
+          f"(median of {args.repeats} x {args.seconds:g} s)")
+    o = statistics.median(ours)
+    print(f"pty, 40-frame write/read cycles, ReskinSerial : {o:10,.0f} frames/s")
+    if pub:
+        p = statistics.median(pub)
+        print(f"pty, 40-frame write/read cycles, reskin-sensor: {p:10,.0f} frames/s")
+        print(f"ratio ours / public                           : {o / p:10.1f} x")
+    else:
+        print("reskin-sensor not installed: pip install reskin-sensor==2.0.2 for the comparison")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
