@@ -1,0 +1,200 @@
+"""ReSkin end to end: pty -> daemon -> ZeroMQ -> subscriber.
+
+Run:  python bench/bench_reskin_e2e.py [--seconds 30] [--rate 20000] [--latency-seconds 10]
+
+Three processes, as on the rig: a *writer* (the board: real recorded frames
+into a pty's master, paced), the *daemon* (``ReskinDaemon`` with the serial
+backend on the pty's slave, publishing on 127.0.0.1) and this process as the
+*subscriber*.
+
+1. Throughput: ``--rate`` frames/s for ``--seconds``; every frame must
+   arrive (subscriber's frame count == frames written, no seq gap); the
+   daemon's CPU share is read from /proc.
+2. Latency at 400 Hz for ``--latency-seconds``: per reading, subscriber
+   receive time minus the writer's timestamp just before it wrote that
+   frame (CLOCK_MONOTONIC is system-wide), p50 / p99 / max; and minus the
+   reading's own ``t_mono`` (its arrival in the daemon).
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tty
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from hw_daemons.reskin.framing import FRAME_BYTES, encode_binary  # noqa: E402
+from hw_daemons.streams import Subscriber  # noqa: E402
+
+DATA = REPO.parent / "shared" / "data" / "reskin_indentation_real.npz"
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def serve_daemon(path: str, pub: str, cmd: str) -> None:
+    """The daemon process: serial backend on ``path`` until SIGTERM."""
+    from hw_daemons.reskin.daemon import ReskinDaemon
+    from hw_daemons.reskin.driver import ReskinSerial
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    d = ReskinDaemon(ReskinSerial(path, timeout=0.005), pub, cmd)
+    d.start()
+    print("ready", flush=True)
+    stop.wait()
+    d.stop()
+
+
+def write_frames(master: int, data: bytes, rate: float, seconds: float, per_write: int, out: str) -> None:
+    """The writer process: ``per_write`` frames at a time, paced to ``rate``; saves write times."""
+    n_frames = int(rate * seconds)
+    n_writes = n_frames // per_write
+    chunk = per_write * FRAME_BYTES
+    n_chunks = len(data) // chunk
+    period = per_write / rate
+    times = np.empty(n_writes)
+    t0 = time.monotonic() + 0.05
+    for k in range(n_writes):
+        due = t0 + k * period
+        wait = due - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        j = k % n_chunks
+        times[k] = time.monotonic()
+        view = memoryview(data)[j * chunk : (j + 1) * chunk]
+        while len(view):
+            view = view[os.write(master, view) :]
+    np.save(out, times)
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
+
+
+def run_phase(data: bytes, rate: float, seconds: float, per_write: int) -> dict:
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    pub, cmd = f"tcp://127.0.0.1:{free_port()}", f"tcp://127.0.0.1:{free_port()}"
+    daemon = subprocess.Popen(
+        [sys.executable, __file__, "--serve-daemon", path, pub, cmd],
+        stdout=subprocess.PIPE, text=True, cwd=REPO,
+    )
+    sub = Subscriber(pub, ["reskin", "hb.reskin"])
+    tmp = tempfile.mkdtemp(prefix="reskin_e2e_")
+    times_file = os.path.join(tmp, "write_times.npy")
+    try:
+        assert daemon.stdout.readline().strip() == "ready"
+        while (m := sub.recv(timeout=5.0)) is None or m.topic != "hb.reskin":  # subscription is live
+            pass
+        writer = multiprocessing.get_context("fork").Process(
+            target=write_frames, args=(master, data, rate, seconds, per_write, times_file))
+        cpu0, wall0 = cpu_seconds(daemon.pid), time.monotonic()
+        writer.start()
+        n_expected = (int(rate * seconds) // per_write) * per_write
+        got, recv_t, first_idx, counts, t_mono_last, hb = 0, [], [], [], [], None
+        idle_deadline = time.monotonic() + seconds + 10
+        while got < n_expected and time.monotonic() < idle_deadline:
+            m = sub.recv(timeout=0.5)
+            if m is None:
+                continue
+            if m.topic == "hb.reskin":
+                hb = m.fields
+                continue
+            now = time.monotonic()
+            n = m.fields["n"]
+            got += n
+            recv_t.append(now)
+            first_idx.append(m.fields["first_index"])
+            counts.append(n)
+            t_mono_last.append(m.arrays["t_mono"])
+        wall = time.monotonic() - wall0
+        cpu = cpu_seconds(daemon.pid) - cpu0
+        writer.join(timeout=10)
+        write_times = np.load(times_file)
+        # final heartbeat with the daemon's counters
+        deadline = time.monotonic() + 2
+        while time.monotonic() < deadline:
+            m = sub.recv(timeout=0.6)
+            if m is not None and m.topic == "hb.reskin":
+                hb = m.fields
+                break
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=10)
+        sub_missed = sub.missed
+        sub.close()
+        os.close(master)
+        os.close(slave)
+    # per-reading latencies: reading i was written with write k = i // per_write
+    idx = np.concatenate([np.arange(f, f + n) for f, n in zip(first_idx, counts)]) if counts else np.empty(0, int)
+    recv = np.repeat(recv_t, counts)
+    arrival = np.concatenate(t_mono_last) if counts else np.empty(0)
+    keep = (idx // per_write) < len(write_times)
+    lat_writer = recv[keep] - write_times[idx[keep] // per_write]
+    lat_daemon = recv - arrival
+    return {
+        "written": n_expected, "received": got, "missed_messages": sub_missed, "messages": len(counts),
+        "wall_s": wall, "cpu_share": cpu / wall, "heartbeat": hb,
+        "lat_writer": lat_writer, "lat_daemon": lat_daemon,
+    }
+
+
+def pct(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) * 1e3 if len(a) else float("nan")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=30.0, help="throughput phase duration")
+    ap.add_argument("--rate", type=float, default=20000.0, help="throughput phase frames/s")
+    ap.add_argument("--latency-seconds", type=float, default=10.0, help="400 Hz latency phase duration")
+    ap.add_argument("--serve-daemon", nargs=3, metavar=("PATH", "PUB", "CMD"), help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.serve_daemon:
+        serve_daemon(*args.serve_daemon)
+        return 0
+
+    data = encode_binary(np.load(DATA)["reskin"])
+    r = run_phase(data, args.rate, args.seconds, per_write=50)
+    hb = r["heartbeat"] or {}
+    print(f"throughput: {args.rate:,.0f} frames/s for {args.seconds:g} s -> written {r['written']:,}, "
+          f"received {r['received']:,} in {r['messages']:,} messages, seq gaps missed {r['missed_messages']}, "
+          f"daemon drops {hb.get('drops')}, parse_errors {hb.get('parse_errors')}")
+    print(f"  received rate {r['received'] / r['wall_s']:,.0f} frames/s, daemon CPU {100 * r['cpu_share']:.0f} % of a core")
+    ok = r["received"] == r["written"] and r["missed_messages"] == 0
+    r = run_phase(data, 400.0, args.latency_seconds, per_write=1)
+    lw, ld = r["lat_writer"][100:], r["lat_daemon"][100:]  # skip the lock-on
+    print(f"latency at 400 Hz ({len(lw):,} readings): writer -> subscriber p50 {pct(lw, 50):.2f} ms, "
+          f"p99 {pct(lw, 99):.2f} ms, max {pct(lw, 100):.2f} ms")
+    print(f"  daemon arrival (t_mono) -> subscriber p50 {pct(ld, 50):.2f} ms, p99 {pct(ld, 99):.2f} ms; "
+          f"daemon CPU {100 * r['cpu_share']:.0f} % of a core; received {r['received']:,}/{r['written']:,}, "
+          f"missed {r['missed_messages']}")
+    ok = ok and r["received"] == r["written"] and r["missed_messages"] == 0
+    print("PASS: no frame lost" if ok else "FAIL: frames lost")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
