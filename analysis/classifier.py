@@ -205,35 +205,92 @@ class _KnnPredictor:
         return p
 
     def predict_index(self, Z: np.ndarray) -> np.ndarray:
-        idx = self._candidates(Z)
-        if idx is None:
+        if Z.shape[0] * self.train.shape[0] < 200_000 or self.train.shape[0] < 8 * self.k:
             d, nb = knn_neighbors(self.train, Z, self.k, self.sqnorm)
         else:
-            d, nb = knn_neighbors(self.train[idx], Z, self.k, self.sqnorm[idx])
-            nb = idx[nb]  # candidates keep training order, so index ties still break the same way
+            if self._index is None:
+                self._index = _ChunkIndex(self.train, self.sqnorm)
+            d, nb = self._index.neighbors(Z, self.k)
         return knn_vote(d, self.label_idx[nb], self.n_classes, self.weights)
 
-    def _candidates(self, Z: np.ndarray):
-        """Training points that can be among the k nearest of any reading in Z.
+    _index = None
 
-        A window of readings from one grasp sits close together: with c its
-        centre and r_i = |z_i - c|, the triangle inequality bounds every
-        reading's k-th distance by kth(c) + r_i, so only points with
-        |t - c| <= kth(c) + 2 max r_i can qualify.
-        """
-        n = self.train.shape[0]
-        if Z.shape[0] * n < 200_000 or n <= 4 * self.k:
-            return None
-        c = np.median(Z, axis=0)
-        r = np.sqrt(((Z - c) ** 2).sum(axis=1)).max()
-        dc = self.train - c
-        dc = np.sqrt(np.einsum("ij,ij->i", dc, dc))
-        kth = np.partition(dc, self.k - 1)[self.k - 1]
-        bound = (kth + 2.0 * r) * (1 + 1e-9) + 1e-12
-        idx = np.flatnonzero(dc <= bound)
-        if idx.size > n // 2:
-            return None
-        return idx
+
+class _ChunkIndex:
+    """Exact kNN over training readings kept in recording order, for windows of a few hundred readings.
+
+    Consecutive training readings (one episode's) sit close together: they are
+    grouped in chunks of 8 with a centre and a radius. For each query reading,
+    the exact distances to the chunks nearest the window bound its k-th
+    neighbour distance (any k training points do); the triangle inequality
+    then rules out every chunk whose centre is farther than that bound plus
+    its radius. The remaining readings get exact float64 distances, ordered by
+    (distance, training index). Bounds carry a margin for rounding, so the
+    answer is the brute-force one, only faster when the data are clustered.
+    """
+
+    def __init__(self, train: np.ndarray, sqnorm: np.ndarray, chunk: int = 8):
+        from threadpoolctl import ThreadpoolController
+
+        n = train.shape[0]
+        self.train, self.sqnorm = train, sqnorm
+        self.start = np.arange(0, n, chunk)
+        size = np.diff(np.r_[self.start, n])
+        self.slots = self.start[:, None] + np.arange(chunk)[None, :]
+        self.ok = self.slots < n
+        self.slots = np.where(self.ok, self.slots, 0)
+        self.centre = np.add.reduceat(train, self.start, axis=0) / size[:, None]
+        off = train - np.repeat(self.centre, size, axis=0)
+        self.radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", off, off), self.start))
+        self.c_sq = np.einsum("ij,ij->i", self.centre, self.centre)
+        self.c_aug = np.hstack([-2.0 * self.centre, self.c_sq[:, None]])
+        self.t_aug = np.hstack([-2.0 * train, sqnorm[:, None]])
+        r = self.radius
+        self.c_filter = np.hstack([-2.0 * self.centre, (self.c_sq - r * r)[:, None], np.ones((r.size, 1)),
+                                   -2.0 * r[:, None]])
+        self.r_max = float(r.max()) if r.size else 0.0
+        # small products: one BLAS thread is faster than two fighting over a shared machine
+        self._blas = ThreadpoolController()
+
+    def neighbors(self, Z: np.ndarray, k: int, probe: int = 4):
+        with self._blas.limit(limits=1, user_api="blas"):
+            return self._neighbors(Z, k, probe)
+
+    def _neighbors(self, Z, k, probe):
+        zq = np.einsum("ij,ij->i", Z, Z)
+        q_aug = np.hstack([Z, np.ones((Z.shape[0], 1))])
+        # window level: its centre w and radius R; the chunks nearest w are the probe
+        w = np.median(Z, axis=0)
+        dw = self.centre - w
+        dw = np.sqrt(np.einsum("ij,ij->i", dw, dw))
+        R = float(np.sqrt(((Z - w) ** 2).sum(axis=1).max()))
+        n_probe = min(probe, dw.size)
+        pc = np.argpartition(dw, n_probe - 1)[:n_probe] if dw.size > n_probe else np.arange(dw.size)
+        prow = self.slots[pc][self.ok[pc]]
+        if prow.size < k:
+            return knn_neighbors(self.train, Z, k, self.sqnorm)
+        diff = Z[:, None, :] - self.train[prow][None, :, :]
+        pd2 = np.einsum("abc,abc->ab", diff, diff)
+        ub2 = np.partition(pd2, k - 1, axis=1)[:, k - 1] if prow.size > k else pd2.max(axis=1)
+        ub = np.sqrt(ub2) * (1 + 1e-9) + 1e-12
+        # a chunk can hold a neighbour of some reading only if |w - c_t| - R - r_t <= max bound
+        tc = np.flatnonzero(dw - R - self.radius <= (float(ub.max()) + R * 1e-9) * (1 + 1e-9) + 1e-9)
+        # per reading: |z - c_t|^2 - (ub + r_t)^2 <= 0, written as one product
+        za = np.hstack([Z, np.ones((Z.shape[0], 1)), (zq - ub * ub)[:, None], ub[:, None]])
+        slack = 1e-9 * (zq.max() + self.c_sq.max() + float(ub.max()) ** 2 + self.r_max ** 2) + 1e-12
+        tc = tc[(za @ self.c_filter[tc].T).min(axis=0) <= slack]
+        cand = self.slots[tc][self.ok[tc]]
+        part = q_aug @ self.t_aug[cand].T
+        lim = ub2 - zq + 1e-9 * (zq + self.sqnorm[cand].max()) + 1e-300
+        hit = np.flatnonzero(part <= lim[:, None])
+        r, c = hit // cand.size, cand[hit % cand.size]
+        d = Z[r] - self.train[c]
+        d2 = np.einsum("ij,ij->i", d, d)
+        o = np.lexsort((c, d2, r))
+        r, c, d2 = r[o], c[o], d2[o]
+        first = np.searchsorted(r, np.arange(Z.shape[0]))
+        take = first[:, None] + np.arange(k)[None, :]
+        return np.sqrt(d2[take]), c[take]
 
 
 # --------------------------------------------------------------------------- SVM

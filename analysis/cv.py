@@ -240,21 +240,29 @@ def _same_pool_folds(ds, pool, n_folds, test_fraction, seed):
 # --------------------------------------------------------------------------- fast exact kNN folds
 
 def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights: str = "distance",
-                       on_fold: Callable[[], None] | None = None, chunk: int = 32) -> list[np.ndarray]:
+                       on_fold: Callable[[], None] | None = None, chunk: int = 8,
+                       workers: int = 2) -> list[np.ndarray]:
     """kNN predictions of every fold, identical to fitting StandardScaler + kNN per fold.
 
     Why it is fast: readings of one episode taken one after another sit close
     together. Each episode is cut into chunks of ``chunk`` consecutive
-    readings; per fold (in that fold's standardized space) each chunk gets a
-    centre and a radius, and the triangle inequality bounds which training
-    chunks can hold any of a test chunk's k nearest neighbours. Only those are
-    compared, with a BLAS pre-selection and exact float64 distances for the
-    final order (equal distances by training index, as sklearn's brute force).
-    The bounds carry a margin for rounding, so no neighbour is ever missed:
-    the result is exact whatever the data; only the speed depends on it.
+    readings; per fold, in that fold's standardized space, each chunk gets a
+    centre and a radius (the farthest reading from the centre).
 
-    Rows of ``X`` must be grouped by episode (as ``Dataset`` builds them) for
-    the chunks to be tight; any order is still correct.
+    1. An upper bound on each test reading's k-th neighbour distance: its
+       exact distances to the readings of the few training chunks whose
+       centres are nearest its own chunk's centre (any k training readings bound it).
+    2. By the triangle inequality a training chunk can hold a neighbour only
+       if |c_q - c_t| - r_q - r_t <= that bound; only those chunk pairs are
+       compared, all at once as a batch of small matrix products.
+    3. Readings within the bound get exact float64 distances; the k nearest
+       are taken with equal distances in training-index order (as sklearn's
+       brute force), then voted as ``KNeighborsClassifier`` does.
+
+    Every bound carries a margin for rounding, so no neighbour is missed: the
+    result is exact whatever the data; only the speed depends on it. Rows of
+    ``X`` should be grouped by episode in recording order (as ``Dataset``
+    builds them) for chunks to be tight; any order is still correct.
     """
     from threadpoolctl import threadpool_limits
 
@@ -264,82 +272,120 @@ def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights
     classes = np.unique(y)
     y_idx = np.searchsorted(classes, y)
     groups = np.asarray(groups)
+    n = X.shape[0]
     # chunks: runs of consecutive rows of one episode, at most `chunk` long
-    starts = [0]
-    for i in range(1, X.shape[0] + 1):
-        if i == X.shape[0] or groups[i] != groups[i - 1] or i - starts[-1] >= chunk:
-            starts.append(i)
-    bounds = np.asarray(starts)
-    c_start, c_end = bounds[:-1], bounds[1:]
-    c_size = c_end - c_start
+    new_group = np.r_[True, groups[1:] != groups[:-1]]
+    run_start = np.maximum.accumulate(np.where(new_group, np.arange(n), 0))
+    c_start = np.flatnonzero(new_group | ((np.arange(n) - run_start) % chunk == 0))
+    c_size = np.diff(np.r_[c_start, n])
+    slots = c_start[:, None] + np.arange(chunk)[None, :]
+    slot_ok = np.arange(chunk)[None, :] < c_size[:, None]
+    slots = np.where(slot_ok, slots, n)               # row n: a zero padding row, masked out
     c_group = groups[c_start]
     row_chunk = np.repeat(np.arange(c_start.size), c_size)
+    geo = (c_start, c_size, slots, slot_ok, row_chunk)
     out = []
-    with threadpool_limits(1):  # small GEMMs: one thread is faster, and the machine is shared
-        for fold in folds:
-            tr_mask = np.isin(groups, fold.train)
-            std = Standardizer.fit(X[tr_mask])
-            Z = std.transform(X)              # elementwise, so rows equal sklearn's on the subsets
-            out.append(classes[_knn_fold(Z, y_idx, tr_mask, np.isin(c_group, fold.train),
-                                         np.isin(c_group, fold.test), c_start, c_end, c_size,
-                                         row_chunk, k, weights)])
-            if on_fold:
-                on_fold()
+    def one(fold):
+        tr_mask = np.isin(groups, fold.train)
+        std = Standardizer.fit(X[tr_mask])
+        Z = std.transform(X)              # elementwise, so rows equal sklearn's on the subsets
+        return classes[_knn_fold(Z, y_idx, np.isin(c_group, fold.train), np.isin(c_group, fold.test), geo, k,
+                                 weights)]
+
+    workers = max(1, min(int(workers), len(folds)))
+    # many small products: one BLAS thread each is faster; folds run side by side instead
+    with threadpool_limits(1):
+        if workers == 1:
+            for fold in folds:
+                out.append(one(fold))
+                if on_fold:
+                    on_fold()
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(workers) as pool:
+                for pred in pool.map(one, folds):   # in fold order
+                    out.append(pred)
+                    if on_fold:
+                        on_fold()
     return out
 
 
-def _knn_fold(Z, y_idx, tr_mask, tr_chunks, te_chunks, c_start, c_end, c_size, row_chunk, k, weights):
-    n_cls = int(y_idx[tr_mask].max()) + 1
+def _knn_fold(Z, y_idx, tr_chunks, te_chunks, geo, k, weights, probe_chunks=6, block=8):
+    c_start, c_size, slots, slot_ok, row_chunk = geo
+    m = slots.shape[1]
+    Zp = np.vstack([Z, np.zeros((1, Z.shape[1]))])
+    sqn = np.einsum("ij,ij->i", Zp, Zp)
     centre = np.add.reduceat(Z, c_start, axis=0) / c_size[:, None]
     off = Z - centre[row_chunk]
     radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", off, off), c_start))
-    sqn = np.einsum("ij,ij->i", Z, Z)
-    tr_ids = np.flatnonzero(tr_chunks)
-    tr_c, tr_r, tr_n = centre[tr_ids], radius[tr_ids], c_size[tr_ids]
-    te_ids = np.flatnonzero(te_chunks)
-    n_te_rows = int(c_size[te_ids].sum())
-    dist = np.empty((n_te_rows, k))
-    nbr = np.empty((n_te_rows, k), dtype=np.int64)
-    at = 0
-    for q in te_ids:
-        qr = np.arange(c_start[q], c_end[q])
-        rq = radius[q]
-        dcc = tr_c - centre[q]
-        dcc = np.sqrt(np.einsum("ij,ij->i", dcc, dcc))
-        # every point of chunk t is within dcc + rq + r_t of every reading of q:
-        # walk chunks by that bound until k points are covered -> an upper bound on the k-th distance
-        ub_each = dcc + rq + tr_r
-        order = np.argsort(ub_each, kind="stable")
-        enough = np.searchsorted(np.cumsum(tr_n[order]), k)
-        ub = ub_each[order[enough]]
-        lb = dcc - rq - tr_r
-        keep = tr_ids[lb <= ub * (1 + 1e-7) + 1e-9]
-        rows = _ranges(c_start[keep], c_end[keep])
-        A = Z[rows]
-        approx = sqn[qr][:, None] + sqn[rows][None, :] - 2.0 * (Z[qr] @ A.T)
-        kth = np.partition(approx, k - 1, axis=1)[:, k - 1] if rows.size > k else approx.max(axis=1)
-        slack = 1e-9 * (sqn[qr] + sqn[rows].max()) + 1e-300
-        r, c = np.nonzero(approx <= (kth + 2 * slack)[:, None])
-        d2 = Z[qr[r]] - A[c]
-        d2 = np.einsum("ij,ij->i", d2, d2)
-        g = rows[c]
-        o = np.lexsort((g, d2, r))
-        r, g, d2 = r[o], g[o], d2[o]
-        first = np.searchsorted(r, np.arange(qr.size))
-        take = first[:, None] + np.arange(k)[None, :]
-        dist[at:at + qr.size] = np.sqrt(d2[take])
-        nbr[at:at + qr.size] = g[take]
-        at += qr.size
-    return knn_vote(dist, y_idx[nbr], n_cls, weights)
-
-
-def _ranges(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Concatenation of arange(s, e) for each pair, in order."""
-    lens = ends - starts
-    if lens.size == 0:
-        return np.empty(0, dtype=np.int64)
-    offs = np.repeat(starts - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
-    return np.arange(lens.sum()) + offs
+    T = np.flatnonzero(tr_chunks)
+    Q = np.flatnonzero(te_chunks)
+    cq, ct = centre[Q], centre[T]
+    nq, nt = np.einsum("ij,ij->i", cq, cq), np.einsum("ij,ij->i", ct, ct)
+    dcc2 = nq[:, None] + nt[None, :] - 2.0 * (cq @ ct.T)
+    err = 1e-9 * (nq[:, None] + nt[None, :]) + 1e-300
+    # 1. upper bound per test reading from the nearest training chunks (exact distances)
+    n_probe = min(probe_chunks, T.size)
+    near = np.argpartition(dcc2, n_probe - 1, axis=1)[:, :n_probe] if T.size > n_probe else \
+        np.broadcast_to(np.arange(T.size), (Q.size, T.size))
+    prow = slots[T[near]].reshape(Q.size, -1)                                # (nQ, n_probe*m)
+    pok = slot_ok[T[near]].reshape(Q.size, -1)
+    qrow = slots[Q]                                                          # (nQ, m)
+    diff = Zp[qrow][:, :, None, :] - Zp[prow][:, None, :, :]
+    pd2 = np.einsum("abcd,abcd->abc", diff, diff)
+    pd2 = np.where(pok[:, None, :], pd2, np.inf)
+    if pd2.shape[2] > k:
+        ub2 = np.partition(pd2, k - 1, axis=2)[:, :, k - 1]                 # (nQ, m)
+    else:
+        ub2 = np.full(pd2.shape[:2], np.inf)
+    ub2 = np.where(slot_ok[Q], ub2, -np.inf)
+    ubmax = np.sqrt(ub2.max(axis=1))
+    # 2. chunk pairs that can hold a neighbour: |c_q - c_t| - r_q - r_t <= bound
+    dlow = np.sqrt(np.maximum(dcc2 - err, 0.0))
+    qi, ti = np.nonzero(dlow - radius[Q][:, None] - radius[T][None, :] <= ubmax[:, None] * (1 + 1e-9) + 1e-12)
+    # 3. candidate readings within the bound, exact distances, k nearest by (distance, index);
+    #    a few test chunks at a time, so numpy's per-call overhead is paid rarely
+    order = np.argsort(qi, kind="stable")
+    qi, ti = qi[order], ti[order]
+    cuts = np.searchsorted(qi, np.arange(Q.size + 1))
+    # |z - t|^2 <= lim  <=>  z.(-2t) + |t|^2 <= lim - |z|^2 : one product with augmented rows
+    t_aug = np.hstack([-2.0 * Zp, sqn[:, None]]).astype(np.float32)
+    c_aug = np.hstack([-2.0 * centre, np.einsum("ij,ij->i", centre, centre)[:, None]])
+    rows_q, rows_t = [], []
+    for s0 in range(0, Q.size, block):
+        s1 = min(s0 + block, Q.size)
+        tc = T[np.unique(ti[cuts[s0]:cuts[s1]])]
+        ok = slot_ok[Q[s0:s1]]
+        qr = slots[Q[s0:s1]][ok]
+        ub_q2 = ub2[s0:s1][ok]
+        q_aug = np.hstack([Zp[qr], np.ones((qr.size, 1))])
+        q32 = q_aug.astype(np.float32)
+        sq = sqn[qr]
+        # per reading: |z_i - c_t| - r_t <= its own bound (tighter than the chunk-level test)
+        dqc2 = q_aug @ c_aug[tc].T
+        dqc2 += sq[:, None]
+        dqc2 -= 1e-9 * (sq[:, None] + c_aug[tc, -1][None, :]) + 1e-300
+        ub = np.sqrt(ub_q2) * (1 + 1e-9) + 1e-12
+        tc = tc[(np.sqrt(np.maximum(dqc2, 0.0)) - radius[tc][None, :] <= ub[:, None]).any(axis=0)]
+        cand = slots[tc][slot_ok[tc]]                  # training rows of the candidate chunks
+        part = q32 @ t_aug[cand].T          # float32 only pre-selects; the margin covers its rounding
+        lim = ub_q2 - sq + 1e-5 * (sq + sqn[cand].max()) + 1e-30
+        hit = np.flatnonzero(part <= lim[:, None])
+        rows_q.append(qr[hit // cand.size])
+        rows_t.append(cand[hit % cand.size])
+    rq, rt = np.concatenate(rows_q), np.concatenate(rows_t)
+    d = Z[rq] - Z[rt]
+    d2 = np.einsum("ij,ij->i", d, d)
+    o = np.lexsort((rt, d2, rq))
+    rq, rt, d2 = rq[o], rt[o], d2[o]
+    test_rows = np.unique(rq)
+    first = np.searchsorted(rq, test_rows)
+    if (np.diff(np.r_[first, rq.size]) < k).any():
+        raise AssertionError("kNN CV: a test reading has fewer than k candidates (bound bug)")
+    take = first[:, None] + np.arange(k)[None, :]
+    n_cls = int(y_idx[np.isin(row_chunk, T)].max()) + 1
+    return knn_vote(np.sqrt(d2[take]), y_idx[rt[take]], n_cls, weights)
 
 
 def knn_cv_predictions_plain(X, y, groups, folds: Sequence[Fold], k: int = 10,

@@ -1,0 +1,78 @@
+"""Benchmark: 100-fold episode-grouped kNN CV on 18,838 readings, fast path vs the plain sklearn loop.
+
+    /work/venv/bin/python bench/bench_cv.py [--folds 100] [--plain-folds 100] [--workers 2]
+
+The plain loop fits StandardScaler + KNeighborsClassifier(k=10, distance,
+brute force) per fold and predicts. The fast path is
+``analysis.cv.knn_cv_predictions``. Predictions are asserted identical on
+every fold the plain loop ran. ``--plain-folds`` < ``--folds`` times the plain
+loop on the first folds only and scales its time up (say so when quoting it).
+Reports wall and CPU seconds (CPU time is steadier on a shared machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from synthetic_episodes import synthetic_dataset  # noqa: E402
+
+from analysis.cv import episode_folds, knn_cv_predictions, knn_cv_predictions_plain  # noqa: E402
+
+
+def timed(fn):
+    w, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w, time.process_time() - c
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--folds", type=int, default=100)
+    ap.add_argument("--plain-folds", type=int, default=100)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    ds = synthetic_dataset(seed=args.seed)
+    folds = episode_folds(ds.episode_labels, args.folds, 0.2, seed=args.seed)
+    knn_cv_predictions(ds.X, ds.y, ds.groups, folds[:1], workers=1)         # warm up imports
+    knn_cv_predictions_plain(ds.X, ds.y, ds.groups, folds[:1])
+
+    fast, fast_wall, fast_cpu = timed(lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds,
+                                                                 workers=args.workers))
+    fast1, fast1_wall, fast1_cpu = timed(lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds, workers=1))
+    n_plain = min(args.plain_folds, args.folds)
+    plain, plain_wall, plain_cpu = timed(lambda: knn_cv_predictions_plain(ds.X, ds.y, ds.groups, folds[:n_plain]))
+    scale = args.folds / n_plain
+
+    mismatches = sum(int((a != b).sum()) for a, b in zip(fast, plain))
+    mismatches += sum(int((a != b).sum()) for a, b in zip(fast1, fast))
+    assert mismatches == 0, f"fast kNN CV differs from the plain loop on {mismatches} readings"
+
+    report = {
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load "
+                   f"{os.getloadavg()[0]:.1f}",
+        "readings": ds.n_readings, "episodes": ds.n_episodes, "folds": args.folds,
+        "fast_wall_s": round(fast_wall, 2), "fast_cpu_s": round(fast_cpu, 2), "fast_workers": args.workers,
+        "fast_1worker_wall_s": round(fast1_wall, 2), "fast_1worker_cpu_s": round(fast1_cpu, 2),
+        "plain_folds_run": n_plain,
+        "plain_wall_s": round(plain_wall * scale, 2), "plain_cpu_s": round(plain_cpu * scale, 2),
+        "speedup_wall": round(plain_wall * scale / fast_wall, 2),
+        "speedup_wall_1worker": round(plain_wall * scale / fast1_wall, 2),
+        "identical_predictions": True, "test_readings_compared": int(sum(len(p) for p in plain)),
+    }
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,76 @@
+"""Benchmark: the station's window decision (160 readings) and model file load time, per model kind.
+
+    /work/venv/bin/python bench/bench_predict.py [--windows 200]
+
+Trains each kind on 95 % of the synthetic paper-sized dataset (18,838
+readings, 55 episodes), saves and loads the model file, then decides windows
+of 160 consecutive readings drawn from the held-out episodes. Target: a
+window decided in < 5 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from synthetic_episodes import synthetic_dataset  # noqa: E402
+
+from analysis.classifier import MODEL_KINDS, fit_model, load_model  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--windows", type=int, default=200)
+    ap.add_argument("--kinds", nargs="*", default=list(MODEL_KINDS))
+    args = ap.parse_args(argv)
+
+    ds = synthetic_dataset()
+    rng = np.random.default_rng(0)
+    held = rng.permutation(ds.n_episodes)[:3]
+    train = ds.select_episodes(np.setdiff1d(np.arange(ds.n_episodes), held))
+    windows = []
+    for _ in range(args.windows):
+        e = held[rng.integers(held.size)]
+        rows = np.flatnonzero(ds.groups == e)
+        s = rng.integers(0, rows.size - 160)
+        windows.append(ds.X[rows[s:s + 160]])
+    out = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+           "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load "
+                      f"{os.getloadavg()[0]:.1f}",
+           "training_readings": train.n_readings, "window": 160, "kinds": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for kind in args.kinds:
+            model = fit_model(train.X, train.y, kind)
+            path = model.save(Path(tmp) / f"{kind}.npz")
+            loads = []
+            for _ in range(10):
+                t = time.perf_counter()
+                loaded = load_model(path)
+                loads.append(time.perf_counter() - t)
+            loaded.decide(windows[0])  # warm-up
+            lat = []
+            for w in windows:
+                t = time.perf_counter()
+                loaded.decide(w)
+                lat.append(time.perf_counter() - t)
+            lat = np.array(lat) * 1e3
+            out["kinds"][kind] = {"file_kb": round(path.stat().st_size / 1024), "load_ms_median": round(
+                float(np.median(loads)) * 1e3, 2), "decide_ms_median": round(float(np.median(lat)), 3),
+                "decide_ms_p95": round(float(np.percentile(lat, 95)), 3),
+                "decide_ms_max": round(float(lat.max()), 3)}
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
