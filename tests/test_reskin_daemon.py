@@ -154,3 +154,15 @@ def test_build_from_the_sim_config():
     d = build(config)
     assert isinstance(d.source, SimulatedSkin)
     assert d.pub_endpoint == config["daemons.reskin.pub"]
+
+
+def test_sim_backend_reads_the_shared_world():
+    from hw_daemons.world import World
+    from hw_daemons.world.clock import ManualClock
+
+    world = World(seed=3, clock=ManualClock())
+    d = build(load_config(sim=True), world=world)
+    assert d.clock is world.clock and d.source.clock is world.clock
+    assert d.source.contact == world.tactile_delta
+    world.clock.advance(0.5)
+    assert len(d.source.read()) == 201  # 400 Hz of the world's time, t = 0 included
