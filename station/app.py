@@ -284,12 +284,20 @@ class StationApp(App):
 
     def action_show_tab(self, tab: str) -> None:
         self.tabs.active = tab
+        pane = {"collect": self.collect_pane, "trials": self.trials_pane,
+                "results": self.results_pane}[tab]
+        pane.focus_main()
 
     def on_tabbed_content_tab_activated(self, event: TabbedContent.TabActivated) -> None:
+        # Focus whatever tab is active *now*: a late event for an earlier tab must
+        # not pull the keyboard back to it.
+        self.call_after_refresh(self._focus_active_pane)
+
+    def _focus_active_pane(self) -> None:
         pane = {"collect": self.collect_pane, "trials": self.trials_pane,
-                "results": self.results_pane}.get(event.pane.id or "")
-        if pane is not None:
-            self.call_after_refresh(pane.focus_main)
+                "results": self.results_pane}.get(self.tabs.active)
+        if pane is not None and len(self.screen_stack) == 1:
+            pane.focus_main()
 
     def action_emergency_stop(self) -> None:
         """Stop the arm and open the gripper, whatever is happening (any screen)."""

@@ -40,8 +40,11 @@ class OutcomeScreen(ModalScreen[tuple[str, str | None, str] | None]):
     Dismisses with ``(outcome, failure_type, note)`` or ``None`` (ctrl+g).
     """
 
+    AUTO_FOCUS = None
+
     BINDINGS = [Binding(key, f"choose('{key}')", _WORDS[o].split(":")[0], show=False)
-                for key, o in OUTCOME_KEYS.items()] + [Binding("ctrl+g", "cancel", "Cancel")]
+                for key, o in OUTCOME_KEYS.items()] + [Binding("n", "edit_note", "Edit note"),
+                                               Binding("ctrl+g", "cancel", "Cancel")]
 
     def __init__(self, trial) -> None:
         super().__init__()
@@ -52,13 +55,12 @@ class OutcomeScreen(ModalScreen[tuple[str, str | None, str] | None]):
             yield Label(f"Correct the outcome of trial {self.trial.number}", classes="dialog-title")
             yield Static(f"Recorded: {describe_outcome(self.trial.outcome, self.trial.failure_type)}")
             yield Static("\n".join(f"{key}: {_WORDS[o]}" for key, o in OUTCOME_KEYS.items()))
-            yield Label("Note (Tab to edit, Tab again to leave):")
-            yield Input(self.trial.note or "", id="outcome-note")
+            yield Label("Note (n to edit, Enter when done):")
+            note = Input(self.trial.note or "", id="outcome-note")
+            # Not focusable until asked for: the outcome letters must reach the dialog.
+            note.can_focus = False
+            yield note
             yield Label("ctrl+g: cancel", classes="hint")
-
-    def on_mount(self) -> None:
-        # Start with the keys, not the note field, so one key records.
-        self.set_focus(None)
 
     def action_choose(self, key: str) -> None:
         outcome, failure = OUTCOME_KEYS[key]
@@ -67,6 +69,13 @@ class OutcomeScreen(ModalScreen[tuple[str, str | None, str] | None]):
     def action_cancel(self) -> None:
         self.dismiss(None)
 
+    def action_edit_note(self) -> None:
+        note = self.query_one("#outcome-note", Input)
+        note.can_focus = True
+        note.focus()
+
     @on(Input.Submitted, "#outcome-note")
     def _leave_note(self) -> None:
+        note = self.query_one("#outcome-note", Input)
+        note.can_focus = False
         self.set_focus(None)

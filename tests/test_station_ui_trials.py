@@ -1,0 +1,128 @@
+"""The Trials tab: set up, confirm the cloth, the policy's progress, every outcome key, corrections."""
+
+from __future__ import annotations
+
+import pytest
+from textual.widgets import DataTable
+
+from tests.station_ui_helpers import (SIZE, fake_engine, records, robot_idle, run_trial, screen_shown,
+                                      show_tab,
+                                      start_experiment, station, until)
+
+
+async def test_setup_dialog_starts_an_experiment_with_ten_trials_per_method_by_default(tmp_path):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await show_tab(pilot, app, "f2")
+        await pilot.press("ctrl+n")
+        dialog = await screen_shown(pilot, app, "ExperimentSetupScreen")
+        assert dialog.query_one("#setup-trials").value == "10"
+        await pilot.press("ctrl+s")
+        await until(pilot, lambda: engine.experiment is not None, "experiment")
+    (exp,) = records(engine, "experiment")
+    assert exp["target_k"] == 1 and exp["trials_per_method"] == 10 and exp["cloth"] == "gray_towel"
+    assert len(exp["methods"]) == 3
+
+
+async def test_setup_dialog_refuses_zero_trials_and_names_the_field(tmp_path):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await show_tab(pilot, app, "f2")
+        await pilot.press("ctrl+n")
+        dialog = await screen_shown(pilot, app, "ExperimentSetupScreen")
+        dialog.query_one("#setup-trials").value = "0"
+        await pilot.press("ctrl+s")
+        await pilot.pause()
+        assert "trials per method must be at least 1" in str(app.screen.query_one("#setup-error").render())
+        assert engine.experiment is None
+
+
+async def test_a_trial_shows_each_attempt_and_waits_for_the_outcome(tmp_path):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        await run_trial(pilot, app)
+        trial = engine.current_trial
+        assert trial.state == "awaiting_outcome"
+        table = app.trials_pane.query_one("#trial-attempts", DataTable)
+        assert table.row_count == len(trial.attempts) >= 1
+        last = table.get_row_at(table.row_count - 1)
+        assert last[1] == f"{trial.attempts[-1].height_m * 1000:.1f}"
+        assert last[4] in ("lift 4 cm (end)", "stop: attempts exhausted")
+        assert "Record the outcome" in str(app.trials_pane.query_one("#trial-prompt").render())
+
+
+@pytest.mark.parametrize("key, outcome, failure", [
+    ("s", "success", None),
+    ("p", "prediction_failure", "premature"),
+    ("e", "prediction_failure", "exhausted"),
+    ("w", "grasp_failure", "wrong_layers"),
+    ("l", "grasp_failure", "slipped"),
+])
+async def test_each_outcome_key_records_it_and_reveals_the_method(tmp_path, key, outcome, failure):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        await run_trial(pilot, app)
+        await pilot.press(key)
+        await pilot.pause()
+        (rec,) = records(engine, "outcome")
+        assert (rec["outcome"], rec["failure_type"]) == (outcome, failure)
+        reveal = str(app.trials_pane.query_one("#method-reveal").render())
+        assert f"method was: {rec['method']}" in reveal
+
+
+async def test_note_then_outcome_then_correction_of_the_last_outcome(tmp_path):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        await run_trial(pilot, app)
+        await pilot.press("n")
+        await screen_shown(pilot, app, "NoteScreen")
+        await pilot.press(*"folded", "enter")
+        await pilot.pause()
+        await pilot.press("s")
+        await pilot.pause()
+        assert records(engine, "outcome")[0]["note"] == "folded"
+        await pilot.press("c")                       # correct the last outcome
+        await screen_shown(pilot, app, "OutcomeScreen")
+        await pilot.press("l")                       # grasp failure: slipped
+        await pilot.pause()
+        (fix,) = records(engine, "outcome_correction")
+        assert (fix["outcome"], fix["failure_type"], fix["note"]) == ("grasp_failure", "slipped", "folded")
+        assert "slipped" in str(app.trials_pane.query_one("#method-reveal").render())
+
+
+async def test_outcome_keys_do_nothing_before_a_trial_finished(tmp_path):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        await pilot.press("s", "p")
+        await pilot.pause()
+    assert records(engine, "outcome") == []
+
+
+async def test_next_trial_after_the_outcome_and_results_tab_counts_it(tmp_path):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        for _ in range(2):
+            await run_trial(pilot, app)
+            await pilot.press("s")
+            await pilot.pause()
+        await show_tab(pilot, app, "f3")
+        table = app.results_pane.query_one("#results-table", DataTable)
+        methods = {records(engine, "outcome")[i]["method"] for i in range(2)}
+        shown = {table.get_row_at(i)[2] for i in range(table.row_count)}
+        assert shown == methods
+        assert all(table.get_row_at(i)[3] == "1/1" for i in range(table.row_count))
+        progress = app.results_pane.query_one("#method-progress", DataTable)
+        done = {progress.get_row(m)[1] for m in methods}
+        assert done == {"1/1"}
