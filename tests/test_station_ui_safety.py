@@ -1,0 +1,123 @@
+"""Abort and emergency stop from any screen; a daemon that stops answering pauses the run."""
+
+from __future__ import annotations
+
+from station.rig import RigUnavailable
+from tests.station_ui_helpers import (SIZE, fake_engine, records, robot_idle, run_trial, screen_shown,
+                                      show_tab, start_experiment, station, until)
+
+
+def banner_text(app) -> str:
+    return str(app.banner.render()) if app.banner.has_class("-shown") else ""
+
+
+async def test_abort_key_aborts_a_running_trial_and_logs_it(tmp_path):
+    engine = fake_engine(tmp_path, step_delay=0.05)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        await pilot.press("enter")
+        await until(pilot, lambda: engine.current_trial is not None
+                    and engine.current_trial.state == "running", "trial running")
+        await pilot.press("a")
+        await robot_idle(pilot, app)
+        (rec,) = records(engine, "trial_aborted")
+        assert "operator" in rec["reason"]
+        assert records(engine, "outcome") == []
+        assert "aborted" in str(app.trials_pane.query_one("#method-reveal").render())
+        await run_trial(pilot, app)                      # the next trial runs normally
+        assert engine.current_trial.state == "awaiting_outcome"
+
+
+async def test_abort_before_running_aborts_the_waiting_trial_too(tmp_path):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        await run_trial(pilot, app)                      # awaiting its outcome
+        await pilot.press("a")
+        await pilot.pause()
+        assert len(records(engine, "trial_aborted")) == 1 and engine.current_trial is None
+
+
+async def test_escape_stops_the_arm_and_opens_the_gripper_from_any_screen(tmp_path):
+    engine = fake_engine(tmp_path, step_delay=0.05)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        await pilot.press("enter")
+        await until(pilot, lambda: engine.current_trial is not None
+                    and engine.current_trial.state == "running", "trial running")
+        await pilot.press("n")                           # a dialog is open...
+        await screen_shown(pilot, app, "NoteScreen")
+        await pilot.press("escape")                      # ...the panic key still works
+        await robot_idle(pilot, app)
+        assert engine.rig.stops >= 1 and not engine.rig.closed
+        assert engine.state == "stopped"
+        assert len(app.screen_stack) == 1
+        assert "EMERGENCY STOP" in banner_text(app)
+        assert len(records(engine, "trial_aborted")) == 1
+        await pilot.press("enter")                       # nothing moves while stopped
+        await pilot.pause()
+        assert engine.current_trial is None and not app.robot_busy
+        await pilot.press("r")                           # the operator releases the stop
+        await pilot.pause()
+        assert engine.state == "idle" and banner_text(app) == ""
+        await run_trial(pilot, app)
+        assert engine.current_trial.state == "awaiting_outcome"
+
+
+async def test_escape_during_collection_stops_too(tmp_path):
+    engine = fake_engine(tmp_path, step_delay=0.05)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("space")
+        await until(pilot, lambda: app.robot_busy, "episode started")
+        await pilot.press("escape")
+        await robot_idle(pilot, app)
+        assert engine.rig.stops == 1 and engine.state == "stopped"
+        assert records(engine, "episode") == []
+
+
+async def test_a_daemon_that_stops_answering_pauses_until_resumed(tmp_path):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        engine.rig.fail_next = RigUnavailable("franka", "no reply after 3 tries")
+        await pilot.press("enter")
+        await until(pilot, lambda: engine.state == "paused", "run paused")
+        await until(pilot, lambda: "PAUSED" in banner_text(app), "pause banner")
+        assert "franka" in banner_text(app)
+        moves = len(engine.rig.calls)
+        await pilot.pause(0.1)
+        assert len(engine.rig.calls) == moves           # nothing moves while paused
+        await show_tab(pilot, app, "f1")                 # resume works from any tab
+        await pilot.press("r")
+        await robot_idle(pilot, app)
+        assert engine.current_trial.state == "awaiting_outcome"
+        assert banner_text(app) == ""
+
+
+async def test_resume_refuses_while_the_daemon_is_still_gone(tmp_path):
+    from station.rig import DaemonState
+
+    engine = fake_engine(tmp_path)
+    gone = [DaemonState("franka", "gone")]
+    engine.rig.health = lambda: gone
+    app = station(engine)
+    shown = []
+    app.notify = lambda message, **kw: shown.append(message)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        engine.rig.fail_next = RigUnavailable("franka", "heartbeat gone")
+        await pilot.press("enter")
+        await until(pilot, lambda: engine.state == "paused", "run paused")
+        await pilot.press("r")
+        await pilot.pause()
+        assert engine.state == "paused"
+        assert any("still gone" in m for m in shown)
+        gone[:] = [DaemonState("franka", "alive")]       # it is back
+        await pilot.press("r")
+        await robot_idle(pilot, app)
+        assert engine.current_trial.state == "awaiting_outcome"
