@@ -16,10 +16,9 @@ Usage::
 
     /work/venv/bin/python bench/sim_classifier_study.py --seeds 0 1 2 --out /tmp/study.md
 
-Readings are a rest baseline (the real board's), white noise 3.2 / 4.7 µT,
-quantization 0.2 / 0.3227 µT and a slow drift, plus ``world.tactile_delta()``;
-the ReSkin simulator (``hw_daemons.reskin.sim``) is used instead when it offers
-``SimulatedSkin``.
+Readings come from the ReSkin simulator (``hw_daemons.reskin.sim.SimulatedSkin``,
+board 1: real rest baseline, white noise, quantization, drift) with
+``world.tactile_delta()`` as its contact, read in chunks of 10 readings (25 ms).
 """
 
 from __future__ import annotations
@@ -35,17 +34,15 @@ from sklearn.neighbors import KNeighborsClassifier
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
+from hw_daemons.reskin.sim import SimulatedSkin
 from hw_daemons.world import CLOTHS, ManualClock, World, get_cloth
 from hw_daemons.world.stack import Stack, TABLE_Z, nominal_layer_thickness
 
 RATE_HZ = 400.0
+CHUNK = 10                   # readings per skin read (25 ms; the contact changes slowly)
+B_COLUMNS = [i for i in range(20) if i % 4]   # Bx, By, Bz of chips 0-4 in the firmware's frame
 D_SLIDE, D_LIFT, FINAL_LIFT = 0.04, 0.02, 0.04
 OPEN_LOOP = {1: 0.237, 2: 0.235}
-#: Board 1's rest reading (µT) from the real recordings (../shared/data/README.md).
-REST_UT = np.array([-540, 926, 31, -439, 2736, -336, 1324, -1246, 426,
-                    792, -55, -106, 2570, -776, -245], dtype=float)
-NOISE_UT = np.tile([3.2, 3.2, 4.7], 5)
-QUANT_UT = np.tile([0.2, 0.2, 0.3227], 5)
 
 
 def nominal_heights(cloth: str = "gray_towel", n_layers: int = 4) -> dict[int, float]:
@@ -61,24 +58,12 @@ def nominal_heights(cloth: str = "gray_towel", n_layers: int = 4) -> dict[int, f
             2: round((b[1] + b[2]) / 2, 4), 3: round((b[2] + TABLE_Z) / 2, 4)}
 
 
-class RestSkin:
-    """Stand-in for the ReSkin simulator: baseline + drift + white noise + quantization."""
-
-    def __init__(self, seed: int):
-        self.rng = np.random.default_rng([seed, 7])
-        self.drift = np.zeros(15)
-
-    def readings(self, deltas: np.ndarray) -> np.ndarray:
-        """Raw readings (n, 15) µT for the per-reading tactile deltas (n, 15)."""
-        self.drift += self.rng.normal(0, 1.0, 15)       # tens of µT over a session
-        b = REST_UT + self.drift + deltas + self.rng.normal(0, NOISE_UT, deltas.shape)
-        return np.round(b / QUANT_UT) * QUANT_UT
-
-
-def grasp(world: World, height: float, n_readings: int = 0, final_lift: bool = False):
+def grasp(world: World, height: float, n_readings: int = 0, final_lift: bool = False,
+          skin: SimulatedSkin | None = None):
     """One grasp with the paper's motion: down, slide, lift, close [, readings] [, final lift], open.
 
-    Returns (ground truth after the grasp, deltas (n_readings, 15)).
+    Returns (ground truth after the grasp, readings (n_readings, 15) µT of
+    ``skin``, or the bare tactile deltas when there is no skin).
     """
     x0, y0, z0 = world.start
     world.set_ee_position(x0, y0, z0)
@@ -87,9 +72,13 @@ def grasp(world: World, height: float, n_readings: int = 0, final_lift: bool = F
     world.set_ee_position(x0 + D_SLIDE, y0, height + D_LIFT)
     world.set_gripper_closed(True)
     deltas = np.empty((n_readings, 15))
-    for i in range(n_readings):
-        world.clock.advance(1.0 / RATE_HZ)
-        deltas[i] = world.tactile_delta()
+    if skin is not None:
+        skin.skip_to_now()
+    for i in range(0, n_readings, CHUNK):
+        m = min(CHUNK, n_readings - i)
+        world.clock.advance(m / RATE_HZ)
+        deltas[i:i + m] = (world.tactile_delta() if skin is None
+                           else skin.read(m).readings[:, B_COLUMNS])
     if final_lift:
         world.set_ee_position(x0 + D_SLIDE, y0, height + D_LIFT + FINAL_LIFT)
     truth = world.ground_truth()
@@ -152,19 +141,11 @@ class Episodes:
     labels: np.ndarray   # label per episode
 
 
-def make_skin(seed: int):
-    try:
-        from hw_daemons.reskin.sim import SimulatedSkin  # noqa: F401  (other engineer's, when it exists)
-    except ImportError:
-        return RestSkin(seed)
-    return RestSkin(seed)  # TODO: switch once SimulatedSkin's API is settled
-
-
 def collect(seed: int, cloth: str, per_label: int, n_readings: int = 380,
             stride: int = 1, heights: dict | None = None) -> Episodes:
     """Training-style episodes: for each label, per_label grasps at nominal ± 2 mm."""
     world = World(seed=seed, cloth=cloth, clock=ManualClock())
-    skin = make_skin(seed)
+    skin = SimulatedSkin(seed=seed, board=1, contact=world.tactile_delta, clock=world.clock)
     rng = np.random.default_rng([seed, 11])
     heights = heights or nominal_heights("gray_towel")
     X, y, g, labels = [], [], [], []
@@ -173,10 +154,10 @@ def collect(seed: int, cloth: str, per_label: int, n_readings: int = 380,
     for e, k in enumerate(plan):
         world.reset_stack()
         h = heights[k] + rng.uniform(-0.002, 0.002)
-        truth, d = grasp(world, h, n_readings)
+        truth, r = grasp(world, h, n_readings, skin=skin)
         label = truth["layers_pinched"]
         world.clock.advance(4.0)   # release, re-stack: ~5 s an episode
-        r = skin.readings(d)[::stride]
+        r = r[::stride]
         X.append(r)
         y.append(np.full(len(r), label))
         g.append(np.full(len(r), e))

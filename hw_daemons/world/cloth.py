@@ -56,8 +56,8 @@ class Cloth:
     texture_uT: float
 
 
-GRAY_TOWEL = Cloth("gray_towel", thickness_mm=4.5, compliance=0.55, press_mm=0.1,
-                   edge_waviness_mm=1.2, crumple=0.05, slip=0.03, slip_growth=2.0,
+GRAY_TOWEL = Cloth("gray_towel", thickness_mm=4.5, compliance=0.65, press_mm=0.25,
+                   edge_waviness_mm=1.1, crumple=0.05, slip=0.03, slip_growth=2.0,
                    stiffness=0.35, texture_uT=25.0)
 WHITE_TOWEL = Cloth("white_towel", thickness_mm=5.0, compliance=0.62, press_mm=0.45,
                     edge_waviness_mm=1.3, crumple=0.08, slip=0.04, slip_growth=2.2,

@@ -13,8 +13,9 @@ import numpy as np
 from .cloth import Cloth
 from .stack import Stack
 
-#: Std (m) of each boundary's own jitter, on top of the edge waviness.
-BOUNDARY_JITTER = 0.00025
+#: Std (m) of each boundary's own jitter, on top of the edge waviness; the
+#: k-th boundary jitters k times as much (deeper edges are pressed and less defined).
+BOUNDARY_JITTER = 0.0003
 #: Of a multi-layer slip, the chance that all layers go (else only the lowest).
 SLIP_ALL = 0.25
 
@@ -50,7 +51,7 @@ def decide_pinch(stack: Stack, entry_z: float | None, rng: np.random.Generator) 
     """
     cloth = stack.cloth
     wave, crumple_draw = rng.normal(0.0, cloth.edge_waviness_mm * 1e-3), rng.random()
-    jitter = rng.normal(0.0, BOUNDARY_JITTER, stack.max_pinch)
+    jitter = rng.normal(0.0, BOUNDARY_JITTER, stack.max_pinch) * np.arange(1, stack.max_pinch + 1)
     if entry_z is None:
         return Pinch(0, float("nan"), float("nan"), False)
     z = entry_z + wave

@@ -8,8 +8,9 @@ Geometry, all absolute z in metres (the frame of the ``[heights]`` config):
 - a fingertip sliding in at height h enters the nearest gap: above the top
   (0 layers) or below layer k (k layers). The capture boundary between
   "k-1" and "k" layers is therefore half-way through layer k, lowered by the
-  cloth's ``press_mm`` for k >= 2 (the lifted top layer presses the next one
-  down). The bottom layer lies flat on the table and has no gap below it, so
+  cloth's ``press_mm`` for k = 2 and raised by it for k = 3 (the lifted top
+  layer presses the second one down and narrows the gap below it, so the
+  two-layer band is narrower than the one-layer band). The bottom layer lies flat on the table and has no gap below it, so
   at most ``n - 1`` layers can be pinched.
 
 For the gray towel (4 layers) the nominal boundaries are about 0.2385,
@@ -27,7 +28,7 @@ import numpy as np
 from .cloth import Cloth
 
 #: Table surface z (m). Same for every cloth: the lab's table does not move.
-TABLE_Z = 0.2265
+TABLE_Z = 0.2272
 #: How fast the fingertip's compression fades with depth in the stack.
 PRESS_DECAY = 0.55
 #: The operator lays the stack top within this range (m) of its nominal height.
@@ -80,7 +81,12 @@ class Stack:
         t = np.asarray(self.layer_thickness_m)
         above = np.concatenate([[0.0], np.cumsum(t)[:-1]])   # cloth above layer k
         b = self.top_z - above - t / 2
-        b[1:] -= self.cloth.press_mm * 1e-3
+        # the lifted top layer presses the second down onto the third: the gap
+        # under the second layer narrows from both sides
+        press = self.cloth.press_mm * 1e-3
+        b[1] -= press
+        if len(b) > 2:
+            b[2] += press
         return b[: self.max_pinch]
 
     def layers_below(self, z: float) -> int:
