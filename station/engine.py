@@ -922,9 +922,13 @@ class Engine:
                 record["sim_truth"] = truth
             final_truth = None
             if action == "lift":
-                self._with_pause(lambda: self._step("final_lift", self.rig.move, 0.0, 0.0,
-                                                    self.heights.final_lift))
-                final_truth = self._truth()
+                try:
+                    self._step("final_lift", self.rig.move, 0.0, 0.0, self.heights.final_lift)
+                except RigUnavailable as exc:
+                    # a relative move is never redone blindly (it may have run): pause, go on
+                    record["final_lift_interrupted"] = str(exc)
+                    self._pause(exc)
+                final_truth = self._with_pause(self._truth)
                 if final_truth is not None:
                     record["sim_truth_after_lift"] = final_truth
             else:
