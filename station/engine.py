@@ -888,8 +888,10 @@ class Engine:
                 self._attempts(trial, policy)
             except RigInterrupted as exc:
                 self._safe_open()
+                reason = (f"emergency stop: {self._stopped}" if self._stopped
+                          else self._abort_reason or str(exc))
                 with self._lock:
-                    self._abort(trial, str(exc))
+                    self._abort(trial, reason)
                 return trial.view()
             except Exception as exc:  # refused by a safety limit, a bug: keep the log honest
                 self._safe_open()
