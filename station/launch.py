@@ -264,7 +264,7 @@ class StationStartup:
             names = set(getattr(self.rig, "_names", ()) or ())
             while time.monotonic() < deadline:
                 health = {d.name: d.liveness for d in self.rig.health()}
-                if health and all(v == "alive" for v in health.values()) and names <= set(health):
+                if all(v == "alive" for v in health.values()) and names <= set(health):
                     return []
                 time.sleep(0.1)
             health = {d.name: d.liveness for d in self.rig.health()}

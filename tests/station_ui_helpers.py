@@ -77,11 +77,21 @@ async def run_trial(pilot, app) -> None:
     await robot_idle(pilot, app)
 
 
+def screen_text(app) -> str:
+    """The text of ``app.export_screenshot()`` (the SVG's text runs, unescaped, joined)."""
+    import html
+    import re
+
+    svg = app.export_screenshot()
+    runs = re.findall(r"<text[^>]*>(.*?)</text>", svg, flags=re.S)
+    return html.unescape("".join(runs)).replace("\xa0", " ")
+
+
 def all_rendered_text(app) -> str:
     """Every piece of text the UI holds: each widget's render, every table cell, the screenshot."""
     from textual.widgets import DataTable
 
-    parts = [app.export_screenshot()]
+    parts = [screen_text(app)]
     for screen in app.screen_stack:
         for widget in screen.walk_children(with_self=True):
             if isinstance(widget, DataTable):

@@ -1,0 +1,123 @@
+"""Start-up: the first run offers to train a classifier; later runs resume sessions."""
+
+from __future__ import annotations
+
+from analysis.logs import SessionLog
+from station.app import make_app
+from station.engine import Engine
+from station.launch import StationStartup
+from station.rig_sim import SimRig
+from tests.station_ui_helpers import (SIZE, records, robot_idle, run_trial, screen_shown, screen_text,
+                                      start_experiment, until)
+from tests.test_engine_fakes import FakeModel, FakeRig
+
+
+def startup_app(tmp_path, rig, **kwargs):
+    startup = StationStartup(rig, {}, logs_dir=tmp_path / "logs", models_dir=tmp_path / "models",
+                             operator="test", n_per_label=kwargs.pop("n_per_label", 2),
+                             ready_timeout=2.0, **kwargs)
+    app = make_app({}, rig=rig, on_start=startup, status_interval_s=0.05)
+    return app, startup
+
+
+async def test_first_run_offers_the_bootstrap_shows_progress_and_says_what_it_did(tmp_path):
+    app, startup = startup_app(tmp_path, SimRig(seed=0))
+    shown = []
+    notify = app.notify
+    app.notify = lambda message, **kw: (shown.append(message), notify(message, **kw))
+    async with app.run_test(size=SIZE) as pilot:
+        dialog = await screen_shown(pilot, app, "BootstrapScreen")
+        assert "No classifier yet" in screen_text(app)
+        await pilot.press("enter")                       # collect and train
+        await until(pilot, lambda: dialog.state == "done", "bootstrap finished", limit=6000)
+        assert dialog.query_one("#bootstrap-progress").percentage == 1.0
+        await pilot.press("enter")                       # continue to the station
+        await until(pilot, lambda: app.engine is not None, "engine attached")
+        assert app.engine.model is not None
+        assert (tmp_path / "models" / "tactile_knn.npz").is_file()
+    assert any("trained a kNN on 8 simulated gray_towel episodes" in m for m in shown)
+    assert any(m.startswith("New session") for m in shown)
+
+
+async def test_declining_the_bootstrap_leaves_collection_working(tmp_path):
+    app, startup = startup_app(tmp_path, FakeRig())
+    async with app.run_test(size=SIZE) as pilot:
+        await screen_shown(pilot, app, "BootstrapScreen")
+        await pilot.press("q")
+        await until(pilot, lambda: app.engine is not None, "engine attached")
+        assert app.engine.model is None
+        await pilot.press("space")
+        await robot_idle(pilot, app)
+        assert len(records(app.engine, "episode")) == 1
+
+
+def _interrupted_session(tmp_path) -> str:
+    """A session killed mid-trial: trial_start written, no outcome."""
+    engine = Engine.create(tmp_path / "logs", FakeRig(), cloth="gray_towel", operator="test",
+                           model=FakeModel(), seed=1, session_id="lab_day")
+    engine.collect_episode(1)
+    engine.start_experiment(1, trials_per_method=1)
+    engine.begin_trial()
+    engine.run_trial()
+    engine.log.close()          # the station died here (no outcome)
+    return "lab_day"
+
+
+def _model_file(tmp_path) -> None:
+    """Any loadable model file, so start-up skips the bootstrap."""
+    import numpy as np
+    from analysis.classifier import fit_model
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(40, 15)).astype(np.float32)
+    y = np.repeat([0, 1, 2, 3], 10)
+    fit_model(X, y, kind="knn").save(tmp_path / "models" / "tactile_knn.npz")
+
+
+async def test_session_option_resumes_after_a_kill_and_the_next_trial_runs(tmp_path):
+    name = _interrupted_session(tmp_path)
+    (tmp_path / "models").mkdir()
+    _model_file(tmp_path)
+    app, startup = startup_app(tmp_path, FakeRig(), session=name)
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.engine is not None, "engine attached")
+        engine = app.engine
+        assert engine.log.path.name == name
+        assert len(engine.episodes()) == 1
+        assert "interrupted" in [t.state for t in engine.trials()]
+        assert any("Resumed session lab_day" in m for m in startup.said)
+        await start_experiment(pilot, app, trials_per_method=1) if engine.experiment is None else None
+        await pilot.press("f2")
+        await run_trial(pilot, app)
+        await pilot.press("s")
+        await pilot.pause()
+    engine.close()
+    log = SessionLog.open(tmp_path / "logs" / name)
+    kinds = [r["type"] for r in log.records]
+    assert kinds.count("trial_interrupted") == 1 and kinds.count("outcome") == 1
+    assert kinds.count("session") == 1            # the same session, appended to
+
+
+async def test_without_session_option_the_last_session_is_offered(tmp_path):
+    name = _interrupted_session(tmp_path)
+    (tmp_path / "models").mkdir()
+    _model_file(tmp_path)
+    app, startup = startup_app(tmp_path, FakeRig())
+    async with app.run_test(size=SIZE) as pilot:
+        await screen_shown(pilot, app, "ResumeScreen")
+        assert "lab_day" in screen_text(app) and "1 episodes" in screen_text(app)
+        await pilot.press("enter")
+        await until(pilot, lambda: app.engine is not None, "engine attached")
+        assert app.engine.log.path.name == name
+
+
+async def test_new_session_instead_of_resuming(tmp_path):
+    _interrupted_session(tmp_path)
+    (tmp_path / "models").mkdir()
+    _model_file(tmp_path)
+    app, startup = startup_app(tmp_path, FakeRig())
+    async with app.run_test(size=SIZE) as pilot:
+        await screen_shown(pilot, app, "ResumeScreen")
+        await pilot.press("n")
+        await until(pilot, lambda: app.engine is not None, "engine attached")
+        assert app.engine.log.path.name != "lab_day" and app.engine.episodes() == []
