@@ -45,11 +45,16 @@ class SimRig(Rig):
         gripper's (``daemons.delta.sim_actuator_speed_m_s``, ``sim_settle_s``).
     board : {1, 2, 3}
         Which real ReSkin board's baselines the skin has.
+    arm_rate_hz : float
+        Pose updates per simulated second while the arm moves (SimArm's
+        minimum, 50, by default: the world interpolates the edge crossing
+        exactly, so more updates only cost time).
     """
 
     simulated = True
 
-    def __init__(self, seed: int = 0, cloth: str = "gray_towel", config=None, board: int = 1):
+    def __init__(self, seed: int = 0, cloth: str = "gray_towel", config=None, board: int = 1,
+                 arm_rate_hz: float = 50.0):
         from hw_daemons.delta.kinematics import close_fingertips, inverse, open_fingertips
         from hw_daemons.delta.sim import SimDelta
         from hw_daemons.franka.sim import SimArm
@@ -63,7 +68,7 @@ class SimRig(Rig):
         self.arm = SimArm(self.world, start=start,
                           max_velocity=float(_cfg(config, "daemons.franka.sim_max_velocity", 0.75)),
                           max_acceleration=float(_cfg(config, "daemons.franka.sim_max_acceleration", 3.0)),
-                          rate_hz=float(_cfg(config, "daemons.franka.sim_rate_hz", 100.0)))
+                          rate_hz=float(arm_rate_hz))
         self.speed = float(_cfg(config, "daemons.franka.speed", 0.1))
         self.gripper = SimDelta(self.world,
                                 actuator_speed_m_s=float(_cfg(config, "daemons.delta.sim_actuator_speed_m_s", 0.015)),
