@@ -211,3 +211,62 @@ def test_make_decoder_rejects_unknown_format():
     assert make_decoder("ascii").format == "ascii"
     with pytest.raises(ValueError, match="binary' or 'ascii"):
         make_decoder("hex")
+
+
+def test_random_insertions_and_cuts_never_invent_a_reading_and_keep_intact_runs():
+    # bytes inserted or lost anywhere, inside frames too.  (A same-length
+    # overwrite inside a frame can't be seen without a checksum, which the
+    # firmware doesn't send; only the health rules catch those.)
+    rng = np.random.default_rng(11)
+    frames = real_frames(3000, start=15000)
+    data = encode_binary(frames)
+    hit = np.zeros(len(frames), bool)
+    cuts = np.sort(rng.choice(len(data), 40, replace=False))
+    parts, prev = [], 0
+    for pos in cuts:
+        parts.append(data[prev:pos])
+        if rng.random() < 0.5:
+            parts.append(rng.integers(0, 256, int(rng.integers(1, 120)), dtype=np.uint8).tobytes())
+            hit[pos // FRAME_BYTES] = True  # the frame the insertion splits (if any)
+            prev = pos
+        else:
+            k = int(rng.integers(1, 120))
+            hit[pos // FRAME_BYTES : (pos + k - 1) // FRAME_BYTES + 1] = True
+            prev = pos + k
+    parts.append(data[prev:])
+    dec = FrameDecoder()
+    got = feed_chunks(dec, b"".join(parts), seed=2)
+    # Nothing made up.  The one thing that can't be told apart without a
+    # checksum: bytes inserted *inside* a frame leave its tail intact right
+    # before the next frame, i.e. a well-framed frame whose head is garbage.
+    # Such a reading still shares most of its values with a real frame.
+    sent_bits = bits(frames)
+    got_bits = bits(got)
+    known = {row.tobytes() for row in sent_bits}
+    unknown = [row for row in got_bits if row.tobytes() not in known]
+    assert len(unknown) <= 3
+    for row in unknown:
+        assert (sent_bits == row).sum(axis=1).max() >= 10
+    # every frame in a run of >= 3 untouched frames survives
+    run_ok = np.zeros(len(frames), bool)
+    i = 0
+    while i < len(frames):
+        j = i
+        while j < len(frames) and not hit[j]:
+            j += 1
+        if j - i >= 3:
+            run_ok[i:j] = True
+        i = max(j, i + 1)
+    kept = {row.tobytes() for row in got}
+    assert all(frames[i].tobytes() in kept for i in np.flatnonzero(run_ok))
+
+
+def test_endless_garbage_keeps_memory_bounded():
+    dec = FrameDecoder()
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        out = dec.feed(rng.integers(0, 256, 10_000, dtype=np.uint8).tobytes())
+        assert out.frames == 0
+    assert dec.pending_bytes <= 8 * FRAME_BYTES
+    assert dec.totals["dropped_runs"] == 1
+    assert dec.totals["dropped_bytes"] + dec.pending_bytes == 500_000

@@ -60,6 +60,11 @@ TEMP_MAX_C = 40.0
 #: |B| above this is not a magnetometer reading (range is +-6.5 / +-10.5 mT);
 #: used only to judge a lock candidate, not to reject frames
 PLAUSIBLE_B_UT = 20000.0
+#: a chip's temperature can't move more than this between two frames 2.5 ms
+#: apart (real recordings: at most 0.64 deg C).  Used to accept a lock: bytes
+#: inserted inside a frame leave a well-framed tail whose head (T0 first) is
+#: garbage; this catches it.
+TEMP_STEP_MAX_C = 1.5
 #: identical readings for this many consecutive frames = stuck stream
 STUCK_FRAMES = 50
 
@@ -133,10 +138,12 @@ def frame_health(values: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def _plausible(values: np.ndarray) -> bool:
-    """Whether (k, 20) frames look like real readings (used to accept a lock)."""
+    """Whether (k, 20) consecutive frames look like real readings (to accept a lock)."""
     if not np.isfinite(values).all():
         return False
     if frame_health(values)["bad"].any():
+        return False
+    if len(values) > 1 and np.abs(np.diff(values[:, _T_COLS], axis=0)).max() > TEMP_STEP_MAX_C:
         return False
     return bool((np.abs(values[:, _B_COLS]) <= PLAUSIBLE_B_UT).all())
 
@@ -380,13 +387,13 @@ class FrameDecoder:
         """Step back over valid frames just before a lock found after garbage.
 
         A good frame ending exactly where the locked frame starts (its \\r\\n
-        right before ``start``) is part of the same run; keep it.
+        right before ``start``) and continuing it is part of the same run; keep it.
         """
         while start - FRAME_BYTES >= pos:
             s = start - FRAME_BYTES
             if not (a[start - 2] == 13 and a[start - 1] == 10):
                 break
-            if frame_health(self._frames_at(a, s, 1))["bad"][0]:
+            if not _plausible(self._frames_at(a, s, 2)):
                 break
             start = s
         return start
