@@ -1044,9 +1044,17 @@ class Engine:
     # ------------------------------------------------------------ results
 
     def results(self):
-        """Live results of this session, computed by ``analysis.results`` from the log records."""
+        """Live results of this session, computed by ``analysis.results`` from the log records.
+
+        The trial in progress is left out: its row (even as "not completed")
+        would name its method before the outcome is recorded.
+        """
         from analysis import results
-        return results.results_from_records(list(self.log.records))
+        records = list(self.log.records)
+        trial = self._trial
+        if trial is not None:
+            records = [r for r in records if r.get("trial") != trial.trial_id]
+        return results.results_from_records(records)
 
     # ------------------------------------------------------------ resume
 

@@ -157,6 +157,15 @@ def test_live_results_match_the_analysis_tables(engine):
     assert {r.method for r in table.rows} == set(TACTILE_METHODS)
 
 
+def test_live_results_do_not_name_the_running_trials_method(engine):
+    engine.start_experiment(1, "gray_towel", TACTILE_METHODS, 1, seed=4)
+    engine.begin_trial()
+    engine.run_trial()
+    assert not any(m in repr(engine.results().to_dict()) for m in TACTILE_METHODS)
+    method = engine.record_outcome("success")
+    assert [r.method for r in engine.results().rows] == [method]
+
+
 def test_outcome_needs_a_finished_trial_and_method_needs_a_model(tmp_path):
     eng = Engine.create(tmp_path, FakeRig(), cloth="gray_towel", operator="t")
     with pytest.raises(EngineError, match="classifier"):
