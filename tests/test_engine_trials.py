@@ -161,7 +161,8 @@ def test_live_results_do_not_name_the_running_trials_method(engine):
     engine.start_experiment(1, "gray_towel", TACTILE_METHODS, 1, seed=4)
     engine.begin_trial()
     engine.run_trial()
-    assert not any(m in repr(engine.results().to_dict()) for m in TACTILE_METHODS)
+    live = engine.results().to_dict()
+    assert live["rows"] == [] and live["not_completed"] == []  # the row would name the method
     method = engine.record_outcome("success")
     assert [r.method for r in engine.results().rows] == [method]
 
