@@ -404,7 +404,8 @@ class Engine:
                seed: int | None = None, session_id: str | None = None) -> "Engine":
         """Start a new session under ``logs_dir`` and an engine writing to it."""
         from analysis.logs import SessionLog
-        kwargs = {"cloth": cloth, "operator": operator, "config": dict(config or {})}
+        logged = config.to_dict() if hasattr(config, "to_dict") else dict(config or {})
+        kwargs = {"cloth": cloth, "operator": operator, "config": logged}
         if session_id:
             kwargs["session_id"] = session_id
         log = SessionLog.create(Path(logs_dir), **kwargs)
