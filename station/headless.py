@@ -314,9 +314,12 @@ class _PauseWatcher:
 
 def _wait_for_daemons(rig, say, timeout: float = 5.0) -> None:
     """Heartbeats from every daemon before moving anything."""
-    deadline = time.monotonic() + timeout
+    start = time.monotonic()
+    deadline = start + timeout
     while time.monotonic() < deadline:
         health = rig.health()
+        if time.monotonic() - start > 1.5 and not any(d.liveness == "alive" for d in health):
+            break  # not one heartbeat in three periods: nothing is running
         if health and all(d.liveness == "alive" for d in health) \
                 and len(health) >= len(getattr(rig, "_names", health)):
             return
