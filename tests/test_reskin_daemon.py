@@ -166,3 +166,28 @@ def test_sim_backend_reads_the_shared_world():
     assert d.source.contact == world.tactile_delta
     world.clock.advance(0.5)
     assert len(d.source.read()) == 201  # 400 Hz of the world's time, t = 0 included
+
+
+@pytest.mark.skipif(not REAL_DATA.exists(), reason="needs ../shared/data")
+def test_serial_daemon_counts_garbage_and_says_where(tmp_path):
+    board = FakeReskinBoard(tmp_path)
+    pub, cmd = endpoints()
+    d = ReskinDaemon(ReskinSerial(board.port, timeout=0.005), pub, cmd)
+    sub = Subscriber(pub, ["reskin", "hb.reskin"])
+    d.start()
+    try:
+        time.sleep(0.2)
+        frames = real_frames(100, start=4000)
+        board.send(encode_binary(frames[:50]) + b"\x13\x37 static \x00\xff" * 5 + encode_binary(frames[50:]))
+        msgs = collect(sub, lambda ms: sum(m.fields["n"] for m in of(ms, "reskin")) >= 100
+                       and any(m.fields["drops"] for m in of(ms, "hb.reskin")))
+        b = np.concatenate([m.arrays["b"] for m in of(msgs, "reskin")])
+        assert np.array_equal(b, b_channels(frames))
+        hb = [m.fields for m in of(msgs, "hb.reskin") if m.fields["drops"]][-1]
+        assert hb["drops"] == 1 and hb["parse_errors"] == 1
+        assert hb["health"]["dropped_bytes"] == 60
+        assert "stream byte" in hb["last_error"] and board.port in hb["last_error"]
+    finally:
+        sub.close()
+        d.stop()
+        board.close()

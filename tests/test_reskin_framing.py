@@ -236,17 +236,15 @@ def test_random_insertions_and_cuts_never_invent_a_reading_and_keep_intact_runs(
     parts.append(data[prev:])
     dec = FrameDecoder()
     got = feed_chunks(dec, b"".join(parts), seed=2)
-    # Nothing made up.  The one thing that can't be told apart without a
-    # checksum: bytes inserted *inside* a frame leave its tail intact right
-    # before the next frame, i.e. a well-framed frame whose head is garbage.
-    # Such a reading still shares most of its values with a real frame.
-    sent_bits = bits(frames)
-    got_bits = bits(got)
-    known = {row.tobytes() for row in sent_bits}
-    unknown = [row for row in got_bits if row.tobytes() not in known]
+    # Nothing made up.  What can't be told apart without a checksum: a cut
+    # that joins the head of one frame to the tail of the next (82 bytes,
+    # well framed), or a garbage head that passes every rule.  Such a
+    # reading is still within a few uT / deg C of a real one.
+    known = {row.tobytes() for row in bits(frames)}
+    unknown = [row for row in got if bits(row[None]).tobytes() not in known]
     assert len(unknown) <= 3
     for row in unknown:
-        assert (sent_bits == row).sum(axis=1).max() >= 10
+        assert np.abs(frames - row).max(axis=1).min() <= 20.0
     # every frame in a run of >= 3 untouched frames survives
     run_ok = np.zeros(len(frames), bool)
     i = 0

@@ -99,6 +99,7 @@ class ReskinDaemon(Daemon):
         self._tare: _Tare | None = None
         self._tare_lock = threading.Lock()
         self._last_decoded = None
+        self._last_log, self._unlogged = 0.0, 0
         self.health = {"stuck": False, "locked": False, "invalid_frames": 0, "dropped_runs": 0,
                        "dropped_bytes": 0, "zeros": 0, "nonfinite": 0, "temp_range": 0,
                        "disconnects": 0, "reconnects": 0}
@@ -168,6 +169,19 @@ class ReskinDaemon(Daemon):
             h[key] += decoded.health.get(key, 0)
         h["stuck"] = bool(decoded.health.get("stuck", False))
         h["locked"] = bool(decoded.health.get("locked", False))
+        if decoded.problems:
+            self._report(decoded.problems)
+
+    def _report(self, problems: list[str]) -> None:
+        # a garbled stream can produce problems at 400 Hz: the heartbeat
+        # always shows the latest, the log gets at most one line a second
+        self.last_error = f"reskin {self.source.port}: {problems[-1]}"
+        self._unlogged += len(problems)
+        now = time.monotonic()
+        if now - self._last_log >= 1.0:
+            more = f" (+{self._unlogged - 1} more since the last report)" if self._unlogged > 1 else ""
+            self.log.warning("%s%s", self.last_error, more)
+            self._last_log, self._unlogged = now, 0
 
     def _follow_device(self) -> None:
         # mirror the driver's connection state into the heartbeat

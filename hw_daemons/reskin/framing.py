@@ -65,6 +65,8 @@ PLAUSIBLE_B_UT = 20000.0
 #: inserted inside a frame leave a well-framed tail whose head (T0 first) is
 #: garbage; this catches it.
 TEMP_STEP_MAX_C = 1.5
+#: problem descriptions kept per feed
+MAX_PROBLEMS = 5
 #: identical readings for this many consecutive frames = stuck stream
 STUCK_FRAMES = 50
 
@@ -106,6 +108,9 @@ class Decoded:
         Counts per reason for invalid frames (``zeros``, ``nonfinite``,
         ``temp_range``) in this feed, plus the decoder's current state:
         ``stuck`` (bool), ``locked`` (bool).
+    problems : list of str
+        What went wrong and where (stream byte offsets since the decoder
+        was made), at most ``MAX_PROBLEMS`` per feed, for logs and heartbeats.
     """
 
     readings: np.ndarray
@@ -115,6 +120,11 @@ class Decoded:
     dropped_bytes: int = 0
     parse_errors: int = 0
     health: dict = field(default_factory=dict)
+    problems: list = field(default_factory=list)
+
+    def note(self, problem: str) -> None:
+        if len(self.problems) < MAX_PROBLEMS:
+            self.problems.append(problem)
 
 
 def frame_health(values: np.ndarray) -> dict[str, np.ndarray]:
@@ -174,6 +184,9 @@ class _HealthTracker:
                 out.health[key] = out.health.get(key, 0) + int(h[key].sum())
             bad = h["bad"]
             out.invalid_frames += int(bad.sum())
+            out.note(f"{int(bad.sum())} invalid frames dropped: more than {MAX_EXACT_ZEROS} zeros "
+                     f"{int(h['zeros'].sum())}, NaN/inf {int(h['nonfinite'].sum())}, temperature outside "
+                     f"{TEMP_MIN_C:g}-{TEMP_MAX_C:g} C {int(h['temp_range'].sum())}")
             good = values[~bad]
         self._track_stuck(good)
         return good
@@ -232,6 +245,7 @@ class FrameDecoder:
         }
         self._health = _HealthTracker()
         self._pending = b""
+        self._offset = 0  # stream byte offset of self._pending[0]
         self._locked = False
         self._in_drop_run = False
 
@@ -255,6 +269,7 @@ class FrameDecoder:
             self.totals["dropped_bytes"] += n
             if not self._in_drop_run:
                 self.totals["dropped_runs"] += 1
+        self._offset += n
         self._pending = b""
         self._locked = False
         self._in_drop_run = False
@@ -279,6 +294,8 @@ class FrameDecoder:
                 # an expected \r\n is missing: lost the boundary
                 self._locked = False
                 out.parse_errors += 1
+                out.note(f"frame boundary lost at stream byte {self._offset + pos}: "
+                         f"no \\r\\n at the end of the 82-byte frame starting there")
             else:
                 start = self._find_lock(a, pos)
                 if start is None:
@@ -286,15 +303,16 @@ class FrameDecoder:
                     # lock, keep the rest for when more bytes arrive
                     keep = STRUCT_LOCK_FRAMES * FRAME_BYTES
                     drop_to = max(pos, len(a) - keep)
-                    self._drop(out, drop_to - pos)
+                    self._drop(out, pos, drop_to - pos)
                     pos = drop_to
                     break
                 start = self._extend_back(a, pos, start)
-                self._drop(out, start - pos)
+                self._drop(out, pos, start - pos)
                 self._in_drop_run = False
                 pos = start
                 self._locked = True
         self._pending = buf[pos:]
+        self._offset += pos
         if chunks:
             values = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
             out.readings = self._health.check(values, out)
@@ -307,9 +325,11 @@ class FrameDecoder:
 
     # -- internals ---------------------------------------------------------
 
-    def _drop(self, out: Decoded, n: int):
+    def _drop(self, out: Decoded, pos: int, n: int):
         if n <= 0:
             return
+        a = self._offset + pos
+        out.note(f"dropped {n} bytes at stream bytes {a}-{a + n - 1}: no frame boundary there")
         out.dropped_bytes += n
         if not self._in_drop_run:
             out.dropped_runs += 1
@@ -375,12 +395,18 @@ class FrameDecoder:
         # a board streaming invalid values still frames correctly: accept a
         # long \r\n run if its offset is the only one with such a run
         ok8 = runs(STRUCT_LOCK_FRAMES)
-        for s in np.flatnonzero(ok8[: best if best is not None else None]):
-            s = int(s)
-            if not ok8[s + 1 : s + FRAME_BYTES].any():
+        cands = np.flatnonzero(ok8[: best if best is not None else None])
+        if len(cands):
+            s = int(cands[0])
+            # the offset must be the only one with such a run (a stuck stream
+            # with 0d0a inside its floats has several), and a first frame that
+            # would pass as a reading must pass the lock test itself: it may be
+            # the intact tail of a frame with garbage inserted in its head
+            unique = not ok8[s + 1 : s + FRAME_BYTES].any()
+            first = self._frames_at(tail, s, 2)
+            bad = frame_health(first)["bad"]
+            if unique and (bad[0] or (_plausible(first[:1]) and (bad[1] or _plausible(first)))):
                 best = s
-                break
-            break  # ambiguous offsets (e.g. a stuck stream with 0d0a inside)
         return None if best is None else pos + best
 
     def _extend_back(self, a: np.ndarray, pos: int, start: int) -> int:
@@ -440,6 +466,7 @@ class AsciiFrameDecoder:
         self.skip_first_line = skip_first_line
         self._health = _HealthTracker()
         self._pending = b""
+        self._offset = 0  # stream byte offset of self._pending[0]
         self._at_start = skip_first_line
 
     locked = property(lambda self: True)
@@ -454,6 +481,7 @@ class AsciiFrameDecoder:
         if n:
             self.totals["dropped_bytes"] += n
             self.totals["dropped_runs"] += 1
+        self._offset += n
         self._pending = b""
         self._health.reset()
         self._at_start = self.skip_first_line
@@ -468,20 +496,27 @@ class AsciiFrameDecoder:
             if cut == 0:
                 if len(buf) > self.MAX_LINE_BYTES:  # no line at all: garbage
                     out.dropped_bytes, out.dropped_runs = len(buf), 1
+                    out.note(f"dropped {len(buf)} bytes at stream byte {self._offset}: no line end")
+                    self._offset += len(buf)
                     buf = b""
                 self._pending = buf
                 return self._finish(out)
             out.dropped_bytes, out.dropped_runs = cut, 1
             buf = buf[cut:]
+            self._offset += cut
             self._at_start = False
         end = buf.rfind(b"\n") + 1
         if end == 0:
             if len(buf) > self.MAX_LINE_BYTES:
                 out.dropped_bytes, out.dropped_runs, out.parse_errors = len(buf), 1, 1
+                out.note(f"dropped {len(buf)} bytes at stream byte {self._offset}: "
+                         f"no line end within {self.MAX_LINE_BYTES} bytes")
+                self._offset += len(buf)
                 buf = b""
             self._pending = buf
             return self._finish(out)
         self._pending = buf[end:]
+        base, self._offset = self._offset, self._offset + end
         a = np.frombuffer(buf, dtype=np.uint8, count=end)
         nl = np.flatnonzero(a == 10)
         starts = np.concatenate([[0], nl[:-1] + 1])
@@ -512,6 +547,9 @@ class AsciiFrameDecoder:
             out.dropped_bytes += int((ends[bad_idx] - starts[bad_idx] + 1).sum())
             # consecutive malformed lines form one run
             out.dropped_runs += int(1 + np.count_nonzero(np.diff(bad_idx) > 1))
+            for i in bad_idx[:MAX_PROBLEMS].tolist():
+                line = buf[starts[i] : ends[i] + 1]
+                out.note(f"malformed line at stream byte {base + int(starts[i])}: {line[:60]!r}")
         if len(values):
             # ASCII per chip is x, y, z, t; binary order is t, x, y, z
             values = values.reshape(-1, N_CHIPS, 4)[:, :, [3, 0, 1, 2]].reshape(-1, N_VALUES)
