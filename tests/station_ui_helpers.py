@@ -57,14 +57,20 @@ def records(engine, kind: str) -> list[dict]:
     return [r for r in engine.log.records if r["type"] == kind]
 
 
-async def start_experiment(pilot, app, trials_per_method: int = 2, k2: bool = False) -> None:
-    """Open the setup dialog on the Trials tab and start with all methods."""
+async def start_experiment(pilot, app, trials_per_method: int = 2, k2: bool = False,
+                           methods=None) -> None:
+    """Open the setup dialog on the Trials tab and start (all methods unless ``methods``)."""
     await show_tab(pilot, app, "f2")
     await pilot.press("ctrl+n")
     dialog = await screen_shown(pilot, app, "ExperimentSetupScreen")
     dialog.query_one("#setup-trials").value = str(trials_per_method)
     if k2:
         dialog.query_one("#k2").value = True
+    if methods is not None:
+        chooser = dialog.query_one("#setup-methods")
+        chooser.deselect_all()
+        for m in methods:
+            chooser.select(m)
     await pilot.press("ctrl+s")
     await until(pilot, lambda: app.engine.experiment is not None, "experiment started")
     await pilot.pause()

@@ -1,0 +1,112 @@
+"""End to end: the simulated daemons as a process, the station through Pilot, then the tables verb.
+
+As ``singulate demo`` does it: ``singulate daemons --sim --config`` in a child
+process on free ports (a fast simulated clock), the station connected over
+the wire, the bootstrap offer accepted, a short blinded experiment run and
+judged with single keys, and ``singulate analysis tables --logs`` (another
+process) shows the trials.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from station.launch import DaemonProcess, StationStartup, wait_for_daemons, write_demo_config
+from tests.station_ui_helpers import SIZE, records, run_trial, screen_shown, start_experiment, until
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def free_base_port(span: int = 10) -> int:
+    """A base port with ``span`` free ports after it (the daemons take two each)."""
+    for _ in range(50):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + span >= 65535:
+            continue
+        try:
+            socks = []
+            for p in range(base, base + span):
+                sock = socket.socket()
+                socks.append(sock)
+                sock.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+    raise RuntimeError("no free port range")
+
+
+@pytest.fixture
+def sim_daemons(tmp_path):
+    from hw_daemons.config import load_config
+
+    path = write_demo_config(tmp_path / "demo.toml", None, speed=10.0, base_port=free_base_port())
+    config = load_config(path, sim=True)
+    daemons = DaemonProcess(path, log_path=tmp_path / "daemons.log").start()
+    try:
+        missing = wait_for_daemons(config, config.daemons, timeout=30.0, proc=daemons)
+        assert not missing, f"daemons did not come up: {missing}; " + \
+            (tmp_path / "daemons.log").read_text()[-2000:]
+        yield config
+    finally:
+        assert daemons.stop() is not None
+
+
+async def test_demo_reaches_trials_and_the_tables_verb_shows_them(tmp_path, sim_daemons):
+    from station.app import make_app
+    from station.rig import DaemonRig
+
+    config = sim_daemons
+    rig = DaemonRig(config)
+    startup = StationStartup(rig, config, logs_dir=tmp_path / "logs", models_dir=tmp_path / "models",
+                             session="e2e", operator="e2e", n_per_label=2, ready_timeout=10.0)
+    app = make_app(config, rig=rig, on_start=startup, status_interval_s=0.1)
+    try:
+        async with app.run_test(size=SIZE) as pilot:
+            dialog = await screen_shown(pilot, app, "BootstrapScreen")
+            await pilot.press("enter")
+            await until(pilot, lambda: dialog.state in ("done", "failed"), "bootstrap", limit=20000)
+            assert dialog.state == "done", str(dialog.query_one("#bootstrap-text").render())
+            await pilot.press("enter")
+            await until(pilot, lambda: app.engine is not None, "engine attached")
+            engine = app.engine
+            # the live status came over the wire
+            await until(pilot, lambda: app.plot.readings_shown > 100, "live readings plotted")
+            # two methods keep it short: open loop is one attempt, feedback a few
+            await start_experiment(pilot, app, trials_per_method=1,
+                                   methods=("Fixed-Open-Loop", "Feedback-Tactile"))
+            for key in ("s", "w"):
+                await run_trial(pilot, app)
+                assert engine.current_trial.state == "awaiting_outcome", engine.current_trial
+                await pilot.press(key)
+                await pilot.pause()
+            outcomes = records(engine, "outcome")
+            assert [r["outcome"] for r in outcomes] == ["success", "grasp_failure"]
+            assert all(r.get("n_readings", 1) > 0 for r in records(engine, "attempt"))
+            assert engine.rig.recorder.missed == 0
+    finally:
+        if startup.engine is not None:
+            startup.engine.close()
+        rig.close()
+
+    out = subprocess.run([sys.executable, "-m", "station.cli", "analysis", "tables",
+                          "--logs", str(tmp_path / "logs"), "--json"],
+                         capture_output=True, text=True, timeout=60, cwd=Path(__file__).parents[1])
+    assert out.returncode == 0, out.stderr
+    table = json.loads(out.stdout)
+    rows = {r["method"]: r for r in table["rows"]}
+    assert set(rows) == {r["method"] for r in outcomes}
+    assert set(rows) == {"Fixed-Open-Loop", "Feedback-Tactile"}
+    assert sum(r["n"] for r in rows.values()) == 2
+    assert sum(r["successes"] for r in rows.values()) == 1
+    assert sum(r["grasp_failures"] for r in rows.values()) == 1
