@@ -180,12 +180,15 @@ class Recorder:
                     return False
                 self._cond.wait(min(left, 0.02))
 
-    def record(self, duration_s: float, timeout: float, cancel: threading.Event | None = None
-               ) -> Readings | None:
+    def record(self, duration_s: float, timeout: float, cancel: threading.Event | None = None,
+               not_before: float | None = None) -> Readings | None:
         """The window from the newest reading's time to ``duration_s`` later.
 
-        Returns ``None`` if no reading arrives for ``timeout`` real seconds
-        (the skin daemon is not streaming).
+        ``not_before`` (a time on the same clock, e.g. when the gripper said it
+        had closed) moves the start later when the stream lags behind it; a
+        value more than 1 s away from the stream's time is taken to be another
+        clock and ignored. Returns ``None`` if no reading arrives for
+        ``timeout`` real seconds (the skin daemon is not streaming).
         """
         t0 = self.latest_t()
         if t0 is None:
@@ -193,6 +196,8 @@ class Recorder:
                 return None
             t0 = self.latest_t()
         t0 = float(np.nextafter(t0, np.inf))  # "from now": readings after the newest one
+        if not_before is not None and abs(not_before - t0) < 1.0:
+            t0 = max(t0, float(not_before))
         t1 = t0 + duration_s
         if not self.wait_until(t1, timeout + duration_s, cancel):
             return None

@@ -242,6 +242,7 @@ class DaemonRig(Rig):
                          prefix_topics=["hb."])
         self.recorder = Recorder(keep_s=keep_s, subscriber=sub, liveness=self.liveness).start()
         self._start_z: float | None = None
+        self._t_command: float | None = None
 
     # ------------------------------------------------------------ commands
 
@@ -269,7 +270,10 @@ class DaemonRig(Rig):
                 raise RigUnavailable(daemon, f"heartbeat gone while waiting for {cmd}")
         exc = outcome.get("error")
         if exc is None:
-            return outcome["result"]
+            result = outcome["result"]
+            if isinstance(result, dict) and isinstance(result.get("t_mono"), (int, float)):
+                self._t_command = float(result["t_mono"])  # when the motion ended, daemon clock
+            return result
         if isinstance(exc, DaemonUnavailable):
             raise RigUnavailable(daemon, str(exc)) from None
         if isinstance(exc, CommandFailed):
@@ -313,7 +317,9 @@ class DaemonRig(Rig):
         return self._start_z
 
     def record(self, duration_s: float, cancel: threading.Event | None = None) -> Readings:
-        out = self.recorder.record(duration_s, self.stream_timeout, cancel or self.cancel)
+        # not before the last motion ended (the close): the stream may lag behind the reply
+        out = self.recorder.record(duration_s, self.stream_timeout, cancel or self.cancel,
+                                   not_before=self._t_command)
         if out is None:
             raise RigUnavailable("reskin", f"no readings for {self.stream_timeout:g} s")
         return out

@@ -74,3 +74,23 @@ def test_record_without_stream_returns_none_and_cancel_interrupts():
     cancel.set()
     with pytest.raises(RigInterrupted):
         rec.record(0.45, timeout=2.0, cancel=cancel)
+
+
+def test_record_starts_no_earlier_than_the_command_that_ended_on_the_same_clock():
+    rec = Recorder()
+    rec.feed(*batch(0, 40), first_index=0)       # stream at t = 100.0975
+
+    def stream():
+        for first in range(40, 800, 40):
+            rec.feed(*batch(first, 40), first_index=first)
+    th = threading.Timer(0.05, stream)
+    th.start()
+    w = rec.record(0.45, timeout=2.0, not_before=100.5)   # the close replied at 100.5
+    th.join()
+    assert w.t_mono[0] >= 100.5 and len(w) == 180
+    newest = rec.latest_t()
+    th = threading.Timer(0.05, lambda: rec.feed(*batch(800, 80), first_index=800))
+    th.start()
+    w = rec.record(0.1, timeout=2.0, not_before=5.0)      # another clock: ignored
+    th.join()
+    assert w.t_mono[0] > newest and len(w) == 40
