@@ -53,6 +53,10 @@ LOCK_FRAMES = 3
 #: enough that float bytes can't fake it by chance
 STRUCT_LOCK_FRAMES = 8
 
+#: bytes searched per lock attempt: a lock is usually found within a few
+#: frames, and searching a whole 4 KiB read after every glitch costs ~1 ms
+LOCK_SEARCH_BYTES = 24 * FRAME_BYTES
+
 #: the original lab's "broken frame" rules
 MAX_EXACT_ZEROS = 5
 TEMP_MIN_C = 10.0
@@ -299,12 +303,15 @@ class FrameDecoder:
             else:
                 start = self._find_lock(a, pos)
                 if start is None:
-                    # nothing to lock onto yet: drop what can no longer start a
-                    # lock, keep the rest for when more bytes arrive
-                    keep = STRUCT_LOCK_FRAMES * FRAME_BYTES
-                    drop_to = max(pos, len(a) - keep)
+                    # nothing to lock onto in the searched window: drop what can
+                    # no longer start a lock, keep the rest for the next window
+                    # or for when more bytes arrive
+                    window_end = min(len(a), pos + LOCK_SEARCH_BYTES)
+                    drop_to = max(pos, window_end - STRUCT_LOCK_FRAMES * FRAME_BYTES)
                     self._drop(out, pos, drop_to - pos)
                     pos = drop_to
+                    if window_end < len(a):
+                        continue
                     break
                 start = self._extend_back(a, pos, start)
                 self._drop(out, pos, start - pos)
@@ -370,8 +377,8 @@ class FrameDecoder:
         return np.ascontiguousarray(raw).view("<f4")
 
     def _find_lock(self, a: np.ndarray, pos: int) -> int | None:
-        """Earliest frame start >= pos that passes the lock test, or None."""
-        tail = a[pos:]
+        """Earliest frame start in the window after pos that passes the lock test, or None."""
+        tail = a[pos : pos + LOCK_SEARCH_BYTES]
         crlf = self._crlf_at(tail)
         L = len(tail)
 
