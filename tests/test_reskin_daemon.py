@@ -191,3 +191,22 @@ def test_serial_daemon_counts_garbage_and_says_where(tmp_path):
         sub.close()
         d.stop()
         board.close()
+
+
+def test_tare_while_unplugged_fails_with_device_error(tmp_path):
+    board = FakeReskinBoard(tmp_path)
+    pub, cmd = endpoints()
+    d = ReskinDaemon(ReskinSerial(board.port, timeout=0.005), pub, cmd)
+    d.start()
+    client = CommandClient(cmd, timeout=5.0, retries=1)
+    try:
+        board.unplug()
+        with pytest.raises(CommandFailed) as err:
+            client.call("tare", n=10)
+        assert err.value.code == "device_error"
+        assert "0 of 10 readings" in str(err.value) and "device_gone" in str(err.value)
+        assert client.call("ping")["daemon"] == "reskin"  # still up
+    finally:
+        client.close()
+        d.stop()
+        board.close()
