@@ -129,3 +129,37 @@ def test_missing_port_raises_a_clear_error(tmp_path):
 def test_read_before_open_is_a_programming_error():
     with pytest.raises(RuntimeError, match="before open"):
         ReskinSerial("loop://").read()
+
+
+def test_socket_url_and_reconnect_after_the_peer_goes_away():
+    import socket as sk
+
+    frames = real_frames(200, start=50000)
+    server = sk.socket()
+    server.setsockopt(sk.SOL_SOCKET, sk.SO_REUSEADDR, 1)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    url = f"socket://127.0.0.1:{server.getsockname()[1]}"
+    drv = ReskinSerial(url, timeout=0.01, max_backoff=0.2)
+    drv.open()
+    conn, _ = server.accept()
+    try:
+        conn.sendall(encode_binary(frames[:100]))
+        got = readings_of(drain(drv, idle_reads=5))
+        assert np.array_equal(bits(got), bits(frames[:100]))
+        conn.close()  # the far end goes away
+        deadline = time.monotonic() + 5
+        while drv.state != "device_gone" and time.monotonic() < deadline:
+            drv.read()
+        assert drv.state == "device_gone"
+        while drv.state != "running" and time.monotonic() < deadline:
+            drv.read()
+        assert drv.reconnects == 1
+        conn, _ = server.accept()
+        conn.sendall(encode_binary(frames[100:]))
+        got = readings_of(drain(drv, idle_reads=5))
+        assert np.array_equal(bits(got), bits(frames[100:]))
+    finally:
+        drv.close()
+        conn.close()
+        server.close()
