@@ -30,7 +30,7 @@ from station.rig import RigError
 from station.screens.collect import CollectPane
 from station.screens.results import ResultsPane
 from station.screens.trials import TrialsPane
-from station.widgets.reskin_plot import ReskinPlot
+from station.widgets.reskin_plot import ReskinPlot, recent_readings
 from station.widgets.status_panel import StationStatus, StatusPanel, summarize_daemon
 
 #: Seconds of ReSkin history the live plot spans (on the skin's own clock).
@@ -273,11 +273,10 @@ class StationApp(App):
         recorder = getattr(self.rig, "recorder", None)
         if recorder is None:
             return
-        newest = recorder.latest_t()
-        if newest is None:
+        readings = recent_readings(recorder, PLOT_SECONDS)
+        if len(readings) == 0:
             return
-        readings = recorder.window(newest - PLOT_SECONDS, newest + 1e-9)
-        self.plot.show_readings(readings.b)
+        self.plot.show_readings(readings)
         self.plot_frames += 1
 
     # ------------------------------------------------------------ app-level actions

@@ -87,13 +87,20 @@ class StatusPanel(Static):
     def __init__(self, **kwargs) -> None:
         super().__init__("", **kwargs)
         self._last: StationStatus | None = None
+        self._lines = -1
 
     def show(self, status: StationStatus) -> None:
         """Redraw only when something changed (the poll runs several times a second)."""
         if status == self._last:
             return
         self._last = status
-        self.update(self.render_status(status))
+        text = self.render_status(status)
+        # A new layout only when the number of lines changes: most updates are a
+        # rate or a state word, and re-laying out the screen twice a second is waste.
+        width = max(self.size.width - 2, 20)
+        lines = sum(-(-max(len(line), 1) // width) for line in text.plain.split("\n"))
+        self.update(text, layout=lines != self._lines)
+        self._lines = lines
 
     @staticmethod
     def render_status(status: StationStatus) -> Text:
