@@ -9,7 +9,9 @@ Run:  python bench/bench_reskin_decode.py [--seconds 2] [--repeats 3]
    .get_sample()`` loop, same frames, same duration.  The writer blocks when
    the pty buffer is full, so the rate is the reader's.
 
-Prints medians over the repeats and the ratio ours / public.  One core each.
+Prints medians over the repeats and the ratio ours / public.  In-memory
+figures are given per CPU second of the decoding thread (one core, whatever
+else the machine runs) and per wall second; pty figures are wall time.
 """
 
 from __future__ import annotations
@@ -42,21 +44,23 @@ def frames() -> np.ndarray:
     return np.load(DATA)["reskin"]
 
 
-def bench_memory(data: bytes, n_frames: int, chunk: int | None, repeats: int, decoder=FrameDecoder) -> float:
-    rates = []
+def bench_memory(data: bytes, n_frames: int, chunk: int | None, repeats: int,
+                 decoder=FrameDecoder) -> tuple[float, float]:
+    """Median (wall, CPU) frames/s.  CPU = this thread's CPU time: the "one
+    core" figure, which a shared machine's load doesn't distort."""
+    walls, cpus = [], []
+    chunks = [data] if chunk is None else [data[i : i + chunk] for i in range(0, len(data), chunk)]
     for _ in range(repeats):
         dec = decoder() if decoder is FrameDecoder else decoder(skip_first_line=False)
-        t0 = time.perf_counter()
-        if chunk is None:
-            got = dec.feed(data).frames
-        else:
-            got = 0
-            for i in range(0, len(data), chunk):
-                got += dec.feed(data[i : i + chunk]).frames
-        dt = time.perf_counter() - t0
+        t0, c0 = time.perf_counter(), time.thread_time()
+        got = 0
+        for c in chunks:
+            got += dec.feed(c).frames
+        wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
         assert got == n_frames, (got, n_frames)
-        rates.append(n_frames / dt)
-    return statistics.median(rates)
+        walls.append(n_frames / wall)
+        cpus.append(n_frames / max(cpu, 1e-9))
+    return statistics.median(walls), statistics.median(cpus)
 
 
 class PtyWriter:
@@ -190,18 +194,17 @@ def main(argv=None) -> int:
     r = frames()
     data = encode_binary(r)
     print(f"real frames: {len(r)} ({len(data) / 1e6:.1f} MB binary)")
-    m4k = bench_memory(data, len(r), 4096, args.repeats)
-    m1 = bench_memory(data, len(r), None, args.repeats)
-    print(f"memory, binary, 4 KiB feeds : {m4k:12,.0f} frames/s (median of {args.repeats})")
-    print(f"memory, binary, one feed    : {m1:12,.0f} frames/s")
+    def show(what, rates):
+        print(f"memory, {what:<46}: {rates[1]:10,.0f} frames/s CPU, {rates[0]:10,.0f} wall")
+
+    show("binary, 4 KiB feeds", bench_memory(data, len(r), 4096, args.repeats))
+    show("binary, one feed", bench_memory(data, len(r), None, args.repeats))
     rng = np.random.default_rng(0)
     dirty = b"".join(encode_binary(r[k : k + 20]) + rng.integers(0, 256, 30, dtype=np.uint8).tobytes()
                      for k in range(0, len(r), 20))
-    mg = bench_memory(dirty, len(r), 4096, args.repeats)
-    print(f"memory, binary, 30 junk bytes every 20 frames, 4 KiB feeds: {mg:,.0f} frames/s")
+    show("binary, 30 junk bytes every 20 frames, 4 KiB", bench_memory(dirty, len(r), 4096, args.repeats))
     text = encode_ascii(r)
-    ma = bench_memory(text, len(r), 4096, args.repeats, decoder=AsciiFrameDecoder)
-    print(f"memory, ASCII, 4 KiB feeds  : {ma:12,.0f} frames/s")
+    show("ASCII, 4 KiB feeds", bench_memory(text, len(r), 4096, args.repeats, decoder=AsciiFrameDecoder))
 
     free, ours, pub = [], [], []
     for _ in range(args.repeats):
