@@ -38,6 +38,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--model", type=Path, default=None, help="default: bootstrap one (seed 1000)")
     p.add_argument("--format", default="markdown")
+    p.add_argument("--workers", type=int, default=1, help="processes (conditions run in parallel)")
     args = p.parse_args(argv)
 
     if args.model is not None:
@@ -51,13 +52,14 @@ def main(argv=None) -> int:
     n_total = len(args.k) * len(args.cloth) * len(args.methods) * args.trials
     print(f"running {n_total} trials ...", flush=True)
     result = run_study(model, target_ks=args.k, cloths=args.cloth, methods=args.methods,
-                       trials_per_method=args.trials, seed=args.seed)
+                       trials_per_method=args.trials, seed=args.seed, workers=args.workers)
     attempts = sum(1 for r in result.records if r["type"] == "attempt")
     print(render(result.table, args.format))
     print()
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, Python {platform.python_version()}")
     print(f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
+    print(f"workers: {args.workers}")
     print(f"{result.n_trials} trials ({attempts} attempts) in {result.elapsed_s:.1f} s: "
           f"{result.n_trials / result.elapsed_s:.1f} trials/s, "
           f"{1000 * result.elapsed_s / attempts:.1f} ms per attempt; "

@@ -778,11 +778,13 @@ class Engine:
 
     def start_experiment(self, target_k: int, cloth: str | None = None,
                          methods: Sequence[str] = TACTILE_METHODS, trials_per_method: int = 10,
-                         seed: int | None = None) -> ExperimentView:
+                         seed: int | None = None, experiment_id: str | None = None
+                         ) -> ExperimentView:
         """Begin an experiment: writes the ``experiment`` record.
 
         The method order is a permuted-block schedule seeded by ``seed``
-        (drawn and logged when not given).
+        (drawn and logged when not given). ``experiment_id`` defaults to
+        ``exp<n>``; studies merging several logs pass unique ones.
         """
         if target_k not in (1, 2):
             raise ValueError(f"target_k must be 1 or 2, got {target_k!r}")
@@ -795,7 +797,9 @@ class Engine:
         with self._lock:
             if self._trial is not None and self._trial.state not in ("done", "aborted"):
                 raise EngineError("finish or abort the current trial first")
-            exp_id = f"exp{len(self._experiments) + 1}"
+            exp_id = experiment_id or f"exp{len(self._experiments) + 1}"
+            if any(e.experiment_id == exp_id for e in self._experiments):
+                raise EngineError(f"experiment id {exp_id!r} is already used in this session")
             cloth = cloth or self.cloth
             exp = _Experiment(exp_id, int(target_k), cloth, tuple(methods),
                               int(trials_per_method), int(seed), self.heights,

@@ -72,6 +72,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _add(g, parser, "--config", default=None, help="config file (default: built-in defaults)")
     _add(g, parser, "--pause-timeout", type=float, default=30.0,
          help="seconds to wait for a daemon that stopped answering before giving up")
+    _add(g, parser, "--workers", type=int, default=1,
+         help="--study: run the conditions in this many processes (default 1)")
     _add(g, parser, "--format", default="terminal", choices=["terminal", "markdown", "csv", "latex"],
          help="format of the results table")
     _add(g, parser, "--json", action="store_true", help="print the results as JSON")
@@ -87,7 +89,8 @@ def normalize_args(args) -> None:
     for name, default in (("k", [1]), ("methods", list(TACTILE_METHODS)), ("trials", None),
                           ("seed", None), ("model", None), ("session", None),
                           ("operator", "headless"), ("config", None), ("pause_timeout", 30.0),
-                          ("format", "terminal"), ("json", False), ("auto_judge", False)):
+                          ("format", "terminal"), ("json", False), ("auto_judge", False),
+                          ("workers", 1)):
         if not hasattr(args, name):
             setattr(args, name, default)
     if isinstance(args.k, int):

@@ -66,52 +66,105 @@ class StudyResult:
 def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] = ("gray_towel",),
               methods: Sequence[str] = TACTILE_METHODS, trials_per_method: int = 100,
               seed: int = 0, config=None, logs_dir: str | Path | None = None,
-              progress: Callable[[int, int, str], None] | None = None) -> StudyResult:
-    """Run one experiment per (cloth, k) on a simulated rig, judged from ground truth.
+              progress: Callable[[int, int, str], None] | None = None,
+              workers: int = 1) -> StudyResult:
+    """Run one experiment per (cloth, k), each on its own simulated rig, judged from ground truth.
 
     Parameters
     ----------
     model : classifier (``analysis.classifier.TactileModel``)
     target_ks, cloths, methods, trials_per_method : the conditions
     seed : int
-        Seeds the world, the skin and every schedule.
+        Seeds each condition's world, skin and schedule; a condition's trials
+        do not depend on which other conditions run, nor on ``workers``.
     logs_dir : path, optional
-        Write a real session there (durable, slower); default: in memory.
+        Afterwards, write the study as a session there (``study``, ``study_2``...).
     progress : callable, optional
-        ``progress(done, total, message)`` after each trial.
+        ``progress(done, total, message)`` after each trial (``workers=1``) or
+        each condition.
+    workers : int
+        Conditions run in this many processes (fork); 1 runs in this process.
     """
     from analysis.results import results_from_records
 
-    rig = SimRig(seed=seed, cloth=cloths[0], config=config)
-    if logs_dir is not None:
-        engine = Engine.create(logs_dir, rig, cloth=cloths[0], operator="study", config=None,
-                               model=model, seed=seed, session_id="study")
-    else:
-        engine = Engine(rig, MemoryLog(cloths[0]), config=config, model=model, seed=seed)
-    total = len(target_ks) * len(cloths) * len(methods) * trials_per_method
-    done = 0
+    conditions = [(ci, cloth, k) for ci, cloth in enumerate(cloths) for k in target_ks]
+    total = len(conditions) * len(methods) * trials_per_method
+    args = [(model, cloth, k, tuple(methods), trials_per_method, seed * 1000 + ci * 10 + k,
+             config) for ci, cloth, k in conditions]
     t0, c0 = time.perf_counter(), time.process_time()
+    parts: list[tuple[list[dict], float, float]] = []
+    if workers > 1 and len(conditions) > 1:
+        import multiprocessing
+        global _FORKED_MODEL
+        _FORKED_MODEL = model  # forked workers inherit it (model objects do not pickle)
+        with multiprocessing.get_context("fork").Pool(min(workers, len(conditions))) as pool:
+            for part in pool.imap(_condition_star, [a[1:] for a in args]):
+                parts.append(part)
+                if progress:
+                    progress(sum(_n_outcomes(p[0]) for p in parts), total, "condition done")
+    else:
+        done = [0]
+
+        def tick(message):
+            done[0] += 1
+            if progress:
+                progress(done[0], total, message)
+        parts = [run_condition(*a, tick=tick) for a in args]
+    elapsed = time.perf_counter() - t0
+    cpu = time.process_time() - c0 + sum(p[2] for p in parts if workers > 1)
+    records = MemoryLog(cloths[0], config=config).records
+    for part, _, _ in parts:
+        for rec in part:
+            records.append({**rec, "id": len(records)})
+    session_dir = _save(records, logs_dir, cloths[0]) if logs_dir is not None else None
+    n = sum(_n_outcomes(p[0]) for p in parts)
+    return StudyResult(records, results_from_records(records), n, elapsed,
+                       sum(p[1] for p in parts), session_dir, cpu)
+
+
+def run_condition(model, cloth: str, k: int, methods: Sequence[str], trials_per_method: int,
+                  seed: int, config=None, tick: Callable[[str], None] | None = None
+                  ) -> tuple[list[dict], float, float]:
+    """One experiment on a fresh ``SimRig(seed)``: its records (no session record),
+    the simulated seconds it took and the CPU seconds spent."""
+    c0 = time.process_time()
+    rig = SimRig(seed=seed, cloth=cloth, config=config)
+    engine = Engine(rig, MemoryLog(cloth, config=config), config=config, model=model, seed=seed)
+    engine.start_experiment(k, cloth, methods, trials_per_method, seed=seed,
+                            experiment_id=f"{cloth}-k{k}-s{seed}")
+    while not engine.experiment.finished:
+        engine.begin_trial()
+        engine.run_trial()
+        j = engine.auto_judge()
+        engine.record_outcome(j.outcome, j.failure_type, note=j.reason, judged_by="auto")
+        if tick:
+            tick(f"{cloth} k={k}")
+    records = [r for r in engine.log.records if r["type"] != "session"]
+    return records, rig.clock.now(), time.process_time() - c0
+
+
+_FORKED_MODEL = None
+
+
+def _condition_star(args):
+    return run_condition(_FORKED_MODEL, *args)
+
+
+def _n_outcomes(records: list[dict]) -> int:
+    return sum(1 for r in records if r["type"] == "outcome")
+
+
+def _save(records: list[dict], logs_dir, cloth: str) -> Path:
+    from analysis.logs import SessionLog
+
+    log = SessionLog.create(logs_dir, cloth=cloth, operator="study", session_id="study",
+                            source="station.study (simulated, auto-judged)")
     try:
-        for ci, cloth in enumerate(cloths):
-            for k in target_ks:
-                engine.start_experiment(k, cloth, methods, trials_per_method,
-                                        seed=seed * 1000 + ci * 10 + k)
-                while not engine.experiment.finished:
-                    engine.begin_trial()
-                    engine.run_trial()
-                    j = engine.auto_judge()
-                    engine.record_outcome(j.outcome, j.failure_type, note=j.reason,
-                                          judged_by="auto")
-                    done += 1
-                    if progress:
-                        progress(done, total, f"{cloth} k={k}")
+        for rec in records[1:]:
+            log.append({k: v for k, v in rec.items() if k != "id"})
     finally:
-        engine.close()
-    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
-    records = list(engine.log.records)
-    session_dir = Path(engine.log.path) if getattr(engine.log, "path", None) else None
-    return StudyResult(records, results_from_records(records), done, elapsed, rig.clock.now(),
-                       session_dir, cpu)
+        log.close()
+    return Path(log.path)
 
 
 # ---------------------------------------------------------------- command line
@@ -143,7 +196,7 @@ def run(args) -> int:
             print(report.message, file=sys.stderr)
         result = run_study(model, target_ks=args.k, cloths=args.cloth, methods=args.methods,
                            trials_per_method=args.trials, seed=args.seed, logs_dir=args.logs,
-                           progress=_progress_printer())
+                           progress=_progress_printer(), workers=getattr(args, "workers", 1))
     except (ModelFileError, ValueError) as exc:
         print(f"singulate station --study: {exc}", file=sys.stderr)
         return 2
