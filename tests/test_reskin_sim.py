@@ -95,3 +95,29 @@ def test_stored_constants_are_the_real_rest_baselines():
     for board, frame in REST_FRAMES.items():
         rest = (d["port"] == board) & (d["contact"] == 0)
         assert np.allclose(d["reskin"][rest].astype(np.float64).mean(0), frame, atol=0.051)
+
+
+def test_simulated_board_on_a_pty_feeds_the_real_driver():
+    import threading
+
+    from hw_daemons.reskin.driver import ReskinSerial
+    from hw_daemons.reskin.sim import serve_pty
+
+    ready, got = threading.Event(), {}
+    skin_ = SimulatedSkin(seed=1)
+
+    def on_ready(path):
+        got["drv"] = ReskinSerial(path, timeout=0.01)
+        got["drv"].open()  # open before any byte is written: opening flushes input
+        ready.set()
+
+    t = threading.Thread(target=serve_pty, args=(skin_,), kwargs={"seconds": 0.5, "on_ready": on_ready})
+    t.start()
+    assert ready.wait(5)
+    drv, n = got["drv"], 0
+    while t.is_alive():
+        n += len(drv.read())
+    n += len(drv.read())
+    drv.close()
+    t.join()
+    assert n >= 100 and drv.decoder.totals["dropped_bytes"] == 0

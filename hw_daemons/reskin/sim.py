@@ -198,3 +198,67 @@ class SimulatedSkin:
         if fmt == "ascii":
             return encode_ascii(batch.readings), batch
         raise ValueError(f"reskin format must be 'binary' or 'ascii', got {fmt!r}")
+
+
+def serve_pty(skin: SimulatedSkin, fmt: str = "binary", seconds: float | None = None,
+              on_ready: Callable[[str], None] | None = None) -> int:
+    """Stream a simulated board into a pseudo-terminal, as the firmware would.
+
+    Lets the serial backend and any serial tool (including the public
+    ``reskin-sensor`` driver) run without hardware: point them at the path
+    passed to ``on_ready`` (printed by ``python -m hw_daemons.reskin.sim``).
+    Writes what is due every 2.5 ms of real time until ``seconds`` pass
+    (forever if None).  Returns the number of readings written (a write the
+    full pty buffer refuses, with no reader, is dropped and not counted).
+    """
+    import os
+    import time
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    # nobody reading must not stall the board: when the pty's buffer is
+    # full the rest of a write is lost, as on a host that doesn't read
+    os.set_blocking(master, False)
+    if on_ready is not None:
+        on_ready(path)
+    skin.skip_to_now()
+    written, t_end = 0, None if seconds is None else time.monotonic() + seconds
+    try:
+        while t_end is None or time.monotonic() < t_end:
+            data, batch = skin.read_bytes(fmt=fmt)
+            if data:
+                try:
+                    n = os.write(master, data)
+                    written += n * len(batch) // len(data)  # readings fully written
+                except BlockingIOError:
+                    pass
+            time.sleep(1.0 / skin.rate_hz)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        os.close(master)
+        os.close(slave)
+    return written
+
+
+def main(argv=None) -> int:
+    """``python -m hw_daemons.reskin.sim``: a simulated board on a pty."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Stream a simulated ReSkin board into a pty (Ctrl-C stops).")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--board", type=int, default=1, choices=sorted(REST_FRAMES))
+    ap.add_argument("--format", default="binary", choices=["binary", "ascii"])
+    ap.add_argument("--seconds", type=float, default=None, help="stop after this long (default: never)")
+    args = ap.parse_args(argv)
+    n = serve_pty(SimulatedSkin(seed=args.seed, board=args.board), fmt=args.format, seconds=args.seconds,
+                  on_ready=lambda p: print(f"simulated ReSkin on {p} ({args.format}); Ctrl-C stops", flush=True))
+    print(f"wrote {n} readings")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
