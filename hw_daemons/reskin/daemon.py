@@ -121,17 +121,10 @@ class ReskinDaemon(Daemon):
 
     def poll(self) -> bool:
         if isinstance(self.source, ReskinSerial):
-            batch = self.source.read()
-            readings, t_mono, t_wall = batch.readings, batch.t_mono, batch.t_wall
-            self._count(batch.decoded)
-            self._follow_device()
+            readings, t_mono, t_wall = self._read_serial()
             worked = True  # read() already waited up to its timeout
         else:
-            sim = self.source.read()
-            readings, t_mono = sim.readings, sim.t
-            t_wall = time.time() + (t_mono - self.clock.now())
-            self.counters["frames"] += len(readings)
-            self.health["locked"] = True
+            readings, t_mono, t_wall = self._read_sim()
             worked = len(readings) > 0
         n = len(readings)
         if n == 0:
@@ -154,6 +147,19 @@ class ReskinDaemon(Daemon):
                 t_mono=float(t_mono[-1]), t_wall=float(t_wall[-1]),
             )
         return True
+
+    def _read_serial(self):
+        batch = self.source.read()
+        self._count(batch.decoded)
+        self._follow_device()
+        return batch.readings, batch.t_mono, batch.t_wall
+
+    def _read_sim(self):
+        sim = self.source.read()
+        self.counters["frames"] += len(sim)
+        self.health["locked"] = True
+        # wall time of a reading: now, minus how long ago (in clock seconds) it was due
+        return sim.readings, sim.t, time.time() + (sim.t - self.clock.now())
 
     def _count(self, decoded) -> None:
         self._last_decoded = decoded
