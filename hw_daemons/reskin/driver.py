@@ -20,12 +20,21 @@ import os
 import time
 from dataclasses import dataclass
 
+try:
+    from termios import error as _TermiosError
+except ImportError:  # not POSIX
+    _TermiosError = OSError
+
 import numpy as np
 import serial
 
 from .framing import Decoded, make_decoder
 
 __all__ = ["ReskinSerial", "ReadingBatch", "PortUnavailable"]
+
+
+#: what a vanished device raises through pyserial (termios.error is no OSError)
+GONE_ERRORS = (serial.SerialException, OSError, _TermiosError)
 
 
 class PortUnavailable(OSError):
@@ -109,7 +118,7 @@ class ReskinSerial:
         """Open the port.  Raises :class:`PortUnavailable` naming it and why."""
         try:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout)
-        except (serial.SerialException, OSError, ValueError) as exc:
+        except (*GONE_ERRORS, ValueError) as exc:
             self._ser = None
             raise PortUnavailable(f"reskin: cannot open serial port {self.port}: {exc}") from None
         self.state = "running"
@@ -120,7 +129,7 @@ class ReskinSerial:
         if self._ser is not None:
             try:
                 self._ser.close()
-            except (serial.SerialException, OSError):
+            except GONE_ERRORS:
                 pass
             self._ser = None
         self.state = "closed"
@@ -141,7 +150,7 @@ class ReskinSerial:
         if self._ser is not None:
             try:
                 self._ser.close()
-            except (serial.SerialException, OSError):
+            except GONE_ERRORS:
                 pass
             self._ser = None
         self.state = "device_gone"
@@ -190,7 +199,7 @@ class ReskinSerial:
                 waiting = self._ser.in_waiting
                 if waiting:
                     data += self._ser.read(waiting)
-        except (serial.SerialException, OSError) as exc:
+        except GONE_ERRORS as exc:
             self._gone(exc)
             return _empty_batch()
         if not data:
