@@ -110,7 +110,7 @@ class CollectPane(StationPane):
         if row in table.rows:
             for (key, _), value in zip(_EPISODE_COLUMNS, values):
                 if table.get_cell(row, key) != value:
-                    table.update_cell(row, key, value)
+                    table.update_cell(row, key, value, update_width=True)
             return
         follow = table.row_count == 0 or table.cursor_row >= table.row_count - 1
         self._ids[row] = ep.episode_id
@@ -159,7 +159,7 @@ class CollectPane(StationPane):
         if self.engine is None:
             return
         layers = self.intended_layers
-        if self.app.run_robot(f"episode ({layers} layers)",
+        if self.app.run_robot(f"episode (intended {layers})",
                               lambda: self.engine.collect_episode(layers)):
             self.query_one("#collect-activity", Static).update("recording an episode…")
 

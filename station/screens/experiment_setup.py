@@ -45,13 +45,15 @@ class ExperimentSetupScreen(ModalScreen[ExperimentSetup | None]):
         with Vertical(id="setup-dialog", classes="dialog"):
             yield Label("New blinded experiment", classes="dialog-title")
             yield Label("Target layers k")
-            with RadioSet(id="setup-k"):
+            with RadioSet(id="setup-k", classes="horizontal"):
                 yield RadioButton("1 layer", value=True, id="k1")
                 yield RadioButton("2 layers", id="k2")
             yield Label("Cloth")
             yield Select([(c, c) for c in self.cloths], value=self.cloth, allow_blank=False, id="setup-cloth")
             yield Label("Methods (drawn in random, balanced order; hidden during each trial)")
-            yield SelectionList[str](*[(m, m, True) for m in self.methods], id="setup-methods")
+            methods = SelectionList[str](*[(m, m, True) for m in self.methods], id="setup-methods")
+            methods.styles.height = len(self.methods) + 2   # every method visible, no scrolling
+            yield methods
             yield Label("Trials per method")
             yield Input(str(self.trials_per_method), type="integer", id="setup-trials")
             yield Label("", id="setup-error", classes="error")

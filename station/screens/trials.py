@@ -63,6 +63,7 @@ class TrialsPane(StationPane, can_focus=True):
         self.pending_note = ""
         self.trial = None               # the TrialView on screen
         self.revealed: str | None = None
+        self.sim_truth: dict | None = None   # simulator only: what the operator would see
 
     def compose(self) -> ComposeResult:
         yield Label("Blinded trials", classes="pane-title")
@@ -115,6 +116,8 @@ class TrialsPane(StationPane, can_focus=True):
 
     def robot_finished(self, message) -> None:
         if message.what.startswith("trial"):
+            if isinstance(message.result, tuple):
+                self.sim_truth = message.result[1]
             self.query_one("#trial-step", Static).update("")
             if self.engine is not None:
                 self.trial = self.engine.current_trial or self.trial
@@ -138,7 +141,7 @@ class TrialsPane(StationPane, can_focus=True):
             row = (str(a.n), f"{a.height_m * 1000:.1f}", decision, votes, describe_next(a, nxt))
             key = str(a.n)
             if key in table.rows:
-                table.update_cell(key, "next", row[-1])
+                table.update_cell(key, "next", row[-1], update_width=True)
             else:
                 table.add_row(*row, key=key)
 
@@ -176,10 +179,21 @@ class TrialsPane(StationPane, can_focus=True):
         elif trial.state == "paused":
             prompt.update(f"Trial {trial.number} paused — press r when the daemon is back.")
         elif trial.state == "awaiting_outcome":
-            keys = "   ".join(f"{key}: {describe_outcome(o, f)}" for key, (o, f) in OUTCOME_KEYS.items())
+            seen = ""
+            if self.sim_truth:
+                held = self.sim_truth.get("layers_held")
+                seen = (f"\nThe simulator shows (what you would see on the robot): {held} layer"
+                        f"{'s' if held != 1 else ''} held, k = {trial.target_k}"
+                        + (", layers slipped" if self.sim_truth.get("slipped") else ""))
             prompt.update(Text.assemble(
                 (f"Trial {trial.number}: {len(trial.attempts)} attempt(s) done. Record the outcome:\n",
-                 "bold"), keys, "   n: note (before the outcome)", note))
+                 "bold"),
+                ("s", "bold"), " success     ",
+                ("p", "bold"), " prediction failure, premature (said k, wasn't)     ",
+                ("e", "bold"), " prediction failure, exhausted (k missed, attempts used up)\n",
+                ("w", "bold"), " grasp failure, wrong layers     ",
+                ("l", "bold"), " grasp failure, slipped while lifting     ",
+                ("n", "bold"), " note first", note, seen))
         if trial is not None and trial.state == "done" and self.revealed:
             reveal.update(Text.assemble(
                 ("Outcome recorded: ", "bold"), describe_outcome(trial.outcome, trial.failure_type),
@@ -234,8 +248,16 @@ class TrialsPane(StationPane, can_focus=True):
 
         def trial():
             engine.begin_trial()
-            return engine.run_trial()
+            view = engine.run_trial()
+            truth = None
+            if getattr(engine.rig, "simulated", False) and view.state == "awaiting_outcome":
+                try:   # the layers now in the gripper, as the operator would see them
+                    truth = dict(engine.rig.ground_truth())
+                except Exception:
+                    truth = None
+            return view, truth
 
+        self.sim_truth = None
         if self.app.run_robot("trial", trial):
             self.query_one("#trial-step", Static).update("robot: starting")
 
