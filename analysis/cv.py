@@ -241,7 +241,7 @@ def _same_pool_folds(ds, pool, n_folds, test_fraction, seed):
 
 def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights: str = "distance",
                        on_fold: Callable[[], None] | None = None, chunk: int = 8,
-                       workers: int = 2) -> list[np.ndarray]:
+                       workers: int = 2, compiled: bool | None = None) -> list[np.ndarray]:
     """kNN predictions of every fold, identical to fitting StandardScaler + kNN per fold.
 
     Why it is fast: readings of one episode taken one after another sit close
@@ -263,6 +263,13 @@ def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights
     result is exact whatever the data; only the speed depends on it. Rows of
     ``X`` should be grouped by episode in recording order (as ``Dataset``
     builds them) for chunks to be tight; any order is still correct.
+
+    With numba installed (optional), large runs (readings x folds >=
+    ``COMPILED_MIN_WORK``) use a compiled version of the same search
+    (``compiled=None``: automatic; True/False to force): it keeps k + 2
+    candidates per reading, and numpy re-sorts them with exact distances and
+    proves the k-th (a reading it cannot prove is recomputed by brute force).
+    Otherwise folds run on ``workers`` threads.
     """
     from threadpoolctl import threadpool_limits
 
@@ -289,9 +296,19 @@ def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights
         tr_mask = np.isin(groups, fold.train)
         std = Standardizer.fit(X[tr_mask])
         Z = std.transform(X)              # elementwise, so rows equal sklearn's on the subsets
+        if use_compiled:
+            return classes[_compiled_fold(Z, y_idx, np.isin(c_group, fold.train), np.isin(c_group, fold.test),
+                                          geo, k, weights)]
         return classes[_knn_fold(Z, y_idx, np.isin(c_group, fold.train), np.isin(c_group, fold.test), geo, k,
                                  weights)]
 
+    # compiling takes ~15 s once (then cached): worth it only for paper-sized runs
+    big = X.shape[0] * len(folds) >= COMPILED_MIN_WORK
+    use_compiled = (_numba is not None and big) if compiled is None else bool(compiled)
+    if use_compiled and _numba is None:
+        raise RuntimeError("compiled kNN CV needs numba (pip install numba)")
+    if use_compiled:
+        workers = 1         # the compiled search is already parallel over test readings
     workers = max(1, min(int(workers), len(folds)))
     # many small products: one BLAS thread each is faster; folds run side by side instead
     with threadpool_limits(1):
@@ -386,6 +403,182 @@ def _knn_fold(Z, y_idx, tr_chunks, te_chunks, geo, k, weights, probe_chunks=6, b
     take = first[:, None] + np.arange(k)[None, :]
     n_cls = int(y_idx[np.isin(row_chunk, T)].max()) + 1
     return knn_vote(np.sqrt(d2[take]), y_idx[rt[take]], n_cls, weights)
+
+
+# ------------------------------------------------------------ compiled candidate search (optional numba)
+
+try:  # numba is optional: without it the numpy path above is used (same predictions, slower)
+    import numba as _numba
+except ImportError:  # pragma: no cover - depends on the environment
+    _numba = None
+
+_HEAP_EXTRA = 2        # the compiled search keeps k + 2, so the exact re-sort can prove the k-th
+COMPILED_MIN_WORK = 1_000_000   # readings x folds from which the compiled search is used by default
+
+
+def _make_kernel():
+    nb = _numba
+
+    @nb.njit(cache=True, inline="always")
+    def push(hd, hi, d, idx):
+        # max-heap of (d, idx) pairs, lexicographic: keeps the K smallest
+        K = hd.size
+        if d > hd[0] or (d == hd[0] and idx >= hi[0]):
+            return
+        hd[0] = d
+        hi[0] = idx
+        p = 0
+        while True:
+            lft = 2 * p + 1
+            if lft >= K:
+                break
+            big = lft
+            r = lft + 1
+            if r < K and (hd[r] > hd[lft] or (hd[r] == hd[lft] and hi[r] > hi[lft])):
+                big = r
+            if hd[big] > hd[p] or (hd[big] == hd[p] and hi[big] > hi[p]):
+                hd[p], hd[big] = hd[big], hd[p]
+                hi[p], hi[big] = hi[big], hi[p]
+                p = big
+            else:
+                break
+
+    @nb.njit(cache=True, parallel=True, fastmath=True)
+    def search(Z, q_start, q_size, q_out, t_start, t_size, centre_q, centre_t, radius_t, K, out_i, out_d):
+        # fastmath only reorders sums: every bound below has a margin far wider than that, and the
+        # final order is recomputed exactly in numpy (see _compiled_fold)
+        nf = Z.shape[1]
+        nt = t_start.size
+        n_first = min(nt, 6)
+        for q in nb.prange(q_start.size):
+            cq = centre_q[q]
+            dcc = np.empty(nt)
+            first = np.full(n_first, -1, dtype=np.int64)
+            fd = np.full(n_first, np.inf)
+            for a in range(nt):
+                s = 0.0
+                for j in range(nf):
+                    d = cq[j] - centre_t[a, j]
+                    s += d * d
+                dcc[a] = np.sqrt(s)
+                if dcc[a] < fd[n_first - 1]:     # keep the n_first nearest chunks, sorted
+                    p = n_first - 1
+                    while p > 0 and fd[p - 1] > dcc[a]:
+                        fd[p] = fd[p - 1]
+                        first[p] = first[p - 1]
+                        p -= 1
+                    fd[p] = dcc[a]
+                    first[p] = a
+            m = q_size[q]
+            hd = np.full((m, K), np.inf)
+            hi = np.full((m, K), np.int64(1) << 62)
+            e = np.empty(m)
+            # every reading: |z - c_q| (rounded up) and its heap from the nearest chunks
+            for ii in range(m):
+                z = Z[q_start[q] + ii]
+                s = 0.0
+                for j in range(nf):
+                    d = z[j] - cq[j]
+                    s += d * d
+                e[ii] = np.sqrt(s) * (1 + 1e-7) + 1e-9
+                for f in range(n_first):
+                    a = first[f]
+                    if a < 0:
+                        continue
+                    for r in range(t_start[a], t_start[a] + t_size[a]):
+                        s = 0.0
+                        for j in range(nf):
+                            d = z[j] - Z[r, j]
+                            s += d * d
+                        push(hd[ii], hi[ii], s, r)
+            # chunks that may hold a neighbour of any of the chunk's readings:
+            # |z - y| >= |c_q - c_t| - |z - c_q| - r_t
+            e_max = 0.0
+            ub_max = 0.0
+            for ii in range(m):
+                e_max = max(e_max, e[ii])
+                ub_max = max(ub_max, np.sqrt(hd[ii, 0]))
+            ub_max = ub_max * (1 + 1e-7) + 1e-9
+            cand = np.empty(nt, dtype=np.int64)
+            nc = 0
+            for a in range(nt):
+                if dcc[a] * (1 - 1e-7) - e_max - radius_t[a] <= ub_max:
+                    skip = False
+                    for f in range(n_first):
+                        if first[f] == a:
+                            skip = True
+                    if not skip:
+                        cand[nc] = a
+                        nc += 1
+            for ii in range(m):
+                z = Z[q_start[q] + ii]
+                for c in range(nc):
+                    a = cand[c]
+                    bound = np.sqrt(hd[ii, 0]) * (1 + 1e-7) + 1e-9
+                    if dcc[a] * (1 - 1e-7) - e[ii] - radius_t[a] > bound:
+                        continue
+                    s = 0.0                          # the reading's own distance to the centre
+                    for j in range(nf):
+                        d = z[j] - centre_t[a, j]
+                        s += d * d
+                    if np.sqrt(s) * (1 - 1e-7) - radius_t[a] > bound:
+                        continue
+                    for r in range(t_start[a], t_start[a] + t_size[a]):
+                        s = 0.0
+                        for j in range(nf):
+                            d = z[j] - Z[r, j]
+                            s += d * d
+                        push(hd[ii], hi[ii], s, r)
+                out_i[q_out[q] + ii] = hi[ii]
+                out_d[q_out[q] + ii] = hd[ii]
+
+    return search
+
+
+_KERNEL = None
+
+
+def _compiled_fold(Z, y_idx, tr_chunks, te_chunks, geo, k, weights):
+    """The fold's kNN with the compiled chunk search; exact re-sort in numpy, proven or recomputed."""
+    global _KERNEL
+    if _KERNEL is None:
+        _KERNEL = _make_kernel()
+    c_start, c_size, _slots, _ok, row_chunk = geo
+    T = np.flatnonzero(tr_chunks)
+    centre = np.add.reduceat(Z, c_start, axis=0) / c_size[:, None]
+    off = Z - centre[row_chunk]
+    radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", off, off), c_start))
+    K = k + _HEAP_EXTRA
+    Qc = np.flatnonzero(te_chunks)
+    te_rows = np.flatnonzero(np.isin(row_chunk, Qc))        # test chunks' rows, in row order
+    q_out = np.r_[0, np.cumsum(c_size[Qc])[:-1]]
+    out_i = np.empty((te_rows.size, K), dtype=np.int64)
+    out_d = np.empty((te_rows.size, K))
+    _KERNEL(Z, c_start[Qc], c_size[Qc], q_out, c_start[T], c_size[T], np.ascontiguousarray(centre[Qc]),
+            np.ascontiguousarray(centre[T]), radius[T], K, out_i, out_d)
+    valid = out_d < np.inf
+    # exact distances, our definition, then order by (distance, training index)
+    safe_i = np.where(valid, out_i, 0)
+    diff = Z[te_rows][:, None, :] - Z[safe_i]
+    d2 = np.where(valid, np.einsum("abc,abc->ab", diff, diff), np.inf)
+    key_i = np.where(valid, out_i, np.iinfo(np.int64).max)
+    order = np.argsort(key_i, axis=1, kind="stable")
+    d2s, ids = np.take_along_axis(d2, order, 1), np.take_along_axis(key_i, order, 1)
+    order = np.argsort(d2s, axis=1, kind="stable")       # stable: equal distances keep index order
+    d2s, ids = np.take_along_axis(d2s, order, 1), np.take_along_axis(ids, order, 1)
+    n_valid = valid.sum(axis=1)
+    # proof: anything outside the heap is at least as far as its K-th entry
+    proven = (n_valid < K) | (d2s[:, k - 1] < out_d.max(axis=1) * (1 - 1e-9))
+    dist, nbr = np.sqrt(d2s[:, :k]), ids[:, :k]
+    if not proven.all():
+        from analysis.classifier import knn_neighbors
+
+        tr_rows = np.flatnonzero(np.isin(row_chunk, T))
+        bad = np.flatnonzero(~proven)
+        d_b, i_b = knn_neighbors(Z[tr_rows], Z[te_rows[bad]], k)
+        dist[bad], nbr[bad] = d_b, tr_rows[i_b]
+    n_cls = int(y_idx[np.isin(row_chunk, T)].max()) + 1
+    return knn_vote(dist, y_idx[nbr], n_cls, weights)
 
 
 def knn_cv_predictions_plain(X, y, groups, folds: Sequence[Fold], k: int = 10,

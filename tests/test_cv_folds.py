@@ -95,8 +95,20 @@ def test_fast_knn_folds_equal_the_plain_sklearn_loop(quantum, weights):
     data = dataset_from_episodes(episodes(rng, n_per_class=5, n=50, centres=(0.0, 10.0, 20.0, 25.0), noise=6.0,
                                           quantum=quantum))
     folds = episode_folds(data.episode_labels, 6, seed=2)
-    fast = knn_cv_predictions(data.X, data.y, data.groups, folds, 10, weights, chunk=8)
+    fast = knn_cv_predictions(data.X, data.y, data.groups, folds, 10, weights, chunk=8, compiled=False)
     plain = knn_cv_predictions_plain(data.X, data.y, data.groups, folds, 10, weights)
+    for a, b in zip(fast, plain):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_compiled_knn_folds_equal_the_plain_sklearn_loop():
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(12)
+    data = dataset_from_episodes(episodes(rng, n_per_class=5, n=50, centres=(0.0, 10.0, 20.0, 25.0), noise=6.0,
+                                          quantum=2.0))
+    folds = episode_folds(data.episode_labels, 4, seed=5)
+    fast = knn_cv_predictions(data.X, data.y, data.groups, folds, 10, "distance", compiled=True)
+    plain = knn_cv_predictions_plain(data.X, data.y, data.groups, folds, 10, "distance")
     for a, b in zip(fast, plain):
         np.testing.assert_array_equal(a, b)
 
