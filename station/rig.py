@@ -376,6 +376,8 @@ def _z_of(result: dict | None) -> float | None:
     """The end effector's z from a franka reply (``z``, ``position`` or ``pose``)."""
     if not result:
         return None
+    if isinstance(result.get("arm"), dict):  # the franka daemon's status
+        return _z_of(result["arm"])
     if "z" in result:
         return float(result["z"])
     for key in ("position", "ee_position", "pose"):
