@@ -300,13 +300,22 @@ class StationApp(App):
 
     def action_emergency_stop(self) -> None:
         """Stop the arm and open the gripper, whatever is happening (any screen)."""
-        # Close any dialog first: the panic key must never be swallowed by one.
-        while len(self.screen_stack) > 1:
-            self.pop_screen()
-        if self.engine is None:
-            return
+        # Close any dialog first (its callback sees "cancelled"): the panic key must
+        # never be swallowed by one. A running bootstrap stays: it shows its own end.
+        while len(self.screen_stack) > 1 and not getattr(self.screen, "keeps_on_stop", False):
+            self.screen.dismiss(None)
         try:
-            self.engine.emergency_stop("operator pressed E-STOP")
+            if self.engine is not None:
+                self.engine.emergency_stop("operator pressed E-STOP")
+            elif self.rig is not None:
+                # No session yet (e.g. the bootstrap is collecting): stop the rig itself
+                # and cut short whatever is waiting on it.
+                cancel = getattr(self.rig, "cancel", None)
+                if cancel is not None:
+                    cancel.set()
+                self.rig.stop()
+            else:
+                return
         except (RigError, EngineError, OSError) as exc:
             self.report_error(f"Emergency stop: could not reach every device: {exc}. "
                               "Use the robot's hardware stop.")

@@ -20,7 +20,8 @@ def fake_engine(tmp_path, *, model=True, step_delay=0.0, seed=1, **rig_kwargs) -
 
 def station(engine, **kwargs):
     """The station app on this engine; the status poll is fast so tests don't wait long."""
-    kwargs.setdefault("status_interval_s", 0.05)
+    kwargs.setdefault("status_interval_s", 0.2)
+    kwargs.setdefault("plot_hz", 4.0)
     return make_app({}, engine=engine, log_folder=str(engine.log.path), **kwargs)
 
 

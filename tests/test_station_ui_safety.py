@@ -41,7 +41,7 @@ async def test_abort_before_running_aborts_the_waiting_trial_too(tmp_path):
 
 
 async def test_escape_stops_the_arm_and_opens_the_gripper_from_any_screen(tmp_path):
-    engine = fake_engine(tmp_path, step_delay=0.05)
+    engine = fake_engine(tmp_path, step_delay=0.3)     # a trial of several seconds
     app = station(engine)
     async with app.run_test(size=SIZE) as pilot:
         await start_experiment(pilot, app, trials_per_method=1)
@@ -50,6 +50,7 @@ async def test_escape_stops_the_arm_and_opens_the_gripper_from_any_screen(tmp_pa
                     and engine.current_trial.state == "running", "trial running")
         await pilot.press("n")                           # a dialog is open...
         await screen_shown(pilot, app, "NoteScreen")
+        assert engine.current_trial.state == "running"
         await pilot.press("escape")                      # ...the panic key still works
         await robot_idle(pilot, app)
         assert engine.rig.stops >= 1 and not engine.rig.closed
@@ -63,6 +64,7 @@ async def test_escape_stops_the_arm_and_opens_the_gripper_from_any_screen(tmp_pa
         await pilot.press("r")                           # the operator releases the stop
         await pilot.pause()
         assert engine.state == "idle" and banner_text(app) == ""
+        engine.rig.step_delay = 0.0
         await run_trial(pilot, app)
         assert engine.current_trial.state == "awaiting_outcome"
 

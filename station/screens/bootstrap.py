@@ -49,6 +49,10 @@ class BootstrapScreen(ModalScreen[object]):
         self.model = None
         self.report = None
 
+    #: The emergency stop leaves this dialog open: while it runs it reports how it
+    #: ended, and before it runs the question still stands.
+    keeps_on_stop = True
+
     def compose(self) -> ComposeResult:
         with Vertical(classes="dialog", id="bootstrap-dialog"):
             yield Label("No classifier yet", classes="dialog-title")

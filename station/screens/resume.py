@@ -23,6 +23,9 @@ class ResumeScreen(ModalScreen[bool]):
 
     BINDINGS = [Binding("enter", "resume", "Resume it"), Binding("n", "new", "New session")]
 
+    #: Nothing moves while this is asked; the emergency stop leaves the question open.
+    keeps_on_stop = True
+
     def __init__(self, session: str, summary: str) -> None:
         super().__init__()
         self.session, self.summary = session, summary
