@@ -268,3 +268,11 @@ def test_endless_garbage_keeps_memory_bounded():
     assert dec.pending_bytes <= 8 * FRAME_BYTES
     assert dec.totals["dropped_runs"] == 1
     assert dec.totals["dropped_bytes"] + dec.pending_bytes == 500_000
+
+
+def test_a_few_exact_zeros_per_frame_are_fine():
+    frames = real_frames(40).copy()
+    frames[np.arange(40), 1 + (np.arange(40) % 3)] = 0.0  # one zero in every frame
+    frames[5, [1, 2, 3, 5, 6]] = 0.0  # five in one: still the limit
+    out = FrameDecoder().feed(encode_binary(frames))
+    assert out.frames == 40 and out.invalid_frames == 0 and out.problems == []

@@ -178,20 +178,22 @@ class _HealthTracker:
 
     def check(self, values: np.ndarray, out: Decoded) -> np.ndarray:
         """Return the valid rows of ``values``; count the rest into ``out``."""
-        if len(values) == 0:
-            return values
-        if _all_good(values):  # the common case, in a few whole-batch ops
-            good = values
-        else:
+        good = values
+        # the batch-wide test is cheap and stricter (zeros spread over frames
+        # count together), so the per-frame one runs only when it fails
+        if len(values) and not _all_good(values):
             h = frame_health(values)
-            for key in ("zeros", "nonfinite", "temp_range"):
-                out.health[key] = out.health.get(key, 0) + int(h[key].sum())
             bad = h["bad"]
-            out.invalid_frames += int(bad.sum())
-            out.note(f"{int(bad.sum())} invalid frames dropped: more than {MAX_EXACT_ZEROS} zeros "
-                     f"{int(h['zeros'].sum())}, NaN/inf {int(h['nonfinite'].sum())}, temperature outside "
-                     f"{TEMP_MIN_C:g}-{TEMP_MAX_C:g} C {int(h['temp_range'].sum())}")
-            good = values[~bad]
+            n_bad = int(bad.sum())
+            if n_bad:
+                counts = {key: int(h[key].sum()) for key in ("zeros", "nonfinite", "temp_range")}
+                for key, n in counts.items():
+                    out.health[key] = out.health.get(key, 0) + n
+                out.invalid_frames += n_bad
+                out.note(f"{n_bad} invalid frames dropped: more than {MAX_EXACT_ZEROS} zeros "
+                         f"{counts['zeros']}, NaN/inf {counts['nonfinite']}, temperature outside "
+                         f"{TEMP_MIN_C:g}-{TEMP_MAX_C:g} C {counts['temp_range']}")
+                good = values[~bad]
         self._track_stuck(good)
         return good
 
