@@ -111,7 +111,7 @@ def run(args) -> int:
             args.logs = None  # a study stays in memory unless asked
         return study.run(args)
     try:
-        from hw_daemons.config import ConfigError, load_config
+        from hw_daemons.config import load_config
         config = load_config(args.config)
     except Exception as exc:
         print(f"singulate station --headless: {exc}", file=sys.stderr)
