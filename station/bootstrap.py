@@ -11,11 +11,12 @@ used again like any other.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from station.rig import NotSimulated, Rig
+from station.rig import NotSimulated, Rig, RigInterrupted
 
 #: The model file ``ensure_model`` writes and looks for first.
 DEFAULT_MODEL_NAME = "tactile_knn.npz"
@@ -51,7 +52,8 @@ def find_model(models_dir: str | Path) -> Path | None:
 def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                  progress: Callable[[int, int, str], None] | None = None, *,
                  n_per_label: int = 15, cloth: str = "gray_towel", seed: int = 0,
-                 operator: str = "bootstrap", tare: bool = True):
+                 operator: str = "bootstrap", tare: bool = True,
+                 cancel: threading.Event | None = None):
     """Load the classifier, or collect simulated episodes and train one.
 
     Parameters
@@ -67,6 +69,11 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     tare : bool
         Train on tared readings (the engine then tares each attempt's window
         with the readings just before its close).
+    cancel : threading.Event, optional
+        Set it (from any thread) to stop collecting; ``RigInterrupted`` is
+        raised and no model is written. Defaults to the rig's current
+        ``cancel`` (the station engine's abort/stop event), which is given
+        back to the rig afterwards.
 
     Returns
     -------
@@ -93,8 +100,18 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
 
     from station.engine import Engine
 
+    previous = rig.cancel
+    cancel = cancel if cancel is not None else previous
     engine = Engine.create(logs_dir, rig, cloth=cloth, operator=operator, seed=seed,
                            session_id=f"bootstrap_{cloth}")
+    done = threading.Event()
+
+    def watch():  # the caller's stop reaches the bootstrap's own engine
+        while cancel is not None and not done.wait(0.05):
+            if cancel.is_set():
+                engine.stop_collection("bootstrap stopped")
+                return
+    threading.Thread(target=watch, name="bootstrap-watch", daemon=True).start()
     total = 4 * n_per_label + 1
     try:
         rig.set_cloth(cloth)
@@ -102,10 +119,14 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
         for i, view in enumerate(engine.collect_batch(n_per_label, label_from_truth=True)):
             say(i + 1, total, f"episode {i + 1} of {total - 1}: intended {view.intended_layers}, "
                 f"labelled {view.label} from the simulator's ground truth")
+        if cancel is not None and cancel.is_set():
+            raise RigInterrupted("bootstrap stopped before the training set was complete")
         counts = engine.episode_counts().get(cloth, {})
         session_dir = Path(engine.log.path)
     finally:
+        done.set()
         engine.close()
+        rig.cancel = previous
     # tared (each episode minus its pre-contact baseline): the skin's slow drift
     # then does not shift every reading away from the training set
     dataset = load_dataset(session_dir, cloth=cloth, tare=tare)

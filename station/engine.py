@@ -386,6 +386,7 @@ class Engine:
         self._cancel = threading.Event()
         self._continue = threading.Event()
         self._abort_reason: str | None = None
+        self._stop_batch = False
         self._stopped: str | None = None
         self._paused: tuple[str, str] | None = None
         self._episodes: dict[str, _Episode] = {}
@@ -585,6 +586,13 @@ class Engine:
         self._stopped = None
         self._cancel.clear()
 
+    def stop_collection(self, reason: str = "operator") -> None:
+        """End a running ``collect_episode``/``collect_batch`` (nothing is logged for the
+        episode cut short; a batch stops after it). Any thread; the robot opens and stays."""
+        self._abort_reason = f"collection stopped: {reason}"
+        self._stop_batch = True
+        self._cancel.set()
+
     def abort_trial(self, reason: str = "operator") -> None:
         """Abort the current trial (running or not); writes ``trial_aborted``. Any thread."""
         with self._lock:
@@ -667,14 +675,15 @@ class Engine:
         label as they come. ``label_from_truth`` (simulator only) labels each
         episode with the layers the world says were pinched. In the simulator
         the stack is re-laid before each episode unless ``reset_stack=False``.
-        An abort (``abort_trial`` is for trials; use ``emergency_stop`` or
-        stop iterating) ends the batch.
+        ``stop_collection()`` (or ``emergency_stop``) from another thread
+        ends the batch: the episode in progress raises ``RigInterrupted``.
         """
         if label_from_truth and not self.rig.simulated:
             raise NotSimulated("labels from ground truth need the simulator")
         order = self.batch_order(n_per_label, labels)
+        self._stop_batch = False
         for i, layers in enumerate(order):
-            if self._stopped:
+            if self._stopped or self._stop_batch:
                 return
             if reset_stack and self.rig.simulated:
                 self.rig.set_cloth(self.cloth)

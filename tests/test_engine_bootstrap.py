@@ -27,3 +27,22 @@ def test_trains_once_then_loads(tmp_path):
 def test_real_robot_without_a_model_is_told_what_to_do(tmp_path):
     with pytest.raises(NotSimulated, match="label"):
         ensure_model(FakeRig(simulated=False), tmp_path / "logs", tmp_path / "models")
+
+
+def test_stopping_the_bootstrap_writes_no_model_and_gives_the_rig_back(tmp_path):
+    import threading
+
+    from station.rig import RigInterrupted
+
+    rig = SimRig(seed=5)
+    station_cancel = threading.Event()
+    rig.cancel = station_cancel
+
+    def progress(done, total, msg):
+        if done == 3:
+            station_cancel.set()   # the operator pressed stop in the station
+    with pytest.raises(RigInterrupted):
+        ensure_model(rig, tmp_path / "logs", tmp_path / "models", progress, n_per_label=5)
+    assert not (tmp_path / "models" / DEFAULT_MODEL_NAME).exists()
+    assert rig.cancel is station_cancel
+    assert len(read_logs(tmp_path / "logs").episodes()) < 20
