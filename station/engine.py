@@ -11,9 +11,19 @@ Threading
 Methods that move the robot (``collect_episode``, ``collect_batch``,
 ``run_trial``, ``release``) block until done; call them from one worker
 thread. Only one runs at a time (a second call raises ``EngineBusy``).
-``abort_trial``, ``emergency_stop``, ``continue_run`` and every read-only
-method (views, counts, results) are safe from any thread; a running trial
-notices an abort or stop within ~0.1 s.
+``abort_trial``, ``stop_collection``, ``emergency_stop``, ``continue_run``
+and every read-only method (views, counts, results) are safe from any
+thread; a running trial notices an abort or stop within ~0.1 s.
+
+Typical trial loop (the UI runs the blocking calls in a worker)::
+
+    engine.start_experiment(1, "gray_towel", trials_per_method=10)
+    while not engine.experiment.finished:
+        # the operator lays the cloth and confirms
+        engine.begin_trial()            # draws the method (hidden), writes trial_start
+        view = engine.run_trial()       # attempts; view.state == "awaiting_outcome"
+        method = engine.record_outcome("success")   # or auto_judge() in the simulator
+        engine.release()                # open the gripper, back to the start pose
 
 Events
 ------
