@@ -26,12 +26,14 @@ from textual.message import Message
 from textual.widgets import Footer, Header, Static, TabbedContent, TabPane, Tabs
 
 from station.engine import Engine, EngineError, EngineEvent
-from station.rig import RigError
+from station.rig import RigError, RigInterrupted
 from station.screens.collect import CollectPane
 from station.screens.results import ResultsPane
 from station.screens.trials import TrialsPane
 from station.widgets.reskin_plot import ReskinPlot, recent_readings
 from station.widgets.status_panel import StationStatus, StatusPanel, summarize_daemon
+
+RELEASE_STOP = "release the emergency stop"
 
 #: Seconds of ReSkin history the live plot spans (on the skin's own clock).
 PLOT_SECONDS = 4.0
@@ -181,9 +183,9 @@ class StationApp(App):
         elif event.kind == "resumed":
             self._show_banner(None)
             self.notify("Continuing the run.", title="Resumed")
-        elif event.kind == "emergency_stop":
-            self._stop_message = ("EMERGENCY STOP engaged: arm stopped, gripper opened. "
-                                  "Check the robot, then press r to release the stop.")
+        elif event.kind == "emergency_stop" and self._stop_message is None:
+            self._stop_message = ("EMERGENCY STOP engaged. Check the robot, then press r to "
+                                  "release the stop.")
             self._show_banner(self._stop_message)
         for pane in self._panes():
             pane.engine_event(event)
@@ -191,7 +193,7 @@ class StationApp(App):
     def _show_banner(self, text: str | None) -> None:
         banner = self.banner
         if text is None and self.engine is not None and self.engine.state == "stopped":
-            text = self._stop_message
+            text = self._stop_message or "EMERGENCY STOP engaged: press r to release it."
         banner.update(text or "")
         banner.set_class(bool(text), "-shown")
 
@@ -221,6 +223,10 @@ class StationApp(App):
 
     def on_robot_finished(self, message: RobotFinished) -> None:
         self.robot_busy = False
+        if message.what == RELEASE_STOP and message.error is None:
+            self._stop_message = None
+            self._show_banner(None)
+            self.notify("Emergency stop released: the robot may move again.", title="Resume")
         if message.error is not None and not isinstance(message.error, (KeyboardInterrupt,)):
             self.report_error(f"{message.what}: {message.error}")
         for pane in self._panes():
@@ -317,12 +323,15 @@ class StationApp(App):
             else:
                 return
         except (RigError, EngineError, OSError) as exc:
-            self.report_error(f"Emergency stop: could not reach every device: {exc}. "
-                              "Use the robot's hardware stop.")
-        self._stop_message = ("EMERGENCY STOP engaged: arm stopped, gripper opened. "
-                              "Check the robot, then press r to release the stop.")
+            self._stop_message = (f"EMERGENCY STOP engaged, but not every device confirmed: {exc}. "
+                                  "If anything still moves, use the robot's hardware stop. "
+                                  "r releases the stop.")
+            self.report_error(f"Emergency stop: {exc}. Use the robot's hardware stop if anything moves.")
+        else:
+            self._stop_message = ("EMERGENCY STOP engaged: arm stopped, gripper opened. "
+                                  "Check the robot, then press r to release the stop.")
+            self.notify("Arm stopped, gripper opened.", title="EMERGENCY STOP", severity="error")
         self._show_banner(self._stop_message)
-        self.notify("Arm stopped, gripper opened.", title="EMERGENCY STOP", severity="error")
 
     def action_abort(self) -> None:
         """Abort the current trial, or stop a batch of episodes after the current one."""
@@ -336,7 +345,7 @@ class StationApp(App):
             return
         try:
             self.engine.abort_trial("operator")
-        except EngineError as exc:
+        except Exception as exc:
             self.report_error(str(exc))
             return
         self.notify(f"Trial {trial.number} aborted.", title="Abort", severity="warning")
@@ -345,12 +354,25 @@ class StationApp(App):
         """Release the emergency stop, or continue a paused run once its daemon is back."""
         engine = self.engine
         if engine is None:
+            if self._stop_message is not None:   # stopped before a session was open
+                self._stop_message = None
+                self._show_banner(None)
+                self.notify("Emergency stop released.", title="Resume")
             return
         if engine.state == "stopped":
-            engine.clear_stop()
-            self._stop_message = None
-            self._show_banner(None)
-            self.notify("Emergency stop released.", title="Resume")
+            def release():
+                # Recovering the arm is a command: it runs in the robot worker.
+                try:
+                    engine.clear_stop()
+                except RigInterrupted:
+                    # The engine still holds its cancel flag while it recovers the arm,
+                    # which cuts the recover command short: clear it and try once more.
+                    cancel = getattr(engine.rig, "cancel", None)
+                    if cancel is None:
+                        raise
+                    cancel.clear()
+                    engine.clear_stop()
+            self.run_robot(RELEASE_STOP, release)
             return
         if engine.state == "paused":
             reason = engine.pause_reason or ""
@@ -360,7 +382,10 @@ class StationApp(App):
                 self.notify(f"{daemon} is still {liveness[daemon]}; nothing moves until it is back.",
                             title="Still paused", severity="error")
                 return
-            engine.continue_run()
+            try:
+                engine.continue_run()
+            except Exception as exc:
+                self.report_error(f"Continue: {exc}")
             return
         self.notify("Nothing to resume.", severity="information")
 

@@ -62,8 +62,7 @@ async def test_escape_stops_the_arm_and_opens_the_gripper_from_any_screen(tmp_pa
         await pilot.pause()
         assert engine.current_trial is None and not app.robot_busy
         await pilot.press("r")                           # the operator releases the stop
-        await pilot.pause()
-        assert engine.state == "idle" and banner_text(app) == ""
+        await until(pilot, lambda: engine.state == "idle" and banner_text(app) == "", "released")
         engine.rig.step_delay = 0.0
         await run_trial(pilot, app)
         assert engine.current_trial.state == "awaiting_outcome"
