@@ -263,7 +263,7 @@ class StationApp(App):
             return StationStatus(daemons=lines, activity="starting up…",
                                  log_folder=self.options.log_folder)
         state = engine.state
-        activity = {"busy": "robot moving", "awaiting_outcome": "waiting for the outcome",
+        activity = {"busy": "robot moving", "awaiting_outcome": "awaiting outcome",
                     "idle": "idle", "stopped": "EMERGENCY STOP", "paused": "paused"}.get(state, state)
         return StationStatus(
             daemons=lines, session=self.session_id, cloth=getattr(engine, "cloth", ""),

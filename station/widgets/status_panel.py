@@ -124,7 +124,7 @@ class StatusPanel(Static):
         line.append(status.cloth or "—")
         line.append("    logs ", style="dim")
         line.append(status.log_folder or "—")
-        line.append("    classifier ", style="dim")
+        line.append("    model ", style="dim")
         line.append(status.classifier or "none yet")
         line.append("    ")
         if status.paused_reason:
