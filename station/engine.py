@@ -591,10 +591,18 @@ class Engine:
                     self._abort(trial, f"emergency stop: {self._stopped}")
 
     def clear_stop(self) -> None:
-        """Release the emergency stop (the operator checked the robot): the arm may move again."""
-        self.rig.recover()
+        """Release the emergency stop (the operator checked the robot): the arm may move again.
+
+        Recovering the arm is a command (call it from the robot worker). If it
+        fails (``RigUnavailable``/``RigRefused``), the stop stays engaged.
+        """
+        self._cancel.clear()  # else the recover command itself would be cut short
+        try:
+            self.rig.recover()
+        except Exception:
+            self._cancel.set()
+            raise
         self._stopped = None
-        self._cancel.clear()
 
     def stop_collection(self, reason: str = "operator") -> None:
         """End a running ``collect_episode``/``collect_batch`` (nothing is logged for the

@@ -100,6 +100,11 @@ class FakeRig(Rig):
         self.calls.append("stop")
         self.closed = False
 
+    def recover(self):
+        if self.cancel is not None and self.cancel.is_set():
+            raise RigInterrupted("recover cut short")  # as DaemonRig's commands are
+        self.calls.append("recover")
+
     def set_cloth(self, cloth=None):
         if not self.simulated:
             raise NotSimulated("no")

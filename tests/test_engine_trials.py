@@ -288,6 +288,7 @@ def test_emergency_stop_from_another_thread_stops_rig_and_run(tmp_path):
     with pytest.raises(EngineStopped):
         eng.collect_episode(1)
     eng.clear_stop()
+    assert rig.calls[-1] == "recover" and eng.state == "idle"
     eng.begin_trial()
     eng.close()
 
