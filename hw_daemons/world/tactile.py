@@ -44,13 +44,13 @@ SPREAD_BASE_MM, SPREAD_PER_MM = 1.5, 0.2
 #: at the fingertip's rim, so the skin feels a thinner wad. Probability
 #: (T - PARTIAL_FROM_MM) / PARTIAL_PER_MM, capped at PARTIAL_MAX, for a wad of
 #: T mm; the skin then feels a fraction PARTIAL_FELT (uniform range) of it.
-PARTIAL_FROM_MM, PARTIAL_PER_MM, PARTIAL_MAX = 9.0, 4.0, 0.9
-PARTIAL_FELT = (0.35, 0.7)
+PARTIAL_FROM_MM, PARTIAL_PER_MM, PARTIAL_MAX = 9.0, 4.0, 0.3
+PARTIAL_FELT = (0.2, 1.0)
 #: Squeeze force for a total cloth thickness T (mm): F_REF * (T / T_REF) ** F_POWER.
 #: The fingers close to a fixed position and a thicker wad stiffens as it is
 #: squeezed, so force grows faster than thickness; the skin saturates instead.
 #: The Delta's actuators stall at F_STALL: no wad is squeezed harder.
-F_REF, T_REF, F_POWER, F_STALL = 2.6, 4.5, 1.2, 6.5
+F_REF, T_REF, F_POWER, F_STALL = 2.6, 4.5, 1.2, 8.0
 #: Texture signature fills in with squeezed thickness over this scale (mm).
 T_FILL = 8.0
 #: Contact centre spread grows with the wad's thickness (mm per mm).
@@ -59,12 +59,17 @@ CENTRE_STD_PER_MM = 0.2
 FIRMNESS_SIGMA, FINGER_FIRMNESS_SIGMA = 0.10, 0.08
 #: Shear on the skin per unit stiffness and pinched layer (µT), and its grasp-to-grasp std.
 SHEAR_UT, SHEAR_GAIN_STD = 80.0, 0.15
-#: Settling: the wad relaxes, its force falling by RELAX_PER_MM per felt mm times
+SHEAR_COUNTS_FELT = True
+#: Settling: the wad relaxes, its force falling by RELAX_PER_MM per mm of wad times
 #: the cloth's compliance (at most RELAX_MAX) with time constant SETTLE_TAU_S;
 #: bare fingers relax by FINGER_RELAX. Slow wander: a fraction of the signal.
 SETTLE_TAU_S = 0.4
-RELAX_PER_MM, RELAX_MAX, FINGER_RELAX = 0.06, 0.6, 0.02
-WANDER_FRACTION = 0.01
+RELAX_PER_MM, RELAX_MAX, FINGER_RELAX = 0.05, 0.6, 0.02
+#: A wad of several layers folds unevenly and presses the chips unevenly: a
+#: per-grasp random offset of UNEVEN_UT * (layers - 1) ** UNEVEN_POWER per channel.
+UNEVEN_UT, UNEVEN_POWER = 25.0, 2.0
+#: A thicker wad shifts more while held: wander grows as layers ** WANDER_POWER.
+WANDER_FRACTION, WANDER_POWER = 0.01, 1.5
 
 
 class ContactBank:
@@ -164,6 +169,7 @@ class TactileModel:
         wander_phase = rng.uniform(0, 2 * np.pi, (3, 15))
         wander_mix = rng.uniform(0.3, 1.0, (3, 1))
         partial_draw, felt_fraction = rng.random(), rng.uniform(*PARTIAL_FELT)
+        uneven = rng.normal(size=15)
         if layers <= 0:   # fingertip on fingertip: small, hard, repeatable contact
             centre = np.asarray(FINGER_CENTRE_MM) + 0.7 * centre_noise
             force = self.squeeze_force(0.0) * np.exp(FINGER_FIRMNESS_SIGMA * firm)
@@ -182,10 +188,12 @@ class TactileModel:
             end = self.bank.pattern(centre, spread, force * (1 - relax))
             fill = 1.0 - np.exp(-squeezed_mm / T_FILL)
             cloth_terms = tex_gain * cloth.texture_uT * fill * _cloth_signature(cloth)
-            # every pinched layer resists the closing by bending, even one the skin
-            # barely feels: the shear counts the layers, not the felt thickness
-            cloth_terms = cloth_terms + shear_gain * SHEAR_UT * cloth.stiffness * layers * SHEAR_DIRECTION
+            # shear from the layers the skin bears (SHEAR_COUNTS_FELT) or from all of them
+            shear_layers = squeezed_mm / cloth.thickness_mm if SHEAR_COUNTS_FELT else layers
+            cloth_terms = cloth_terms + shear_gain * SHEAR_UT * cloth.stiffness * shear_layers * SHEAR_DIRECTION
+            cloth_terms = cloth_terms + UNEVEN_UT * max(layers - 1, 0) ** UNEVEN_POWER * uneven
             start, end = start + cloth_terms, end + cloth_terms
-        wander = WANDER_FRACTION * (np.abs(start) + 20.0) * wander_mix
+        felt_layers = 1.0 if layers <= 0 else squeezed_mm / cloth.thickness_mm
+        wander = WANDER_FRACTION * felt_layers ** WANDER_POWER * (np.abs(start) + 20.0) * wander_mix
         return GraspContact(start_uT=start, end_uT=end, t_close=t_close, wander_uT=wander,
                             wander_hz=wander_hz, wander_phase=wander_phase)
