@@ -442,7 +442,6 @@ class _RfPredictor:
         Xf = np.asarray(Z, dtype=np.float32)
         n = Xf.shape[0]
         node = np.broadcast_to(self.roots, (n, self.roots.size)).copy()
-        rows = np.arange(n)[:, None]
         active = self.left[node] != -1
         while active.any():
             r, t = np.nonzero(active)
@@ -450,7 +449,6 @@ class _RfPredictor:
             go_left = Xf[r, self.feature[nd]] <= self.threshold[nd]
             node[r, t] = np.where(go_left, self.left[nd], self.right[nd])
             active[r, t] = self.left[node[r, t]] != -1
-        del rows
         return node
 
     def predict_proba(self, Z):
@@ -504,6 +502,11 @@ class TactileModel:
     @property
     def params(self) -> dict:
         return dict(self.metadata.get("params", {}))
+
+    @property
+    def tared(self) -> bool:
+        """Trained on tared readings: tare the window (minus its baseline mean) before predicting."""
+        return bool((self.metadata.get("training") or {}).get("tared", False))
 
     def predict(self, B) -> np.ndarray:
         """Class (number of layers) of each reading in ``B`` (n, 15)."""

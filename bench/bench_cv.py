@@ -4,7 +4,8 @@
 
 The plain loop fits StandardScaler + KNeighborsClassifier(k=10, distance,
 brute force) per fold and predicts. The fast path is
-``analysis.cv.knn_cv_predictions``. Predictions are asserted identical on
+``analysis.cv.knn_cv_predictions``: compiled (numba, if installed) and the
+numpy path, both timed. Predictions are asserted identical on
 every fold the plain loop ran. ``--plain-folds`` < ``--folds`` times the plain
 loop on the first folds only and scales its time up (say so when quoting it).
 Reports wall and CPU seconds (CPU time is steadier on a shared machine).
@@ -43,12 +44,21 @@ def main(argv=None) -> int:
 
     ds = synthetic_dataset(seed=args.seed)
     folds = episode_folds(ds.episode_labels, args.folds, 0.2, seed=args.seed)
-    knn_cv_predictions(ds.X, ds.y, ds.groups, folds[:1], workers=1)         # warm up imports
+    try:
+        import numba  # noqa: F401
+        have_numba = True
+    except ImportError:
+        have_numba = False
+    knn_cv_predictions(ds.X, ds.y, ds.groups, folds[:1], workers=1, compiled=False)   # warm up imports
+    if have_numba:
+        knn_cv_predictions(ds.X, ds.y, ds.groups, folds[:1], compiled=True)          # compile (cached)
     knn_cv_predictions_plain(ds.X, ds.y, ds.groups, folds[:1])
 
-    fast, fast_wall, fast_cpu = timed(lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds,
-                                                                 workers=args.workers))
-    fast1, fast1_wall, fast1_cpu = timed(lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds, workers=1))
+    fast1, fast1_wall, fast1_cpu = timed(lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds,
+                                                                    workers=args.workers, compiled=False))
+    fast, fast_wall, fast_cpu = fast1, fast1_wall, fast1_cpu
+    if have_numba:
+        fast, fast_wall, fast_cpu = timed(lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds, compiled=True))
     n_plain = min(args.plain_folds, args.folds)
     plain, plain_wall, plain_cpu = timed(lambda: knn_cv_predictions_plain(ds.X, ds.y, ds.groups, folds[:n_plain]))
     scale = args.folds / n_plain
@@ -62,12 +72,15 @@ def main(argv=None) -> int:
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load "
                    f"{os.getloadavg()[0]:.1f}",
         "readings": ds.n_readings, "episodes": ds.n_episodes, "folds": args.folds,
-        "fast_wall_s": round(fast_wall, 2), "fast_cpu_s": round(fast_cpu, 2), "fast_workers": args.workers,
-        "fast_1worker_wall_s": round(fast1_wall, 2), "fast_1worker_cpu_s": round(fast1_cpu, 2),
+        "compiled": have_numba,
+        "fast_wall_s": round(fast_wall, 2), "fast_cpu_s": round(fast_cpu, 2),
+        "numpy_path_wall_s": round(fast1_wall, 2), "numpy_path_cpu_s": round(fast1_cpu, 2),
+        "numpy_path_workers": args.workers,
         "plain_folds_run": n_plain,
         "plain_wall_s": round(plain_wall * scale, 2), "plain_cpu_s": round(plain_cpu * scale, 2),
         "speedup_wall": round(plain_wall * scale / fast_wall, 2),
-        "speedup_wall_1worker": round(plain_wall * scale / fast1_wall, 2),
+        "speedup_wall_numpy_path": round(plain_wall * scale / fast1_wall, 2),
+        "speedup_cpu": round(plain_cpu * scale / fast_cpu, 2),
         "identical_predictions": True, "test_readings_compared": int(sum(len(p) for p in plain)),
     }
     print(json.dumps(report, indent=2))
