@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
-from station.policies import TACTILE_METHODS
+from station.policies import FIXED_OPEN_LOOP, TACTILE_METHODS
 
 OUTCOME_KEYS = {
     "s": ("success", None),
@@ -201,8 +201,10 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
                 model, report = ensure_model(rig, logs_dir, models_dir,
                                              lambda d, t, m: say(f"  [{d}/{t}] {m}"))
                 say(report.message)
-            else:
+            elif any(m != FIXED_OPEN_LOOP for m in methods):
                 raise HeadlessError(f"no classifier in {models_dir}: give --model PATH")
+            else:
+                model = None  # open loop only: the classifier is not needed
         except ModelFileError as exc:
             raise HeadlessError(str(exc)) from None
         logs_dir = Path(logs_dir)
@@ -316,7 +318,9 @@ class _PauseWatcher:
 
 
 def _wait_for_daemons(rig, say, timeout: float = 5.0) -> None:
-    """Heartbeats from every daemon before moving anything."""
+    """Heartbeats from every daemon before moving anything (rigs without daemons: at once)."""
+    if getattr(rig, "_names", None) is None:
+        return
     start = time.monotonic()
     deadline = start + timeout
     while time.monotonic() < deadline:

@@ -39,3 +39,31 @@ def test_headless_without_daemons_fails_with_one_line(tmp_path, capsys):
                  "--logs", str(tmp_path / "logs"))
     assert run(args) == 2
     assert "singulate daemons --sim" in capsys.readouterr().err
+
+
+def test_operator_judged_headless_run_asks_for_each_outcome(tmp_path):
+    import pytest
+
+    from analysis.logs import read_logs
+    from hw_daemons.config import load_config
+    from station.headless import HeadlessError, run_headless
+    from station.policies import FEEDBACK_TACTILE
+    from tests.test_engine_fakes import FakeRig
+
+    answers = iter(["x", "s", "gs crumpled at the edge"])   # a bad key is asked again
+    prompts = []
+
+    def ask(prompt):
+        prompts.append(prompt)
+        return next(answers)
+    table = run_headless(load_config(None), methods=[FIXED_OPEN_LOOP], trials_per_method=2,
+                         seed=0, auto_judge=False, rig=FakeRig(simulated=False),
+                         logs_dir=tmp_path, models_dir=tmp_path, session="by_hand", ask=ask,
+                         say=lambda line: None)
+    assert len(prompts) == 3 and table.rows[0].successes == 1
+    trials = read_logs(tmp_path).trials()
+    assert [(t.outcome, t.failure_type, t.note) for t in trials] == \
+        [("success", None, ""), ("grasp_failure", "slipped", "crumpled at the edge")]
+    with pytest.raises(HeadlessError, match="no classifier"):
+        run_headless(load_config(None), methods=[FEEDBACK_TACTILE], auto_judge=False,
+                     rig=FakeRig(simulated=False), logs_dir=tmp_path, models_dir=tmp_path / "none")
