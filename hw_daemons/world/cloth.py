@@ -42,6 +42,9 @@ class Cloth:
         Bending stiffness (0–1): more stiffness, more shear on the skin.
     texture_uT : float
         Size of the cloth's surface-texture signature on the skin (µT).
+    seat_mm : float
+        Where the cloth's edge seats on the skin, across the edge, relative to
+        the gray towel (mm): thicker or stiffer cloth sits further out.
     """
 
     name: str
@@ -54,6 +57,7 @@ class Cloth:
     slip_growth: float
     stiffness: float
     texture_uT: float
+    seat_mm: float = 0.0
 
 
 GRAY_TOWEL = Cloth("gray_towel", thickness_mm=4.5, compliance=0.65, press_mm=0.25,
@@ -61,10 +65,10 @@ GRAY_TOWEL = Cloth("gray_towel", thickness_mm=4.5, compliance=0.65, press_mm=0.2
                    stiffness=0.35, texture_uT=25.0)
 WHITE_TOWEL = Cloth("white_towel", thickness_mm=5.0, compliance=0.62, press_mm=0.45,
                     edge_waviness_mm=1.3, crumple=0.08, slip=0.04, slip_growth=2.2,
-                    stiffness=0.25, texture_uT=200.0)
+                    stiffness=0.25, texture_uT=200.0, seat_mm=1.0)
 PATTERNED_CLOTH = Cloth("patterned_cloth", thickness_mm=3.5, compliance=0.30, press_mm=0.4,
                         edge_waviness_mm=1.0, crumple=0.12, slip=0.10, slip_growth=2.5,
-                        stiffness=0.8, texture_uT=300.0)
+                        stiffness=0.8, texture_uT=300.0, seat_mm=-1.0)
 
 #: The cloths by lab name; gray towel is the training cloth.
 CLOTHS: dict[str, Cloth] = {c.name: c for c in (GRAY_TOWEL, WHITE_TOWEL, PATTERNED_CLOTH)}

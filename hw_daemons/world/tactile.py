@@ -181,7 +181,8 @@ class TactileModel:
                 squeezed_mm *= felt_fraction
             force = self.squeeze_force(squeezed_mm) * np.exp(FIRMNESS_SIGMA * firm)
             centre_std = CLOTH_CENTRE_STD_MM + CENTRE_STD_PER_MM * wad_mm   # the whole wad sits
-            centre = np.asarray(CLOTH_CENTRE_MM) + np.array([CLOTH_ACROSS_STD_MM, centre_std]) * centre_noise
+            centre = (np.asarray(CLOTH_CENTRE_MM) + [cloth.seat_mm, 0.0]
+                      + np.array([CLOTH_ACROSS_STD_MM, centre_std]) * centre_noise)
             spread = SPREAD_BASE_MM + SPREAD_PER_MM * squeezed_mm
             relax = min(RELAX_PER_MM * squeezed_mm * cloth.compliance, RELAX_MAX)
             start = self.bank.pattern(centre, spread, force)
