@@ -1,0 +1,173 @@
+"""What grasps pinch and hold, from many seeded grasps of the lab's protocol."""
+
+import numpy as np
+import pytest
+
+from hw_daemons.world import ManualClock, World
+
+START = (0.45, 0.0, 0.26)
+
+
+def grasp(world, height, final_lift=True):
+    """Down to height, slide 4 cm in, lift 2 cm, close [, lift 4 cm]; returns the truth."""
+    x, y, z = START
+    world.set_ee_position(x, y, z)
+    world.set_ee_position(x, y, height)
+    world.set_ee_position(x + 0.04, y, height)
+    world.set_ee_position(x + 0.04, y, height + 0.02)
+    world.set_gripper_closed(True)
+    world.clock.advance(0.5)
+    if final_lift:
+        world.set_ee_position(x + 0.04, y, height + 0.06)
+    truth = world.ground_truth()
+    world.set_gripper_closed(False)
+    world.set_ee_position(x, y, z)
+    return truth
+
+
+def many(world, height, n, **kw):
+    out = []
+    for _ in range(n):
+        world.reset_stack()
+        out.append(grasp(world, height, **kw))
+    return out
+
+
+def test_more_layers_the_deeper_the_grasp():
+    world = World(seed=2, clock=ManualClock(), start=START)
+    heights = [0.245, 0.241, 0.239, 0.237, 0.235, 0.233, 0.231, 0.228]
+    means = [np.mean([t["layers_pinched"] for t in many(world, h, 150, final_lift=False)])
+             for h in heights]
+    assert all(a <= b for a, b in zip(means, means[1:])), means
+    assert means[0] == 0 and means[-1] > 2.8
+
+
+def test_uncertain_near_a_boundary_certain_far_from_it():
+    world = World(seed=3, clock=ManualClock(), start=START)
+    near = {t["layers_pinched"] for t in many(world, 0.237, 200, final_lift=False)}
+    far = {t["layers_pinched"] for t in many(world, 0.250, 100, final_lift=False)}
+    assert {0, 1, 2} <= near
+    assert far == {0}
+
+
+def test_open_loop_heights_succeed_about_as_often_as_in_the_paper():
+    world = World(seed=4, clock=ManualClock(), start=START)
+    one = np.mean([t["layers_held"] == 1 for t in many(world, 0.237, 800)])
+    two = np.mean([t["layers_held"] == 2 for t in many(world, 0.235, 800)])
+    assert 0.55 <= one <= 0.78        # paper 6/10
+    assert 0.55 <= two <= 0.78        # paper 7/10
+    start = np.mean([t["layers_pinched"] == 0 for t in many(world, 0.239, 400)])
+    assert start > 0.5                # the feedback start usually pinches nothing
+
+
+def test_two_layers_are_harder_to_pinch_than_one():
+    world = World(seed=5, clock=ManualClock(), start=START)
+    heights = np.round(np.arange(0.240, 0.2315, -0.0005), 4)
+    p1, p2, crumples = [], [], 0
+    for h in heights:
+        ts = many(world, h, 150, final_lift=False)
+        p1.append(np.mean([t["layers_pinched"] == 1 for t in ts]))
+        p2.append(np.mean([t["layers_pinched"] == 2 for t in ts]))
+        crumples += sum(t["crumpled"] for t in ts)
+    assert max(p2) < max(p1)
+    assert crumples > 0
+
+
+def test_slip_happens_during_the_final_lift_more_for_two_layers_and_slippery_cloth():
+    rates = {}
+    for cloth in ("gray_towel", "patterned_cloth"):
+        world = World(seed=6, cloth=cloth, clock=ManualClock(), start=START)
+        by_pinch = {1: [], 2: []}
+        for h in (0.237, 0.235, 0.233):
+            for t in many(world, h, 600):
+                if t["layers_pinched"] in by_pinch:
+                    by_pinch[t["layers_pinched"]].append(t["slipped"])
+                assert t["layers_held"] <= t["layers_pinched"]
+                assert t["slipped"] == (t["layers_held"] < t["layers_pinched"])
+        rates[cloth] = {k: np.mean(v) for k, v in by_pinch.items()}
+    assert rates["gray_towel"][1] < rates["gray_towel"][2]
+    assert rates["gray_towel"][1] < 0.08                       # feedback reaches 1 layer reliably
+    assert rates["patterned_cloth"][1] > rates["gray_towel"][1]
+    assert rates["patterned_cloth"][2] > rates["gray_towel"][2]
+
+
+def test_no_slip_without_the_final_lift():
+    world = World(seed=7, cloth="patterned_cloth", clock=ManualClock(), start=START)
+    ts = many(world, 0.233, 300, final_lift=False)
+    assert not any(t["slipped"] for t in ts)
+    assert all(t["layers_held"] == t["layers_pinched"] for t in ts)
+
+
+def test_closing_outside_the_stack_pinches_nothing():
+    world = World(seed=0, clock=ManualClock(), start=START)
+    world.set_ee_position(0.45, 0.0, 0.230)       # low, but never slid in
+    world.set_gripper_closed(True)
+    truth = world.ground_truth()
+    assert truth["layers_pinched"] == 0 and truth["entry_height_m"] is None
+    world.set_gripper_closed(False)
+    # sliding in and back out again forgets the entry
+    world.set_ee_position(0.49, 0.0, 0.230)
+    world.set_ee_position(0.45, 0.0, 0.230)
+    world.set_gripper_closed(True)
+    assert world.ground_truth()["layers_pinched"] == 0
+
+
+def test_entry_height_is_where_the_finger_crossed_the_edge():
+    world = World(seed=0, clock=ManualClock(), start=START)
+    world.set_ee_position(0.45, 0.0, 0.236)
+    world.set_ee_position(0.49, 0.0, 0.236)       # one report for the whole slide
+    world.set_ee_position(0.49, 0.0, 0.256)
+    world.set_gripper_closed(True)
+    assert world.ground_truth()["entry_height_m"] == pytest.approx(0.236)
+
+
+def test_ground_truth_reports_the_last_grasp_after_opening():
+    world = World(seed=8, clock=ManualClock(), start=START)
+    assert world.ground_truth()["layers_pinched"] is None
+    t = grasp(world, 0.235)
+    after = world.ground_truth()
+    assert after["gripper_closed"] is False and after["holding"] == 0
+    assert after["layers_held"] == t["layers_held"] and after["grasps"] == 1
+    for key in ("cloth", "layers_pinched", "layers_held", "slipped", "stack"):
+        assert key in after
+
+
+def test_bad_position_is_refused_and_loses_nothing():
+    world = World(seed=0, clock=ManualClock(), start=START)
+    world.set_ee_position(0.45, 0.0, 0.237)
+    with pytest.raises(ValueError, match="non-finite position"):
+        world.set_ee_position(float("nan"), 0.0, 0.237)
+    assert world.ground_truth()["ee_position"] == pytest.approx([0.45, 0.0, 0.237])
+
+
+def test_same_seed_same_calls_same_world():
+    def run(seed):
+        world = World(seed=seed, clock=ManualClock(), start=START)
+        out = []
+        for h in (0.239, 0.237, 0.235, 0.233, 0.231) * 4:
+            world.reset_stack()
+            t = grasp(world, h, final_lift=False)
+            world.set_gripper_closed(True)
+            world.clock.advance(0.01)
+            out.append((t["layers_pinched"], t["stack"]["top_z"], tuple(world.tactile_delta())))
+            world.set_gripper_closed(False)
+        return out
+
+    assert run(11) == run(11)
+    assert run(11) != run(12)
+
+
+def test_tactile_stream_does_not_change_grasp_outcomes():
+    """Separate streams: reading the skin more often leaves outcomes alone."""
+    def outcomes(reads):
+        world = World(seed=9, clock=ManualClock(), start=START)
+        res = []
+        for h in (0.237, 0.235, 0.233) * 10:
+            world.reset_stack()
+            t = grasp(world, h)
+            for _ in range(reads):
+                world.tactile_delta()
+            res.append((t["layers_pinched"], t["layers_held"]))
+        return res
+
+    assert outcomes(0) == outcomes(5)
