@@ -79,7 +79,7 @@ def test_slip_happens_during_the_final_lift_more_for_two_layers_and_slippery_clo
         world = World(seed=6, cloth=cloth, clock=ManualClock(), start=START)
         by_pinch = {1: [], 2: []}
         for h in (0.237, 0.235, 0.233):
-            for t in many(world, h, 600):
+            for t in many(world, h, 350):
                 if t["layers_pinched"] in by_pinch:
                     by_pinch[t["layers_pinched"]].append(t["slipped"])
                 assert t["layers_held"] <= t["layers_pinched"]

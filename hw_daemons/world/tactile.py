@@ -20,6 +20,7 @@ mean contact-minus-rest change of a real ReSkin board pressed by a probe at
 
 from __future__ import annotations
 
+import functools
 import zlib
 from dataclasses import dataclass
 from importlib import resources
@@ -112,7 +113,12 @@ class ContactBank:
 
 def _cloth_signature(cloth: Cloth) -> np.ndarray:
     """A fixed unit 15-vector per cloth (its texture's imprint), stable across runs."""
-    g = np.random.default_rng(zlib.crc32(cloth.name.encode()))
+    return _signature(cloth.name).copy()
+
+
+@functools.lru_cache(maxsize=None)
+def _signature(name: str) -> np.ndarray:
+    g = np.random.default_rng(zlib.crc32(name.encode()))
     v = g.normal(size=15)
     return v / np.linalg.norm(v)
 
