@@ -202,6 +202,8 @@ class _KnnPredictor:
     def from_arrays(cls, a, params, n_classes):
         p = cls(a["knn_train"], a["knn_label_idx"], params["n_neighbors"], params["weights"])
         p.n_classes = n_classes
+        if p.train.shape[0] >= 8 * p.k and p.train.shape[1] == len(FEATURE_NAMES):
+            p._index = _ChunkIndex(p.train, p.sqnorm)   # built at load, so the first trial waits for nothing
         return p
 
     def predict_index(self, Z: np.ndarray) -> np.ndarray:
@@ -214,6 +216,23 @@ class _KnnPredictor:
         return knn_vote(d, self.label_idx[nb], self.n_classes, self.weights)
 
     _index = None
+
+
+_BLAS = None
+
+
+def _blas_controller():
+    """One threadpoolctl controller per process (finding the BLAS libraries takes tens of ms).
+
+    The window search makes small products: one BLAS thread is faster than two
+    fighting over a shared machine, so searches run with BLAS limited to one thread.
+    """
+    global _BLAS
+    if _BLAS is None:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS = ThreadpoolController()
+    return _BLAS
 
 
 class _ChunkIndex:
@@ -230,8 +249,6 @@ class _ChunkIndex:
     """
 
     def __init__(self, train: np.ndarray, sqnorm: np.ndarray, chunk: int = 8):
-        from threadpoolctl import ThreadpoolController
-
         n = train.shape[0]
         self.train, self.sqnorm = train, sqnorm
         self.start = np.arange(0, n, chunk)
@@ -249,8 +266,7 @@ class _ChunkIndex:
         self.c_filter = np.hstack([-2.0 * self.centre, (self.c_sq - r * r)[:, None], np.ones((r.size, 1)),
                                    -2.0 * r[:, None]])
         self.r_max = float(r.max()) if r.size else 0.0
-        # small products: one BLAS thread is faster than two fighting over a shared machine
-        self._blas = ThreadpoolController()
+        self._blas = _blas_controller()
 
     def neighbors(self, Z: np.ndarray, k: int, probe: int = 4):
         with self._blas.limit(limits=1, user_api="blas"):

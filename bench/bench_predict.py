@@ -58,16 +58,19 @@ def main(argv=None) -> int:
                 loaded = load_model(path)
                 loads.append(time.perf_counter() - t)
             loaded.decide(windows[0])  # warm-up
-            lat = []
+            lat, cpu = [], []
             for w in windows:
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 loaded.decide(w)
                 lat.append(time.perf_counter() - t)
+                cpu.append(time.process_time() - c)
             lat = np.array(lat) * 1e3
+            cpu = np.array(cpu) * 1e3
             out["kinds"][kind] = {"file_kb": round(path.stat().st_size / 1024), "load_ms_median": round(
                 float(np.median(loads)) * 1e3, 2), "decide_ms_median": round(float(np.median(lat)), 3),
                 "decide_ms_p95": round(float(np.percentile(lat, 95)), 3),
-                "decide_ms_max": round(float(lat.max()), 3)}
+                "decide_ms_max": round(float(lat.max()), 3),
+                "decide_cpu_ms_median": round(float(np.median(cpu)), 3)}
     print(json.dumps(out, indent=2))
     return 0
 
