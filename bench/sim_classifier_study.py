@@ -194,6 +194,59 @@ def transfer(train: Episodes, test: Episodes):
     return cm, float(np.nanmean(np.diag(cm)))
 
 
+# -- 4. the feedback policy on the simulated world ----------------------------------------
+def feedback_trials(seed: int, cloth: str, k: int, model, n_trials: int = 100,
+                    start: float = 0.239, step: float = 0.002, max_attempts: int = 10,
+                    n_readings: int = 160):
+    """Feedback-Tactile: start at 0.239, 2 mm deeper/shallower by the mode of the
+    classifier's predictions, lift 4 cm when it says k. Returns (success rate,
+    attempts mean, attempts std, prediction failures, grasp failures)."""
+    world = World(seed=seed, cloth=cloth, clock=ManualClock())
+    skin = SimulatedSkin(seed=seed, board=1, contact=world.tactile_delta, clock=world.clock)
+    ok = pred_fail = grasp_fail = 0
+    attempts = []
+    for _ in range(n_trials):
+        world.reset_stack()
+        h = start
+        for n in range(1, max_attempts + 1):
+            x0, y0, z0 = world.start
+            truth, r = grasp_and_hold(world, h, n_readings, skin)
+            decision = int(np.bincount(model.predict(r), minlength=4).argmax())
+            if decision == k:
+                world.set_ee_position(x0 + D_SLIDE, y0, h + D_LIFT + FINAL_LIFT)
+                t = world.ground_truth()
+                world.set_gripper_closed(False)
+                world.set_ee_position(x0, y0, z0)
+                if t["layers_held"] == k:
+                    ok += 1
+                elif t["layers_pinched"] == k:
+                    grasp_fail += 1      # slipped out during the lift
+                else:
+                    pred_fail += 1       # premature: the classifier said k wrongly
+                break
+            world.set_gripper_closed(False)
+            world.set_ee_position(x0, y0, z0)
+            h += -step if decision < k else step
+        else:
+            pred_fail += 1               # exhausted
+        attempts.append(n)
+    return ok / n_trials, float(np.mean(attempts)), float(np.std(attempts)), pred_fail, grasp_fail
+
+
+def grasp_and_hold(world: World, height: float, n_readings: int, skin: SimulatedSkin):
+    """Down, slide, lift, close and read; the gripper stays closed."""
+    x0, y0, z0 = world.start
+    world.set_ee_position(x0, y0, z0)
+    world.set_ee_position(x0, y0, height)
+    world.set_ee_position(x0 + D_SLIDE, y0, height)
+    world.set_ee_position(x0 + D_SLIDE, y0, height + D_LIFT)
+    world.set_gripper_closed(True)
+    skin.skip_to_now()
+    world.clock.advance(n_readings / RATE_HZ)
+    r = skin.read(n_readings).readings[:, B_COLUMNS]
+    return world.ground_truth(), r
+
+
 # -- report -----------------------------------------------------------------------------
 def md_matrix(cm: np.ndarray) -> str:
     lines = ["| true \\ pred | 0 | 1 | 2 | 3 |", "|---|---|---|---|---|"]
@@ -212,6 +265,8 @@ def main(argv=None) -> int:
                     help="keep every n-th reading of an episode for the kNN (4: ~95 per episode)")
     ap.add_argument("--grasps", type=int, default=1000, help="grasps per height for the pinch table")
     ap.add_argument("--skip-stats", action="store_true")
+    ap.add_argument("--feedback-trials", type=int, default=100,
+                    help="Feedback-Tactile trials per cloth and k with each seed's classifier (0: skip)")
     ap.add_argument("--out", help="also write the markdown report here")
     a = ap.parse_args(argv)
     t0 = time.time()
@@ -258,6 +313,18 @@ def main(argv=None) -> int:
         say()
         say(f"Balanced accuracy {ba:.3f} ± {sd:.3f}")
         say()
+        if a.feedback_trials:
+            model = knn().fit(gray.X, gray.y)
+            say(f"Feedback-Tactile with this classifier ({a.feedback_trials} trials each, "
+                f"start 0.239, step 2 mm, at most 10 attempts):")
+            say()
+            say("| cloth | k | success | attempts | prediction failures | grasp failures |")
+            say("|---|---|---|---|---|---|")
+            for cloth in CLOTHS:
+                for k in (1, 2):
+                    sr, am, asd, pf, gf = feedback_trials(seed + 2000, cloth, k, model, a.feedback_trials)
+                    say(f"| {cloth} | {k} | {sr:.2f} | {am:.1f} ± {asd:.1f} | {pf} | {gf} |")
+            say()
         for cloth in CLOTHS:
             if cloth == "gray_towel":
                 continue

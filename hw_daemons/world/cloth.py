@@ -68,7 +68,7 @@ WHITE_TOWEL = Cloth("white_towel", thickness_mm=5.0, compliance=0.62, press_mm=0
                     stiffness=0.25, texture_uT=200.0, seat_mm=1.0)
 PATTERNED_CLOTH = Cloth("patterned_cloth", thickness_mm=3.5, compliance=0.30, press_mm=0.4,
                         edge_waviness_mm=1.0, crumple=0.12, slip=0.10, slip_growth=2.5,
-                        stiffness=0.8, texture_uT=300.0, seat_mm=-1.0)
+                        stiffness=0.6, texture_uT=200.0, seat_mm=-1.0)
 
 #: The cloths by lab name; gray towel is the training cloth.
 CLOTHS: dict[str, Cloth] = {c.name: c for c in (GRAY_TOWEL, WHITE_TOWEL, PATTERNED_CLOTH)}
