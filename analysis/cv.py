@@ -408,131 +408,140 @@ def _knn_fold(Z, y_idx, tr_chunks, te_chunks, geo, k, weights, probe_chunks=6, b
 # ------------------------------------------------------------ compiled candidate search (optional numba)
 
 try:  # numba is optional: without it the numpy path above is used (same predictions, slower)
-    import numba as _numba
-except ImportError:  # pragma: no cover - depends on the environment
+    import importlib.util as _ilu
+    _numba = True if _ilu.find_spec("numba") is not None else None
+except (ImportError, ValueError):  # pragma: no cover - depends on the environment
     _numba = None
 
 _HEAP_EXTRA = 2        # the compiled search keeps k + 2, so the exact re-sort can prove the k-th
 COMPILED_MIN_WORK = 1_000_000   # readings x folds from which the compiled search is used by default
 
 
-def _make_kernel():
-    nb = _numba
+# The kernels are plain module-level functions, jitted on first use (numba caches
+# module-level functions on disk; numba is imported only when the compiled path runs).
 
-    @nb.njit(cache=True, inline="always")
-    def push(hd, hi, d, idx):
-        # max-heap of (d, idx) pairs, lexicographic: keeps the K smallest
-        K = hd.size
-        if d > hd[0] or (d == hd[0] and idx >= hi[0]):
-            return
-        hd[0] = d
-        hi[0] = idx
-        p = 0
-        while True:
-            lft = 2 * p + 1
-            if lft >= K:
-                break
-            big = lft
-            r = lft + 1
-            if r < K and (hd[r] > hd[lft] or (hd[r] == hd[lft] and hi[r] > hi[lft])):
-                big = r
-            if hd[big] > hd[p] or (hd[big] == hd[p] and hi[big] > hi[p]):
-                hd[p], hd[big] = hd[big], hd[p]
-                hi[p], hi[big] = hi[big], hi[p]
-                p = big
-            else:
-                break
+def _heap_push_py(hd, hi, d, idx):
+    """Max-heap of (d, idx) pairs, lexicographic: keeps the K smallest."""
+    K = hd.size
+    if d > hd[0] or (d == hd[0] and idx >= hi[0]):
+        return
+    hd[0] = d
+    hi[0] = idx
+    p = 0
+    while True:
+        lft = 2 * p + 1
+        if lft >= K:
+            break
+        big = lft
+        r = lft + 1
+        if r < K and (hd[r] > hd[lft] or (hd[r] == hd[lft] and hi[r] > hi[lft])):
+            big = r
+        if hd[big] > hd[p] or (hd[big] == hd[p] and hi[big] > hi[p]):
+            hd[p], hd[big] = hd[big], hd[p]
+            hi[p], hi[big] = hi[big], hi[p]
+            p = big
+        else:
+            break
 
-    @nb.njit(cache=True, parallel=True, fastmath=True)
-    def search(Z, q_start, q_size, q_out, t_start, t_size, centre_q, centre_t, radius_t, K, out_i, out_d):
-        # fastmath only reorders sums: every bound below has a margin far wider than that, and the
-        # final order is recomputed exactly in numpy (see _compiled_fold)
-        nf = Z.shape[1]
-        nt = t_start.size
-        n_first = min(nt, 6)
-        for q in nb.prange(q_start.size):
-            cq = centre_q[q]
-            dcc = np.empty(nt)
-            first = np.full(n_first, -1, dtype=np.int64)
-            fd = np.full(n_first, np.inf)
-            for a in range(nt):
-                s = 0.0
-                for j in range(nf):
-                    d = cq[j] - centre_t[a, j]
-                    s += d * d
-                dcc[a] = np.sqrt(s)
-                if dcc[a] < fd[n_first - 1]:     # keep the n_first nearest chunks, sorted
-                    p = n_first - 1
-                    while p > 0 and fd[p - 1] > dcc[a]:
-                        fd[p] = fd[p - 1]
-                        first[p] = first[p - 1]
-                        p -= 1
-                    fd[p] = dcc[a]
-                    first[p] = a
-            m = q_size[q]
-            hd = np.full((m, K), np.inf)
-            hi = np.full((m, K), np.int64(1) << 62)
-            e = np.empty(m)
-            # every reading: |z - c_q| (rounded up) and its heap from the nearest chunks
-            for ii in range(m):
-                z = Z[q_start[q] + ii]
-                s = 0.0
-                for j in range(nf):
-                    d = z[j] - cq[j]
-                    s += d * d
-                e[ii] = np.sqrt(s) * (1 + 1e-7) + 1e-9
-                for f in range(n_first):
-                    a = first[f]
-                    if a < 0:
-                        continue
-                    for r in range(t_start[a], t_start[a] + t_size[a]):
-                        s = 0.0
-                        for j in range(nf):
-                            d = z[j] - Z[r, j]
-                            s += d * d
-                        push(hd[ii], hi[ii], s, r)
-            # chunks that may hold a neighbour of any of the chunk's readings:
-            # |z - y| >= |c_q - c_t| - |z - c_q| - r_t
-            e_max = 0.0
-            ub_max = 0.0
-            for ii in range(m):
-                e_max = max(e_max, e[ii])
-                ub_max = max(ub_max, np.sqrt(hd[ii, 0]))
-            ub_max = ub_max * (1 + 1e-7) + 1e-9
-            cand = np.empty(nt, dtype=np.int64)
-            nc = 0
-            for a in range(nt):
-                if dcc[a] * (1 - 1e-7) - e_max - radius_t[a] <= ub_max:
-                    skip = False
-                    for f in range(n_first):
-                        if first[f] == a:
-                            skip = True
-                    if not skip:
-                        cand[nc] = a
-                        nc += 1
-            for ii in range(m):
-                z = Z[q_start[q] + ii]
-                for c in range(nc):
-                    a = cand[c]
-                    bound = np.sqrt(hd[ii, 0]) * (1 + 1e-7) + 1e-9
-                    if dcc[a] * (1 - 1e-7) - e[ii] - radius_t[a] > bound:
-                        continue
-                    s = 0.0                          # the reading's own distance to the centre
+
+def _chunk_search_py(Z, q_start, q_size, q_out, t_start, t_size, centre_q, centre_t, radius_t, K, out_i, out_d):
+    # fastmath only reorders sums: every bound below has a margin far wider than that, and the
+    # final order is recomputed exactly in numpy (see _compiled_fold)
+    nf = Z.shape[1]
+    nt = t_start.size
+    n_first = min(nt, 6)
+    for q in _prange(q_start.size):
+        cq = centre_q[q]
+        dcc = np.empty(nt)
+        first = np.full(n_first, -1, dtype=np.int64)
+        fd = np.full(n_first, np.inf)
+        for a in range(nt):
+            s = 0.0
+            for j in range(nf):
+                d = cq[j] - centre_t[a, j]
+                s += d * d
+            dcc[a] = np.sqrt(s)
+            if dcc[a] < fd[n_first - 1]:     # keep the n_first nearest chunks, sorted
+                p = n_first - 1
+                while p > 0 and fd[p - 1] > dcc[a]:
+                    fd[p] = fd[p - 1]
+                    first[p] = first[p - 1]
+                    p -= 1
+                fd[p] = dcc[a]
+                first[p] = a
+        m = q_size[q]
+        hd = np.full((m, K), np.inf)
+        hi = np.full((m, K), np.int64(1) << 62)
+        e = np.empty(m)
+        # every reading: |z - c_q| (rounded up) and its heap from the nearest chunks
+        for ii in range(m):
+            z = Z[q_start[q] + ii]
+            s = 0.0
+            for j in range(nf):
+                d = z[j] - cq[j]
+                s += d * d
+            e[ii] = np.sqrt(s) * (1 + 1e-7) + 1e-9
+            for f in range(n_first):
+                a = first[f]
+                if a < 0:
+                    continue
+                for r in range(t_start[a], t_start[a] + t_size[a]):
+                    s = 0.0
                     for j in range(nf):
-                        d = z[j] - centre_t[a, j]
+                        d = z[j] - Z[r, j]
                         s += d * d
-                    if np.sqrt(s) * (1 - 1e-7) - radius_t[a] > bound:
-                        continue
-                    for r in range(t_start[a], t_start[a] + t_size[a]):
-                        s = 0.0
-                        for j in range(nf):
-                            d = z[j] - Z[r, j]
-                            s += d * d
-                        push(hd[ii], hi[ii], s, r)
-                out_i[q_out[q] + ii] = hi[ii]
-                out_d[q_out[q] + ii] = hd[ii]
+                    _heap_push(hd[ii], hi[ii], s, r)
+        # chunks that may hold a neighbour of any of the chunk's readings:
+        # |z - y| >= |c_q - c_t| - |z - c_q| - r_t
+        e_max = 0.0
+        ub_max = 0.0
+        for ii in range(m):
+            e_max = max(e_max, e[ii])
+            ub_max = max(ub_max, np.sqrt(hd[ii, 0]))
+        ub_max = ub_max * (1 + 1e-7) + 1e-9
+        cand = np.empty(nt, dtype=np.int64)
+        nc = 0
+        for a in range(nt):
+            if dcc[a] * (1 - 1e-7) - e_max - radius_t[a] <= ub_max:
+                skip = False
+                for f in range(n_first):
+                    if first[f] == a:
+                        skip = True
+                if not skip:
+                    cand[nc] = a
+                    nc += 1
+        for ii in range(m):
+            z = Z[q_start[q] + ii]
+            for c in range(nc):
+                a = cand[c]
+                bound = np.sqrt(hd[ii, 0]) * (1 + 1e-7) + 1e-9
+                if dcc[a] * (1 - 1e-7) - e[ii] - radius_t[a] > bound:
+                    continue
+                s = 0.0                          # the reading's own distance to the centre
+                for j in range(nf):
+                    d = z[j] - centre_t[a, j]
+                    s += d * d
+                if np.sqrt(s) * (1 - 1e-7) - radius_t[a] > bound:
+                    continue
+                for r in range(t_start[a], t_start[a] + t_size[a]):
+                    s = 0.0
+                    for j in range(nf):
+                        d = z[j] - Z[r, j]
+                        s += d * d
+                    _heap_push(hd[ii], hi[ii], s, r)
+            out_i[q_out[q] + ii] = hi[ii]
+            out_d[q_out[q] + ii] = hd[ii]
 
-    return search
+
+_prange = range
+_heap_push = _heap_push_py
+
+
+def _make_kernel():
+    global _prange, _heap_push
+    _prange = _numba.prange
+    _heap_push = _numba.njit(cache=True, inline="always")(_heap_push_py)
+    return _numba.njit(cache=True, parallel=True, fastmath=True)(_chunk_search_py)
 
 
 _KERNEL = None
@@ -540,8 +549,11 @@ _KERNEL = None
 
 def _compiled_fold(Z, y_idx, tr_chunks, te_chunks, geo, k, weights):
     """The fold's kNN with the compiled chunk search; exact re-sort in numpy, proven or recomputed."""
-    global _KERNEL
+    global _KERNEL, _numba
     if _KERNEL is None:
+        import numba
+
+        _numba = numba
         _KERNEL = _make_kernel()
     c_start, c_size, _slots, _ok, row_chunk = geo
     T = np.flatnonzero(tr_chunks)
