@@ -13,7 +13,6 @@ happens in the recorder's thread, never here.
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 
 from station.app import make_app
 from station.engine import Engine
@@ -32,6 +31,13 @@ async def until(pilot, condition, what: str = "condition", limit: int = 2000) ->
             return
         await pilot.pause(0.01)
     raise AssertionError(f"never happened: {what}")
+
+
+async def keyboard_ready(pilot, app) -> None:
+    """Wait until the keyboard is in the Collect tab (where the station starts)."""
+    pane = app.collect_pane
+    await until(pilot, lambda: app.focused is not None and pane in app.focused.ancestors,
+                "collect pane focused")
 
 
 async def show_tab(pilot, app, key: str) -> None:

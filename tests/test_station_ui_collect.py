@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from textual.widgets import DataTable
 
-from tests.station_ui_helpers import SIZE, fake_engine, records, robot_idle, station, until
+from tests.station_ui_helpers import SIZE, fake_engine, keyboard_ready, records, robot_idle, station
 
 
 async def test_space_runs_an_episode_and_a_digit_labels_it(tmp_path):
     engine = fake_engine(tmp_path)
     app = station(engine)
     async with app.run_test(size=SIZE) as pilot:
+        await keyboard_ready(pilot, app)
         await pilot.press("space")
         await robot_idle(pilot, app)
         table = app.collect_pane.query_one("#episodes", DataTable)
@@ -28,6 +29,7 @@ async def test_relabel_discard_and_undo_are_new_records_and_show_at_once(tmp_pat
     engine = fake_engine(tmp_path)
     app = station(engine)
     async with app.run_test(size=SIZE) as pilot:
+        await keyboard_ready(pilot, app)
         for _ in range(2):
             await pilot.press("space")
             await robot_idle(pilot, app)
@@ -57,6 +59,7 @@ async def test_intended_layers_key_and_a_batch_with_counts(tmp_path):
     engine = fake_engine(tmp_path)
     app = station(engine)
     async with app.run_test(size=SIZE) as pilot:
+        await keyboard_ready(pilot, app)
         await pilot.press("i", "i")                  # 1 -> 2 -> 3
         await pilot.press("space")
         await robot_idle(pilot, app)
@@ -75,6 +78,7 @@ async def test_label_without_episodes_and_a_bad_batch_size_say_why(tmp_path):
     shown = []
     app.notify = lambda message, **kw: shown.append((message, kw.get("severity")))
     async with app.run_test(size=SIZE) as pilot:
+        await keyboard_ready(pilot, app)
         await pilot.press("1")
         app.collect_pane.query_one("#batch-size").value = "zero"
         await pilot.press("b")

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from station.rig import RigUnavailable
-from tests.station_ui_helpers import (SIZE, fake_engine, records, robot_idle, run_trial, screen_shown,
+from tests.station_ui_helpers import (SIZE, fake_engine, keyboard_ready, records, robot_idle, run_trial,
+                                      screen_shown,
                                       show_tab, start_experiment, station, until)
 
 
@@ -69,9 +70,10 @@ async def test_escape_stops_the_arm_and_opens_the_gripper_from_any_screen(tmp_pa
 
 
 async def test_escape_during_collection_stops_too(tmp_path):
-    engine = fake_engine(tmp_path, step_delay=0.05)
+    engine = fake_engine(tmp_path, step_delay=0.3)      # an episode of a few seconds
     app = station(engine)
     async with app.run_test(size=SIZE) as pilot:
+        await keyboard_ready(pilot, app)
         await pilot.press("space")
         await until(pilot, lambda: app.robot_busy, "episode started")
         await pilot.press("escape")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from textual.widgets import DataTable
 
-from tests.station_ui_helpers import (SIZE, fake_engine, records, robot_idle, run_trial, screen_shown,
+from tests.station_ui_helpers import (SIZE, fake_engine, records, run_trial, screen_shown,
                                       show_tab,
                                       start_experiment, station, until)
 
