@@ -11,9 +11,12 @@ mean contact-minus-rest change of a real ReSkin board pressed by a probe at
 - **how hard**: the fingers close to a fixed position, so the squeezed
   thickness sets the force (``F_REF``, ``F_POWER``); the real skin saturates
   with force, as the real data do, so thick wads look alike;
-- **what cloth**: a surface-texture signature and a shear (stiffness) term
-  that differ per cloth, so unseen cloths look somewhat different;
-- **within a grasp**: the cloth settles (a few per cent, exponential) and the
+- **thick wads are unreliable**: a wad of >= 9 mm sometimes seats only partly
+  (the skin feels a thinner one), and several layers fold unevenly (a random
+  per-grasp offset) — why three layers are the hardest class, as in the paper;
+- **what cloth**: where its edge seats on the skin, a surface-texture
+  signature and a shear (stiffness) term, so unseen cloths look different;
+- **within a grasp**: the wad relaxes (force falls, exponentially) and the
   contact wanders slowly. The sensor's white noise, baseline, quantization
   and drift are the ReSkin simulator's job, not added here.
 """
@@ -59,9 +62,9 @@ CENTRE_STD_PER_MM = 0.2
 #: Grasp-to-grasp firmness (lognormal sigma) for cloth and for bare fingers.
 FIRMNESS_SIGMA, FINGER_FIRMNESS_SIGMA = 0.10, 0.08
 #: Shear on the skin per unit stiffness and pinched layer (µT), and its grasp-to-grasp std.
+#: It counts the layers the skin bears (a partly seated wad's lowest ones bend at the rim).
 SHEAR_UT, SHEAR_GAIN_STD = 80.0, 0.15
-SHEAR_COUNTS_FELT = True
-#: Settling: the wad relaxes, its force falling by RELAX_PER_MM per mm of wad times
+#: Settling: the wad relaxes, its force falling by RELAX_PER_MM per felt mm times
 #: the cloth's compliance (at most RELAX_MAX) with time constant SETTLE_TAU_S;
 #: bare fingers relax by FINGER_RELAX. Slow wander: a fraction of the signal.
 SETTLE_TAU_S = 0.4
@@ -195,8 +198,7 @@ class TactileModel:
             end = self.bank.pattern(centre, spread, force * (1 - relax))
             fill = 1.0 - np.exp(-squeezed_mm / T_FILL)
             cloth_terms = tex_gain * cloth.texture_uT * fill * _cloth_signature(cloth)
-            # shear from the layers the skin bears (SHEAR_COUNTS_FELT) or from all of them
-            shear_layers = squeezed_mm / cloth.thickness_mm if SHEAR_COUNTS_FELT else layers
+            shear_layers = squeezed_mm / cloth.thickness_mm   # the layers the skin bears
             cloth_terms = cloth_terms + shear_gain * SHEAR_UT * cloth.stiffness * shear_layers * SHEAR_DIRECTION
             cloth_terms = cloth_terms + UNEVEN_UT * max(layers - 1, 0) ** UNEVEN_POWER * uneven
             start, end = start + cloth_terms, end + cloth_terms
