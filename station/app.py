@@ -77,6 +77,8 @@ class StationApp(App):
 
     CSS_PATH = "app.tcss"
     TITLE = "Singulate station"
+    # No command palette: its footer entry would push the safety keys off an 80-column screen.
+    ENABLE_COMMAND_PALETTE = False
 
     BINDINGS = [
         # Safety first: both work on every screen. Escape is the panic key and
@@ -89,7 +91,7 @@ class StationApp(App):
         Binding("f1", "show_tab('collect')", "Collect", show=False),
         Binding("f2", "show_tab('trials')", "Trials", show=False),
         Binding("f3", "show_tab('results')", "Results", show=False),
-        Binding("ctrl+q", "quit", "Quit"),
+        Binding("ctrl+q", "quit", "Quit", show=False),
     ]
 
     def __init__(self, engine: Engine | None = None, config: Mapping | None = None,
@@ -134,6 +136,7 @@ class StationApp(App):
         self.collect_pane = self.query_one(CollectPane)
         self.trials_pane = self.query_one(TrialsPane)
         self.results_pane = self.query_one(ResultsPane)
+        self._fit_plot(self.size.height)
         # Tabs switch with F1-F3 or a click; the keyboard always stays in a pane.
         self.tabs.query_one(Tabs).can_focus = False
         self.collect_pane.focus_main()
@@ -155,6 +158,15 @@ class StationApp(App):
         self.sub_title = self.session_id
         for pane in self._panes():
             pane.engine_attached(engine)
+
+    def on_resize(self, event) -> None:
+        self._fit_plot(event.size.height)
+
+    def _fit_plot(self, screen_height: int) -> None:
+        # Small terminals get the 5-row per-chip plot, so the tabs keep their room.
+        plot = getattr(self, "plot", None)
+        if plot is not None:
+            plot.styles.height = 16 if screen_height >= 40 else 6
 
     def _panes(self):
         return [self.collect_pane, self.trials_pane, self.results_pane]

@@ -26,14 +26,14 @@ class CollectPane(StationPane):
 
     BINDINGS = [
         Binding("space", "run_episode", "Run episode"),
-        Binding("b", "run_batch", "Run batch"),
-        Binding("i", "cycle_intended", "Intended layers"),
+        Binding("b", "run_batch", "Batch"),
+        Binding("i", "cycle_intended", "Intended layers", show=False),   # the hint line lists these
         Binding("0", "label(0)", "Label 0", show=False),
         Binding("1", "label(1)", "Label 1", show=False),
         Binding("2", "label(2)", "Label 2", show=False),
         Binding("3", "label(3)", "Label 3", show=False),
-        Binding("d", "discard", "Discard/restore"),
-        Binding("u", "undo", "Undo"),
+        Binding("d", "discard", "Discard/restore", show=False),
+        Binding("u", "undo", "Undo", show=False),
     ]
 
     def __init__(self, **kwargs) -> None:

@@ -48,14 +48,14 @@ class TrialsPane(StationPane, can_focus=True):
 
     BINDINGS = [
         Binding("ctrl+n", "new_experiment", "New experiment"),
-        Binding("enter", "confirm_cloth", "Cloth set: run trial"),
+        Binding("enter", "confirm_cloth", "Run trial"),
         Binding("s", "outcome('s')", "Success", show=False),
         Binding("p", "outcome('p')", "Pred. premature", show=False),
         Binding("e", "outcome('e')", "Pred. exhausted", show=False),
         Binding("w", "outcome('w')", "Grasp wrong layers", show=False),
         Binding("l", "outcome('l')", "Grasp slipped", show=False),
-        Binding("n", "note", "Note"),
-        Binding("c", "correct", "Correct last"),
+        Binding("n", "note", "Note", show=False),          # the prompt lists these
+        Binding("c", "correct", "Correct last", show=False),
     ]
 
     def __init__(self, **kwargs) -> None:
