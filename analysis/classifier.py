@@ -302,11 +302,17 @@ class _ChunkIndex:
         r, c = hit // cand.size, cand[hit % cand.size]
         d = Z[r] - self.train[c]
         d2 = np.einsum("ij,ij->i", d, d)
-        o = np.lexsort((c, d2, r))
-        r, c, d2 = r[o], c[o], d2[o]
+        # hits come row by row, each row in increasing training index (cand is sorted), so a
+        # stable sort by distance within rows orders equal distances by index
         first = np.searchsorted(r, np.arange(Z.shape[0]))
-        take = first[:, None] + np.arange(k)[None, :]
-        return np.sqrt(d2[take]), c[take]
+        count = np.diff(np.r_[first, r.size])
+        D = np.full((Z.shape[0], int(count.max())), np.inf)
+        C = np.zeros(D.shape, dtype=np.int64)
+        pos = np.arange(r.size) - first[r]
+        D[r, pos] = d2
+        C[r, pos] = c
+        o = np.argsort(D, axis=1, kind="stable")[:, :k]
+        return np.sqrt(np.take_along_axis(D, o, 1)), np.take_along_axis(C, o, 1)
 
 
 # --------------------------------------------------------------------------- SVM

@@ -63,6 +63,20 @@ def test_knn_equal_distances_break_by_training_index_as_sklearn(weights, order):
     np.testing.assert_array_equal(ours, theirs)
 
 
+@pytest.mark.parametrize("weights", ["distance", "uniform"])
+def test_knn_window_search_on_a_large_quantized_training_set_equals_sklearn(weights):
+    # big enough for the chunk index (the station's path); coarse quantization makes many
+    # training readings exact copies with different labels, so ties decide votes
+    rng = np.random.default_rng(9)
+    X = np.round(rng.normal(0, 3, (3000, 15)) + np.repeat(rng.normal(0, 6, (100, 15)), 30, axis=0))
+    y = rng.integers(0, 4, 3000)
+    window = np.round(rng.normal(0, 3, (160, 15)) + X[rng.integers(0, 3000)])
+    model = fit_model(X, y, "knn", {"weights": weights})
+    expected = sklearn_estimator("knn", {"weights": weights}).fit(X, y).predict(window)
+    np.testing.assert_array_equal(model.predict(window), expected)
+    assert model._predictor._index is not None      # the chunk index answered
+
+
 def test_knn_reading_equal_to_a_training_reading_takes_its_class():
     rng = np.random.default_rng(3)
     X, y = gaussian_classes(rng, 40, [np.zeros(15), np.full(15, 1.0)], 5.0)
