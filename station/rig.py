@@ -17,6 +17,7 @@ Errors a caller must handle:
 from __future__ import annotations
 
 import threading
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
@@ -243,11 +244,13 @@ class DaemonRig(Rig):
         self.recorder = Recorder(keep_s=keep_s, subscriber=sub, liveness=self.liveness).start()
         self._start_z: float | None = None
         self._t_command: float | None = None
+        self._created = time.monotonic()
 
     # ------------------------------------------------------------ commands
 
     def _call(self, daemon: str, cmd: str, timeout: float = 5.0, **args) -> dict:
         from hw_daemons.commands import CommandFailed, DaemonUnavailable
+        from hw_daemons.heartbeat import GONE_AFTER
 
         client = self._clients[daemon]
         done = threading.Event()
@@ -265,9 +268,13 @@ class DaemonRig(Rig):
         while not done.wait(0.02):
             if self.cancel is not None and self.cancel.is_set():
                 raise RigInterrupted(f"{daemon}.{cmd} interrupted")
-            # a daemon we have heard from whose heartbeat stopped: no need to wait for timeouts
-            if health.last_seen is not None and health.liveness() == "gone":
-                raise RigUnavailable(daemon, f"heartbeat gone while waiting for {cmd}")
+            # a heartbeat that stopped (or never came): no need to wait for the timeouts
+            if health.liveness() == "gone":
+                if health.last_seen is not None:
+                    raise RigUnavailable(daemon, f"heartbeat gone while waiting for {cmd}")
+                if time.monotonic() - self._created > GONE_AFTER * health.period_s:
+                    raise RigUnavailable(daemon, f"no heartbeat heard since the station connected "
+                                                 f"(is {self.config.endpoint(daemon, 'pub')} right?)")
         exc = outcome.get("error")
         if exc is None:
             result = outcome["result"]
