@@ -80,7 +80,9 @@ async def start_experiment(pilot, app, trials_per_method: int = 2, k2: bool = Fa
             chooser.select(m)
     await pilot.press("ctrl+s")
     await until(pilot, lambda: app.engine.experiment is not None, "experiment started")
-    await pilot.pause()
+    # the dialog gives the keyboard back to the Trials tab before the next key
+    await until(pilot, lambda: len(app.screen_stack) == 1 and app.focused is app.trials_pane,
+                "trials pane focused again")
 
 
 async def run_trial(pilot, app) -> None:

@@ -16,7 +16,7 @@ async def test_daemons_gone_mid_trial_pause_the_run_until_back_and_resumed(tmp_p
     from station.engine import Engine
     from station.rig import DaemonRig
 
-    path = write_demo_config(tmp_path / "demo.toml", None, speed=2.0, base_port=free_base_port())
+    path = write_demo_config(tmp_path / "demo.toml", None, speed=1.0, base_port=free_base_port())
     config = load_config(path, sim=True)
     daemons = DaemonProcess(path, log_path=tmp_path / "daemons.log").start()
     rig = engine = None
