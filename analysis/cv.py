@@ -264,7 +264,7 @@ def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights
     ``X`` should be grouped by episode in recording order (as ``Dataset``
     builds them) for chunks to be tight; any order is still correct.
 
-    With numba installed (optional), large runs (readings x folds >=
+    With numba (a dependency; the numpy path stands in where it can't be imported), large runs (readings x folds >=
     ``COMPILED_MIN_WORK``) use a compiled version of the same search
     (``compiled=None``: automatic; True/False to force): it keeps k + 2
     candidates per reading, and numpy re-sorts them with exact distances and
@@ -407,7 +407,7 @@ def _knn_fold(Z, y_idx, tr_chunks, te_chunks, geo, k, weights, probe_chunks=6, b
 
 # ------------------------------------------------------------ compiled candidate search (optional numba)
 
-try:  # numba is optional: without it the numpy path above is used (same predictions, slower)
+try:  # without numba (an environment where it can't load) the numpy path above is used: same predictions, slower
     import importlib.util as _ilu
     _numba = True if _ilu.find_spec("numba") is not None else None
 except (ImportError, ValueError):  # pragma: no cover - depends on the environment
