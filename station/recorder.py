@@ -154,14 +154,23 @@ class Recorder:
         """Readings with ``t0 <= t_mono < t1`` still in the buffer."""
         with self._cond:
             parts = []
-            for batch in self._batches:
-                if batch.t_mono[-1] < t0 or batch.t_mono[0] >= t1:
+            for batch in reversed(self._batches):  # windows are recent: walk back, stop early
+                if batch.t_mono[-1] < t0:
+                    break
+                if batch.t_mono[0] >= t1:
                     continue
                 m = (batch.t_mono >= t0) & (batch.t_mono < t1)
                 parts.append(Readings(batch.b[m], batch.temp[m], batch.t_mono[m], batch.t_wall[m]))
-        out = Readings.concat(parts)
+        out = Readings.concat(parts[::-1])
         out.t_start, out.t_end = t0, t1
         return out
+
+    def tail(self, seconds: float) -> Readings:
+        """The last ``seconds`` of readings (by ``t_mono``), e.g. for a live plot."""
+        newest = self.latest_t()
+        if newest is None:
+            return Readings.empty()
+        return self.window(newest - seconds, float(np.nextafter(newest, np.inf)))
 
     def wait_until(self, t: float, timeout: float, cancel: threading.Event | None = None) -> bool:
         """Block until a reading with ``t_mono >= t`` arrived; False after ``timeout`` real seconds.

@@ -94,3 +94,13 @@ def test_record_starts_no_earlier_than_the_command_that_ended_on_the_same_clock(
     w = rec.record(0.1, timeout=2.0, not_before=5.0)      # another clock: ignored
     th.join()
     assert w.t_mono[0] > newest and len(w) == 40
+
+
+def test_tail_is_the_newest_seconds():
+    rec = Recorder()
+    assert len(rec.tail(1.0)) == 0
+    for first in range(0, 800, 40):
+        rec.feed(*batch(first, 40), first_index=first)
+    t = rec.tail(0.5)
+    assert t.t_mono[-1] == rec.latest_t() and t.b[-1, 0] == 799
+    assert len(t) == 201  # readings 599..799: both ends of the half second
