@@ -48,7 +48,7 @@ SPREAD_BASE_MM, SPREAD_PER_MM = 1.5, 0.2
 #: at the fingertip's rim, so the skin feels a thinner wad. Probability
 #: (T - PARTIAL_FROM_MM) / PARTIAL_PER_MM, capped at PARTIAL_MAX, for a wad of
 #: T mm; the skin then feels a fraction PARTIAL_FELT (uniform range) of it.
-PARTIAL_FROM_MM, PARTIAL_PER_MM, PARTIAL_MAX = 9.0, 4.0, 0.3
+PARTIAL_FROM_MM, PARTIAL_PER_MM, PARTIAL_MAX = 9.0, 4.0, 0.15
 PARTIAL_FELT = (0.2, 1.0)
 #: Squeeze force for a total cloth thickness T (mm): F_REF * (T / T_REF) ** F_POWER.
 #: The fingers close to a fixed position and a thicker wad stiffens as it is
@@ -71,7 +71,7 @@ SETTLE_TAU_S = 0.4
 RELAX_PER_MM, RELAX_MAX, FINGER_RELAX = 0.05, 0.6, 0.02
 #: A wad of several layers folds unevenly and presses the chips unevenly: a
 #: per-grasp random offset of UNEVEN_UT * (layers - 1) ** UNEVEN_POWER per channel.
-UNEVEN_UT, UNEVEN_POWER = 25.0, 2.0
+UNEVEN_UT, UNEVEN_POWER = 18.0, 2.0
 #: A thicker wad shifts more while held: wander grows as layers ** WANDER_POWER.
 WANDER_FRACTION, WANDER_POWER = 0.01, 1.5
 
