@@ -211,6 +211,8 @@ class DaemonRig(Rig):
     connections and may be called from any thread.
     """
 
+    GRIPPER_BUSY_WAIT_S = 5.0   # longer than any gripper move: the firmware converges in < 2 s
+
     DEVICES = ("franka", "delta", "reskin")
 
     def __init__(self, config, motion_timeout: float = 20.0, stream_timeout: float = 2.0,
@@ -333,12 +335,25 @@ class DaemonRig(Rig):
 
     def stop(self) -> None:
         """Stop the arm and open the gripper, on connections of their own."""
+        from hw_daemons.commands import CommandFailed
+        from hw_daemons.protocol import BUSY
+
         errors = []
         for daemon, cmd in (("franka", "stop"), ("delta", "open")):
-            try:
-                self._stop_clients[daemon].call(cmd)
-            except Exception as exc:  # keep going: opening the gripper matters too
-                errors.append(f"{daemon}.{cmd}: {exc}")
+            # The gripper's firmware finishes a move before it reads the next one, so an
+            # open sent during a close answers "busy": keep asking until the close is done.
+            deadline = time.monotonic() + self.GRIPPER_BUSY_WAIT_S
+            while True:
+                try:
+                    self._stop_clients[daemon].call(cmd)
+                except CommandFailed as exc:
+                    if exc.code == BUSY and time.monotonic() < deadline:
+                        time.sleep(0.05)
+                        continue
+                    errors.append(f"{daemon}.{cmd}: {exc}")
+                except Exception as exc:  # keep going: opening the gripper matters too
+                    errors.append(f"{daemon}.{cmd}: {exc}")
+                break
         if errors:
             raise RigUnavailable("franka" if "franka" in errors[0] else "delta", "; ".join(errors))
 
