@@ -28,7 +28,8 @@ def make_world(config: Config):
         return None
     from .world import SimClock, World
 
-    return World(seed=config["sim.seed"], cloth=config["sim.cloth"], clock=SimClock(speed=config["sim.speed"]))
+    return World(seed=config["sim.seed"], cloth=config["sim.cloth"], clock=SimClock(speed=config["sim.speed"]),
+                 start=tuple(config["sim.start"]))
 
 
 def build_daemons(config: Config, world=None) -> list:
