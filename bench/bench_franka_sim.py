@@ -5,7 +5,6 @@
 
 from __future__ import annotations
 
-import socket
 import sys
 import time
 from pathlib import Path
@@ -14,14 +13,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hw_daemons.franka.daemon import FrankaDaemon  # noqa: E402
 from hw_daemons.franka.sim import SimArm  # noqa: E402
+from hw_daemons.ports import free_port  # noqa: E402
 from hw_daemons.streams import Subscriber  # noqa: E402
 from hw_daemons.world import ManualClock, SimClock, World  # noqa: E402
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def motion_cost() -> None:
@@ -40,7 +34,7 @@ def motion_cost() -> None:
 
 def stream_rate(speed: float, seconds: float = 2.0) -> None:
     world = World(seed=0, clock=SimClock(speed=speed))
-    pub, cmd = f"tcp://127.0.0.1:{_port()}", f"tcp://127.0.0.1:{_port()}"
+    pub, cmd = f"tcp://127.0.0.1:{free_port()}", f"tcp://127.0.0.1:{free_port()}"
     d = FrankaDaemon("franka", pub, cmd, SimArm(world=world), clock=world.clock)
     d.start()
     try:

@@ -22,7 +22,6 @@ import argparse
 import multiprocessing
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -37,16 +36,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from hw_daemons.reskin.framing import FRAME_BYTES, encode_binary  # noqa: E402
+from hw_daemons.ports import free_port  # noqa: E402
 from hw_daemons.streams import Subscriber  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data" / "reskin_indentation_real.npz"
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def serve_daemon(path: str, pub: str, cmd: str) -> None:

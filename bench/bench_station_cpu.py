@@ -26,31 +26,10 @@ import json
 import os
 import platform
 import resource
-import socket
 import sys
 import tempfile
 import time
 from pathlib import Path
-
-
-def _free_base_port(span: int = 10) -> int:
-    for _ in range(50):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        socks = []
-        try:
-            for p in range(base, base + span):
-                sock = socket.socket()
-                socks.append(sock)
-                sock.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for sock in socks:
-                sock.close()
-    raise RuntimeError("no free port range")
 
 
 def _cpu_s() -> float:
@@ -107,10 +86,11 @@ def main(argv=None) -> int:
     size = tuple(int(v) for v in args.size.lower().split("x"))
 
     from hw_daemons.config import load_config
+    from hw_daemons.ports import free_base_port
     from station.launch import DaemonProcess, wait_for_daemons, write_demo_config
 
     work = Path(tempfile.mkdtemp(prefix="bench-station-"))
-    path = write_demo_config(work / "bench.toml", None, speed=1.0, base_port=_free_base_port())
+    path = write_demo_config(work / "bench.toml", None, speed=1.0, base_port=free_base_port())
     config = load_config(path, sim=True)
     daemons = DaemonProcess(path, log_path=work / "daemons.log").start()
     try:

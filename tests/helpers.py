@@ -4,42 +4,16 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from hw_daemons.ports import free_base_port, free_port  # noqa: F401  (tests import them from here)
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 REAL_DATA = SHARED / "data" / "reskin_indentation_real.npz"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_base_port(span: int = 10) -> int:
-    """A base port with ``span`` free ports after it (the daemons take two each)."""
-    for _ in range(50):
-        base = free_port()
-        if base + span >= 65535:
-            continue
-        socks = []
-        try:
-            for p in range(base, base + span):
-                s = socket.socket()
-                s.bind(("127.0.0.1", p))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
 
 
 def write_sim_config(path: Path, base_port: int, speed: float = 1.0, seed: int = 0, extra: str = "") -> Path:

@@ -10,40 +10,17 @@ process) shows the trials.
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from hw_daemons.ports import free_base_port
 from station.launch import DaemonProcess, StationStartup, wait_for_daemons, write_demo_config
 from tests.station_ui_helpers import SIZE, records, run_trial, screen_shown, start_experiment, until
 
 pytestmark = pytest.mark.timeout(240)
-
-
-def free_base_port(span: int = 10) -> int:
-    """A base port with ``span`` free ports after it (the daemons take two each)."""
-    for _ in range(50):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + span >= 65535:
-            continue
-        try:
-            socks = []
-            for p in range(base, base + span):
-                sock = socket.socket()
-                socks.append(sock)
-                sock.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for sock in socks:
-                sock.close()
-    raise RuntimeError("no free port range")
 
 
 @pytest.fixture
