@@ -126,13 +126,17 @@ class ReskinSerial:
 
     def close(self) -> None:
         """Close the port (idempotent); held-back partial bytes are dropped."""
+        self._release()
+        self.state = "closed"
+
+    def _release(self) -> None:
+        """Let go of the serial port; a port already gone may fail to close, which is fine."""
         if self._ser is not None:
             try:
                 self._ser.close()
             except GONE_ERRORS:
                 pass
             self._ser = None
-        self.state = "closed"
 
     def __enter__(self):
         self.open()
@@ -147,12 +151,7 @@ class ReskinSerial:
 
     def _gone(self, exc: BaseException) -> None:
         # unplugged (or the pty/socket closed): drop the port, retry later
-        if self._ser is not None:
-            try:
-                self._ser.close()
-            except GONE_ERRORS:
-                pass
-            self._ser = None
+        self._release()
         self.state = "device_gone"
         self.disconnects += 1
         self.last_error = f"reskin: {self.port} gone: {exc.__class__.__name__}: {exc}"
