@@ -88,6 +88,10 @@ def temperatures(readings: np.ndarray) -> np.ndarray:
     return readings[:, _T_COLS]
 
 
+# What both decoders count since they were made (the daemon's heartbeat counters come from these).
+TOTAL_COUNTS = ("frames", "invalid_frames", "dropped_runs", "dropped_bytes", "parse_errors")
+
+
 @dataclass
 class Decoded:
     """What one ``feed`` produced.
@@ -242,13 +246,7 @@ class FrameDecoder:
     format = "binary"
 
     def __init__(self):
-        self.totals = {
-            "frames": 0,
-            "invalid_frames": 0,
-            "dropped_runs": 0,
-            "dropped_bytes": 0,
-            "parse_errors": 0,
-        }
+        self.totals = dict.fromkeys(TOTAL_COUNTS, 0)
         self._health = _HealthTracker()
         self._pending = b""
         self._offset = 0  # stream byte offset of self._pending[0]
@@ -465,13 +463,7 @@ class AsciiFrameDecoder:
     MAX_LINE_BYTES = 4096
 
     def __init__(self, skip_first_line: bool = True):
-        self.totals = {
-            "frames": 0,
-            "invalid_frames": 0,
-            "dropped_runs": 0,
-            "dropped_bytes": 0,
-            "parse_errors": 0,
-        }
+        self.totals = dict.fromkeys(TOTAL_COUNTS, 0)
         self.skip_first_line = skip_first_line
         self._health = _HealthTracker()
         self._pending = b""
