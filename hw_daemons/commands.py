@@ -59,10 +59,6 @@ class CommandServer:
         self.dropped = 0
         self.last_error: str | None = None
 
-    @property
-    def socket(self) -> zmq.Socket:
-        return self._sock
-
     def recv(self, timeout: float = 0.0) -> tuple[list[bytes], dict] | None:
         if not self._sock.poll(int(timeout * 1000)):
             return None

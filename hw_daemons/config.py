@@ -95,10 +95,6 @@ class Config:
         d = self.data["daemons"]
         return [n for n in d if d[n].get("enabled", True)]
 
-    @property
-    def sim(self) -> bool:
-        return bool(self.data.get("_sim"))
-
     def endpoint(self, daemon: str, kind: str) -> str:
         """``kind`` is 'pub' or 'cmd'; a client connecting to a 0.0.0.0 bind uses loopback."""
         ep = self[f"daemons.{daemon}.{kind}"]

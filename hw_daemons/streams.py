@@ -6,7 +6,6 @@ import threading
 import time
 from collections.abc import Iterable
 
-import numpy as np
 import zmq
 
 from .protocol import ProtocolError, StreamMessage
@@ -125,9 +124,3 @@ class Subscriber:
 
     def __exit__(self, *exc):
         self.close()
-
-
-def stack_readings(messages: Iterable[StreamMessage], name: str) -> np.ndarray:
-    """Concatenate one array over a run of batched stream messages."""
-    parts = [m.arrays[name] for m in messages if name in m.arrays]
-    return np.concatenate(parts) if parts else np.empty((0,))
