@@ -267,9 +267,9 @@ def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights
     With numba (a dependency; the numpy path stands in where it can't be imported), large runs (readings x folds >=
     ``COMPILED_MIN_WORK``) use a compiled version of the same search
     (``compiled=None``: automatic; True/False to force): it keeps k + 2
-    candidates per reading, and numpy re-sorts them with exact distances and
-    proves the k-th (a reading it cannot prove is recomputed by brute force).
-    Otherwise folds run on ``workers`` threads.
+    candidates per reading, then re-sorts them by exact distances and proves
+    the k-th (a reading it cannot prove is recomputed by brute force). Either
+    way folds run on ``workers`` threads (the compiled kernels release the GIL).
     """
     from threadpoolctl import threadpool_limits
 
@@ -288,27 +288,23 @@ def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights
     slots = c_start[:, None] + np.arange(chunk)[None, :]
     slot_ok = np.arange(chunk)[None, :] < c_size[:, None]
     slots = np.where(slot_ok, slots, n)               # row n: a zero padding row, masked out
-    c_group = groups[c_start]
     row_chunk = np.repeat(np.arange(c_start.size), c_size)
     geo = (c_start, c_size, slots, slot_ok, row_chunk)
+    episodes, row_ep = np.unique(groups, return_inverse=True)   # side of a row = side of its episode
+    chunk_ep = row_ep[c_start]
     out = []
     def one(fold):
-        tr_mask = np.isin(groups, fold.train)
-        std = Standardizer.fit(X[tr_mask])
+        tr_ep, te_ep = np.isin(episodes, fold.train), np.isin(episodes, fold.test)
+        std = Standardizer.fit(X[tr_ep[row_ep]])
         Z = std.transform(X)              # elementwise, so rows equal sklearn's on the subsets
-        if use_compiled:
-            return classes[_compiled_fold(Z, y_idx, np.isin(c_group, fold.train), np.isin(c_group, fold.test),
-                                          geo, k, weights)]
-        return classes[_knn_fold(Z, y_idx, np.isin(c_group, fold.train), np.isin(c_group, fold.test), geo, k,
-                                 weights)]
+        fold_knn = _compiled_fold if use_compiled else _knn_fold
+        return classes[fold_knn(Z, y_idx, tr_ep[chunk_ep], te_ep[chunk_ep], geo, k, weights)]
 
     # compiling takes ~15 s once (then cached): worth it only for paper-sized runs
     big = X.shape[0] * len(folds) >= COMPILED_MIN_WORK
     use_compiled = (_numba is not None and big) if compiled is None else bool(compiled)
     if use_compiled and _numba is None:
         raise RuntimeError("compiled kNN CV needs numba (pip install numba)")
-    if use_compiled:
-        workers = 1         # the compiled search is already parallel over test readings
     workers = max(1, min(int(workers), len(folds)))
     # many small products: one BLAS thread each is faster; folds run side by side instead
     with threadpool_limits(1):
@@ -444,23 +440,69 @@ def _heap_push_py(hd, hi, d, idx):
             break
 
 
-def _chunk_search_py(Z, q_start, q_size, q_out, t_start, t_size, centre_q, centre_t, radius_t, K, out_i, out_d):
+def _chunk_py(z, TT, a, acc, start, size, hd, hi):
+    """Squared distances of reading z to training chunk a's readings, pushed on its heap.
+
+    TT[a] holds the chunk in runs of 8 readings as (features, 8): eight sums in
+    registers per run, which compiles to much faster code than a general loop.
+    """
+    for b in range(TT.shape[1]):
+        n = min(8, size - 8 * b)
+        if n <= 0:
+            break
+        t8 = TT[a, b]
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
+        for j in range(z.size):
+            zj = z[j]
+            t = t8[j]
+            d = zj - t[0]
+            s0 += d * d
+            d = zj - t[1]
+            s1 += d * d
+            d = zj - t[2]
+            s2 += d * d
+            d = zj - t[3]
+            s3 += d * d
+            d = zj - t[4]
+            s4 += d * d
+            d = zj - t[5]
+            s5 += d * d
+            d = zj - t[6]
+            s6 += d * d
+            d = zj - t[7]
+            s7 += d * d
+        acc[0], acc[1], acc[2], acc[3], acc[4], acc[5], acc[6], acc[7] = s0, s1, s2, s3, s4, s5, s6, s7
+        _push_block(acc, start + 8 * b, n, hd, hi)
+
+
+def _push_block_py(acc, start, size, hd, hi):
+    lim = hd[0]
+    for l in range(size):
+        if acc[l] <= lim:             # most are farther than the heap's top: skip the call
+            _heap_push(hd, hi, acc[l], start + l)
+            lim = hd[0]
+
+
+def _chunk_search_py(Z, q_start, q_size, q_out, t_start, t_size, centre_q, centre_t, CT, TT, radius_t,
+                     K, out_i, out_d):
     # fastmath only reorders sums: every bound below has a margin far wider than that, and the
-    # final order is recomputed exactly in numpy (see _compiled_fold)
+    # final order is recomputed exactly (see _finish_py). Training chunk a: readings TT[a] (see
+    # _chunk_py), centre centre_t[a] and, for the scan over all chunks, CT[:, a].
     nf = Z.shape[1]
     nt = t_start.size
     n_first = min(nt, 6)
-    for q in _prange(q_start.size):
+    for q in range(q_start.size):
         cq = centre_q[q]
-        dcc = np.empty(nt)
+        dcc = np.zeros(nt)
+        for j in range(nf):
+            cj = cq[j]
+            for a in range(nt):
+                d = cj - CT[j, a]
+                dcc[a] += d * d
         first = np.full(n_first, -1, dtype=np.int64)
         fd = np.full(n_first, np.inf)
         for a in range(nt):
-            s = 0.0
-            for j in range(nf):
-                d = cq[j] - centre_t[a, j]
-                s += d * d
-            dcc[a] = np.sqrt(s)
+            dcc[a] = np.sqrt(dcc[a])
             if dcc[a] < fd[n_first - 1]:     # keep the n_first nearest chunks, sorted
                 p = n_first - 1
                 while p > 0 and fd[p - 1] > dcc[a]:
@@ -473,6 +515,7 @@ def _chunk_search_py(Z, q_start, q_size, q_out, t_start, t_size, centre_q, centr
         hd = np.full((m, K), np.inf)
         hi = np.full((m, K), np.int64(1) << 62)
         e = np.empty(m)
+        acc = np.empty(8)
         # every reading: |z - c_q| (rounded up) and its heap from the nearest chunks
         for ii in range(m):
             z = Z[q_start[q] + ii]
@@ -483,14 +526,8 @@ def _chunk_search_py(Z, q_start, q_size, q_out, t_start, t_size, centre_q, centr
             e[ii] = np.sqrt(s) * (1 + 1e-7) + 1e-9
             for f in range(n_first):
                 a = first[f]
-                if a < 0:
-                    continue
-                for r in range(t_start[a], t_start[a] + t_size[a]):
-                    s = 0.0
-                    for j in range(nf):
-                        d = z[j] - Z[r, j]
-                        s += d * d
-                    _heap_push(hd[ii], hi[ii], s, r)
+                if a >= 0:
+                    _chunk(z, TT, a, acc, t_start[a], t_size[a], hd[ii], hi[ii])
         # chunks that may hold a neighbour of any of the chunk's readings:
         # |z - y| >= |c_q - c_t| - |z - c_q| - r_t
         e_max = 0.0
@@ -523,73 +560,136 @@ def _chunk_search_py(Z, q_start, q_size, q_out, t_start, t_size, centre_q, centr
                     s += d * d
                 if np.sqrt(s) * (1 - 1e-7) - radius_t[a] > bound:
                     continue
-                for r in range(t_start[a], t_start[a] + t_size[a]):
-                    s = 0.0
-                    for j in range(nf):
-                        d = z[j] - Z[r, j]
-                        s += d * d
-                    _heap_push(hd[ii], hi[ii], s, r)
+                _chunk(z, TT, a, acc, t_start[a], t_size[a], hd[ii], hi[ii])
             out_i[q_out[q] + ii] = hi[ii]
             out_d[q_out[q] + ii] = hd[ii]
 
 
-_prange = range
 _heap_push = _heap_push_py
+_push_block = _push_block_py
+_chunk = _chunk_py
 
 
 def _make_kernel():
-    global _prange, _heap_push
-    _prange = _numba.prange
+    global _heap_push, _push_block, _chunk
     _heap_push = _numba.njit(cache=True, inline="always")(_heap_push_py)
-    return _numba.njit(cache=True, parallel=True, fastmath=True)(_chunk_search_py)
+    _push_block = _numba.njit(cache=True, inline="always")(_push_block_py)
+    _chunk = _numba.njit(cache=True, inline="always", fastmath=True)(_chunk_py)
+    return _numba.njit(cache=True, nogil=True, fastmath=True)(_chunk_search_py)
 
 
-_KERNEL = None
+def _finish_py(Z, te_rows, out_i, out_d, k, dist, nbr, proven):
+    """Exact distances of each reading's heap, sorted by (distance, training index), k-th proven.
+
+    Not fastmath: the squared distance is summed feature by feature, in order.
+    Proof: anything the search left out is at least as far as the heap's
+    largest entry, so the k-th exact distance must be below it (with margin).
+    """
+    K = out_i.shape[1]
+    for r in range(te_rows.size):
+        z = Z[te_rows[r]]
+        d2 = np.empty(K)
+        ids = np.empty(K, dtype=np.int64)
+        nv = 0
+        hmax = -np.inf
+        for h in range(K):
+            if out_d[r, h] == np.inf:
+                continue
+            idx = out_i[r, h]
+            s = 0.0
+            for j in range(Z.shape[1]):
+                d = z[j] - Z[idx, j]
+                s += d * d
+            p = nv                                     # insertion sort by (distance, index)
+            while p > 0 and (d2[p - 1] > s or (d2[p - 1] == s and ids[p - 1] > idx)):
+                d2[p] = d2[p - 1]
+                ids[p] = ids[p - 1]
+                p -= 1
+            d2[p] = s
+            ids[p] = idx
+            nv += 1
+            hmax = max(hmax, out_d[r, h])
+        if nv < k:
+            proven[r] = False
+            continue
+        proven[r] = nv < K or d2[k - 1] < hmax * (1 - 1e-9)
+        for h in range(k):
+            dist[r, h] = np.sqrt(d2[h])
+            nbr[r, h] = ids[h]
 
 
-def _compiled_fold(Z, y_idx, tr_chunks, te_chunks, geo, k, weights):
-    """The fold's kNN with the compiled chunk search; exact re-sort in numpy, proven or recomputed."""
-    global _KERNEL, _numba
-    if _KERNEL is None:
+def _centres_py(Z, c_start, c_size, centre, radius, t_chunk, TT):
+    """Each chunk's mean and its farthest reading's distance from it; training chunk a's readings as
+    TT[a] (runs of 8, features, 8), only those, so the search's working set stays in the core's cache."""
+    nf = Z.shape[1]
+    for a in range(t_chunk.size):
+        c = t_chunk[a]
+        for r in range(c_size[c]):
+            for j in range(nf):
+                TT[a, r // 8, j, r % 8] = Z[c_start[c] + r, j]
+    for c in range(c_start.size):
+        a, m = c_start[c], c_size[c]
+        for j in range(nf):
+            s = 0.0
+            for r in range(a, a + m):
+                s += Z[r, j]
+            centre[c, j] = s / m
+        far = 0.0
+        for r in range(a, a + m):
+            s = 0.0
+            for j in range(nf):
+                d = Z[r, j] - centre[c, j]
+                s += d * d
+            far = max(far, s)
+        radius[c] = np.sqrt(far)
+
+
+_KERNELS = None
+
+
+def _kernels():
+    global _KERNELS, _numba
+    if _KERNELS is None:
         import numba
 
         _numba = numba
-        _KERNEL = _make_kernel()
+        # single-threaded and without the GIL: folds run side by side on threads
+        _KERNELS = (_make_kernel(), numba.njit(cache=True, nogil=True)(_finish_py),
+                    numba.njit(cache=True, nogil=True)(_centres_py))
+    return _KERNELS
+
+
+def _compiled_fold(Z, y_idx, tr_chunks, te_chunks, geo, k, weights):
+    """The fold's kNN with the compiled chunk search; exact re-sort compiled too, proven or recomputed."""
+    search, finish, centres = _kernels()
     c_start, c_size, _slots, _ok, row_chunk = geo
     T = np.flatnonzero(tr_chunks)
-    centre = np.add.reduceat(Z, c_start, axis=0) / c_size[:, None]
-    off = Z - centre[row_chunk]
-    radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", off, off), c_start))
-    K = k + _HEAP_EXTRA
     Qc = np.flatnonzero(te_chunks)
-    te_rows = np.flatnonzero(np.isin(row_chunk, Qc))        # test chunks' rows, in row order
+    centre = np.empty((c_start.size, Z.shape[1]))
+    radius = np.empty(c_start.size)
+    TT = np.zeros((T.size, -(-_slots.shape[1] // 8), Z.shape[1], 8))
+    centres(Z, c_start, c_size, centre, radius, T, TT)
+    K = k + _HEAP_EXTRA
+    te_rows = np.flatnonzero(te_chunks[row_chunk])          # test chunks' rows, in row order
     q_out = np.r_[0, np.cumsum(c_size[Qc])[:-1]]
     out_i = np.empty((te_rows.size, K), dtype=np.int64)
     out_d = np.empty((te_rows.size, K))
-    _KERNEL(Z, c_start[Qc], c_size[Qc], q_out, c_start[T], c_size[T], np.ascontiguousarray(centre[Qc]),
-            np.ascontiguousarray(centre[T]), radius[T], K, out_i, out_d)
-    valid = out_d < np.inf
-    # exact distances, our definition, then order by (distance, training index)
-    safe_i = np.where(valid, out_i, 0)
-    diff = Z[te_rows][:, None, :] - Z[safe_i]
-    d2 = np.where(valid, np.einsum("abc,abc->ab", diff, diff), np.inf)
-    key_i = np.where(valid, out_i, np.iinfo(np.int64).max)
-    order = np.argsort(key_i, axis=1, kind="stable")
-    d2s, ids = np.take_along_axis(d2, order, 1), np.take_along_axis(key_i, order, 1)
-    order = np.argsort(d2s, axis=1, kind="stable")       # stable: equal distances keep index order
-    d2s, ids = np.take_along_axis(d2s, order, 1), np.take_along_axis(ids, order, 1)
-    n_valid = valid.sum(axis=1)
-    # proof: anything outside the heap is at least as far as its K-th entry
-    proven = (n_valid < K) | (d2s[:, k - 1] < out_d.max(axis=1) * (1 - 1e-9))
-    dist, nbr = np.sqrt(d2s[:, :k]), ids[:, :k]
+    centre_t = centre[T]
+    search(Z, c_start[Qc], c_size[Qc], q_out, c_start[T], c_size[T], centre[Qc], centre_t,
+           np.ascontiguousarray(centre_t.T), TT, radius[T], K, out_i, out_d)
+    dist = np.empty((te_rows.size, k))
+    nbr = np.zeros((te_rows.size, k), dtype=np.int64)
+    proven = np.empty(te_rows.size, dtype=np.bool_)
+    finish(Z, te_rows, out_i, out_d, k, dist, nbr, proven)
+    tr_row = tr_chunks[row_chunk]
     if not proven.all():
         from analysis.classifier import knn_neighbors
 
-        tr_rows = np.flatnonzero(np.isin(row_chunk, T))
+        tr_rows = np.flatnonzero(tr_row)
         bad = np.flatnonzero(~proven)
         d_b, i_b = knn_neighbors(Z[tr_rows], Z[te_rows[bad]], k)
         dist[bad], nbr[bad] = d_b, tr_rows[i_b]
-    n_cls = int(y_idx[np.isin(row_chunk, T)].max()) + 1
+    n_cls = int(y_idx[tr_row].max()) + 1
     return knn_vote(dist, y_idx[nbr], n_cls, weights)
 
 

@@ -1,6 +1,6 @@
 """Benchmark: 100-fold episode-grouped kNN CV on 18,838 readings, fast path vs the plain sklearn loop.
 
-    /work/venv/bin/python bench/bench_cv.py [--folds 100] [--plain-folds 100] [--workers 2]
+    /work/venv/bin/python bench/bench_cv.py [--folds 100] [--plain-folds 100] [--workers 2] [--repeat 3]
 
 The plain loop fits StandardScaler + KNeighborsClassifier(k=10, distance,
 brute force) per fold and predicts. The fast path is
@@ -8,7 +8,9 @@ brute force) per fold and predicts. The fast path is
 numpy path, both timed. Predictions are asserted identical on
 every fold the plain loop ran. ``--plain-folds`` < ``--folds`` times the plain
 loop on the first folds only and scales its time up (say so when quoting it).
-Reports wall and CPU seconds (CPU time is steadier on a shared machine).
+Reports wall and CPU seconds (CPU time is steadier on a shared machine):
+the median of ``--repeat`` runs of each, taken in turn, and the ratios of
+those medians.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ import platform
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -34,12 +38,23 @@ def timed(fn):
     return out, time.perf_counter() - w, time.process_time() - c
 
 
+def median_timed(fns, repeat):
+    """Each function run ``repeat`` times, in turn (so load changes hit all alike): last outputs, medians."""
+    runs = {name: [] for name in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            runs[name].append(timed(fn))
+    return {name: (r[-1][0], float(np.median([x[1] for x in r])), float(np.median([x[2] for x in r])),
+                   [round(x[1], 2) for x in r]) for name, r in runs.items()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--folds", type=int, default=100)
     ap.add_argument("--plain-folds", type=int, default=100)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each path; medians are reported")
     args = ap.parse_args(argv)
 
     ds = synthetic_dataset(seed=args.seed)
@@ -54,13 +69,16 @@ def main(argv=None) -> int:
         knn_cv_predictions(ds.X, ds.y, ds.groups, folds[:1], compiled=True)          # compile (cached)
     knn_cv_predictions_plain(ds.X, ds.y, ds.groups, folds[:1])
 
-    fast1, fast1_wall, fast1_cpu = timed(lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds,
-                                                                    workers=args.workers, compiled=False))
-    fast, fast_wall, fast_cpu = fast1, fast1_wall, fast1_cpu
-    if have_numba:
-        fast, fast_wall, fast_cpu = timed(lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds, compiled=True))
     n_plain = min(args.plain_folds, args.folds)
-    plain, plain_wall, plain_cpu = timed(lambda: knn_cv_predictions_plain(ds.X, ds.y, ds.groups, folds[:n_plain]))
+    fns = {"numpy": lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds, workers=args.workers, compiled=False),
+           "plain": lambda: knn_cv_predictions_plain(ds.X, ds.y, ds.groups, folds[:n_plain])}
+    if have_numba:
+        fns["compiled"] = lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds, workers=args.workers,
+                                                     compiled=True)
+    res = median_timed(fns, max(1, args.repeat))
+    fast1, fast1_wall, fast1_cpu, fast1_runs = res["numpy"]
+    fast, fast_wall, fast_cpu, fast_runs = res.get("compiled", res["numpy"])
+    plain, plain_wall, plain_cpu, plain_runs = res["plain"]
     scale = args.folds / n_plain
 
     mismatches = sum(int((a != b).sum()) for a, b in zip(fast, plain))
@@ -72,7 +90,8 @@ def main(argv=None) -> int:
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load "
                    f"{os.getloadavg()[0]:.1f}",
         "readings": ds.n_readings, "episodes": ds.n_episodes, "folds": args.folds,
-        "compiled": have_numba,
+        "compiled": have_numba, "repeat": max(1, args.repeat),
+        "fast_wall_runs_s": fast_runs, "plain_wall_runs_s": [round(x * scale, 2) for x in plain_runs],
         "fast_wall_s": round(fast_wall, 2), "fast_cpu_s": round(fast_cpu, 2),
         "numpy_path_wall_s": round(fast1_wall, 2), "numpy_path_cpu_s": round(fast1_cpu, 2),
         "numpy_path_workers": args.workers,
