@@ -45,10 +45,22 @@ def test_a_pinch_changes_the_channels_by_tens_to_hundreds_of_uT():
         world.set_gripper_closed(False)
 
 
-def test_more_layers_more_signal_saturating():
+def test_more_layers_more_signal_saturating(monkeypatch):
+    # a fully seated wad: partial seating (below) is a separate effect
+    monkeypatch.setattr("hw_daemons.world.tactile.PARTIAL_MAX", 0.0)
     norms = [np.linalg.norm(draws("gray_towel", k), axis=1).mean() for k in (1, 2, 3)]
     assert norms[0] < norms[1] < norms[2]
     assert norms[2] - norms[1] < norms[1] - norms[0]
+
+
+def test_a_three_layer_wad_often_seats_partly_and_feels_like_fewer():
+    # the paper's Table I reads about a quarter of 3-layer readings as "1 layer"
+    model = TactileModel()
+    assert model.partial_probability(2 * 4.5) == 0.0                # two gray layers seat fully
+    assert 0.4 <= model.partial_probability(3 * 4.5) <= 0.6
+    one, three = (np.linalg.norm(draws("gray_towel", k, n=600), axis=1) for k in (1, 3))
+    like_one = np.mean(three < np.percentile(one, 90))
+    assert 0.1 < like_one < 0.5
 
 
 def test_the_real_skin_saturates_with_force():

@@ -60,7 +60,7 @@ class Cloth:
     seat_mm: float = 0.0
 
 
-GRAY_TOWEL = Cloth("gray_towel", thickness_mm=4.5, compliance=0.65, press_mm=0.25,
+GRAY_TOWEL = Cloth("gray_towel", thickness_mm=4.5, compliance=0.65, press_mm=0.45,
                    edge_waviness_mm=1.1, crumple=0.05, slip=0.03, slip_growth=2.0,
                    stiffness=0.35, texture_uT=25.0)
 WHITE_TOWEL = Cloth("white_towel", thickness_mm=5.0, compliance=0.62, press_mm=0.45,

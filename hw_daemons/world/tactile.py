@@ -48,8 +48,10 @@ SPREAD_BASE_MM, SPREAD_PER_MM = 1.5, 0.2
 #: at the fingertip's rim, so the skin feels a thinner wad. Probability
 #: (T - PARTIAL_FROM_MM) / PARTIAL_PER_MM, capped at PARTIAL_MAX, for a wad of
 #: T mm; the skin then feels a fraction PARTIAL_FELT (uniform range) of it.
-PARTIAL_FROM_MM, PARTIAL_PER_MM, PARTIAL_MAX = 9.0, 4.0, 0.15
-PARTIAL_FELT = (0.2, 1.0)
+#: This is why the paper's Table I reads a quarter of 3-layer readings as
+#: "1 layer": a grasp that deep, read as 1, ends a Random-Tactile trial early.
+PARTIAL_FROM_MM, PARTIAL_PER_MM, PARTIAL_MAX = 9.0, 4.0, 0.6
+PARTIAL_FELT = (0.1, 0.7)
 #: Squeeze force for a total cloth thickness T (mm): F_REF * (T / T_REF) ** F_POWER.
 #: The fingers close to a fixed position and a thicker wad stiffens as it is
 #: squeezed, so force grows faster than thickness; the skin saturates instead.
