@@ -472,15 +472,11 @@ def _chunk_py(z, TT, a, acc, start, size, hd, hi):
             d = zj - t[7]
             s7 += d * d
         acc[0], acc[1], acc[2], acc[3], acc[4], acc[5], acc[6], acc[7] = s0, s1, s2, s3, s4, s5, s6, s7
-        _push_block(acc, start + 8 * b, n, hd, hi)
-
-
-def _push_block_py(acc, start, size, hd, hi):
-    lim = hd[0]
-    for l in range(size):
-        if acc[l] <= lim:             # most are farther than the heap's top: skip the call
-            _heap_push(hd, hi, acc[l], start + l)
-            lim = hd[0]
+        lim = hd[0]
+        for l in range(n):
+            if acc[l] <= lim:             # most are farther than the heap's top: skip the call
+                _heap_push(hd, hi, acc[l], start + 8 * b + l)
+                lim = hd[0]
 
 
 def _chunk_search_py(Z, q_start, q_size, q_out, t_start, t_size, centre_q, centre_t, CT, TT, radius_t,
@@ -566,14 +562,12 @@ def _chunk_search_py(Z, q_start, q_size, q_out, t_start, t_size, centre_q, centr
 
 
 _heap_push = _heap_push_py
-_push_block = _push_block_py
 _chunk = _chunk_py
 
 
 def _make_kernel():
-    global _heap_push, _push_block, _chunk
+    global _heap_push, _chunk
     _heap_push = _numba.njit(cache=True, inline="always")(_heap_push_py)
-    _push_block = _numba.njit(cache=True, inline="always")(_push_block_py)
     _chunk = _numba.njit(cache=True, inline="always", fastmath=True)(_chunk_py)
     return _numba.njit(cache=True, nogil=True, fastmath=True)(_chunk_search_py)
 
