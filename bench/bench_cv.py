@@ -1,6 +1,7 @@
 """Benchmark: 100-fold episode-grouped kNN CV on 18,838 readings, fast path vs the plain sklearn loop.
 
     /work/venv/bin/python bench/bench_cv.py [--folds 100] [--plain-folds 100] [--workers 2] [--repeat 3]
+                                             [--data synthetic|sim]
 
 The plain loop fits StandardScaler + KNeighborsClassifier(k=10, distance,
 brute force) per fold and predicts. The fast path is
@@ -32,6 +33,17 @@ from synthetic_episodes import synthetic_dataset  # noqa: E402
 from analysis.cv import episode_folds, knn_cv_predictions, knn_cv_predictions_plain  # noqa: E402
 
 
+def sim_dataset(seed: int):
+    """The simulated world's training set: 50 episodes per label, every 4th reading (as the study)."""
+    from sim_classifier_study import collect
+
+    from analysis.dataset import EpisodeData, dataset_from_episodes
+
+    ep = collect(seed, "gray_towel", 50, stride=4)
+    return dataset_from_episodes([EpisodeData(str(e), "gray_towel", int(label), ep.X[ep.group == e], None)
+                                  for e, label in enumerate(ep.labels)])
+
+
 def timed(fn):
     w, c = time.perf_counter(), time.process_time()
     out = fn()
@@ -55,9 +67,13 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=3, help="runs of each path; medians are reported")
+    ap.add_argument("--data", choices=["synthetic", "sim"], default="synthetic",
+                    help="synthetic: 55 episodes of 18,838 readings (the paper's size); sim: the simulated "
+                         "world's gray-towel training set of bench/sim_classifier_study.py (200 episodes, "
+                         "19,000 readings)")
     args = ap.parse_args(argv)
 
-    ds = synthetic_dataset(seed=args.seed)
+    ds = synthetic_dataset(seed=args.seed) if args.data == "synthetic" else sim_dataset(args.seed)
     folds = episode_folds(ds.episode_labels, args.folds, 0.2, seed=args.seed)
     try:
         import numba  # noqa: F401
@@ -89,7 +105,7 @@ def main(argv=None) -> int:
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load "
                    f"{os.getloadavg()[0]:.1f}",
-        "readings": ds.n_readings, "episodes": ds.n_episodes, "folds": args.folds,
+        "data": args.data, "readings": ds.n_readings, "episodes": ds.n_episodes, "folds": args.folds,
         "compiled": have_numba, "repeat": max(1, args.repeat),
         "fast_wall_runs_s": fast_runs, "plain_wall_runs_s": [round(x * scale, 2) for x in plain_runs],
         "fast_wall_s": round(fast_wall, 2), "fast_cpu_s": round(fast_cpu, 2),
