@@ -294,7 +294,26 @@ class _ChunkIndex:
         # per reading: |z - c_t|^2 - (ub + r_t)^2 <= 0, written as one product
         za = np.hstack([Z, np.ones((Z.shape[0], 1)), (zq - ub * ub)[:, None], ub[:, None]])
         slack = 1e-9 * (zq.max() + self.c_sq.max() + float(ub.max()) ** 2 + self.r_max ** 2) + 1e-12
-        tc = tc[(za @ self.c_filter[tc].T).min(axis=0) <= slack]
+        near = (za @ self.c_filter[tc].T) <= slack                  # (readings, chunks) that may hold one
+        # readings far from the window's probe (the fingers still closing) keep most chunks: they
+        # go to brute force alone, instead of making every reading compare against all of them
+        hard = near.sum(axis=1) > max(self.HARD_FRACTION * self.start.size, 4 * probe)
+        if hard.any():
+            easy = np.flatnonzero(~hard)
+            d_out = np.empty((Z.shape[0], k))
+            i_out = np.empty((Z.shape[0], k), dtype=np.int64)
+            d_out[hard], i_out[hard] = knn_neighbors(self.train, Z[hard], k, self.sqnorm)
+            if easy.size:
+                d_out[easy], i_out[easy] = self._exact(Z[easy], zq[easy], q_aug[easy], ub2[easy], k,
+                                                       tc[near[easy].any(axis=0)])
+            return d_out, i_out
+        return self._exact(Z, zq, q_aug, ub2, k, tc[near.any(axis=0)])
+
+    #: A reading whose bound leaves more than this fraction of the chunks is searched by brute force.
+    HARD_FRACTION = 0.125
+
+    def _exact(self, Z, zq, q_aug, ub2, k, tc):
+        """Exact k nearest of each reading among the readings of chunks ``tc`` (which hold them)."""
         cand = self.slots[tc][self.ok[tc]]
         part = q_aug @ self.t_aug[cand].T
         lim = ub2 - zq + 1e-9 * (zq + self.sqnorm[cand].max()) + 1e-300
@@ -462,16 +481,19 @@ class _RfPredictor:
     def leaves(self, Z: np.ndarray) -> np.ndarray:
         # sklearn's trees compare float32 features against float64 thresholds
         Xf = np.asarray(Z, dtype=np.float32)
-        n = Xf.shape[0]
-        node = np.broadcast_to(self.roots, (n, self.roots.size)).copy()
-        active = self.left[node] != -1
-        while active.any():
-            r, t = np.nonzero(active)
-            nd = node[r, t]
-            go_left = Xf[r, self.feature[nd]] <= self.threshold[nd]
-            node[r, t] = np.where(go_left, self.left[nd], self.right[nd])
-            active[r, t] = self.left[node[r, t]] != -1
-        return node
+        n, n_trees = Xf.shape[0], self.roots.size
+        node = np.tile(self.roots, n)                    # (reading, tree) pairs, flat
+        # only the pairs still inside a tree move on, and the list of them shrinks as they reach leaves
+        at = np.flatnonzero(self.left[node] != -1)
+        x_at = Xf.ravel()
+        n_feat = Xf.shape[1]
+        while at.size:
+            nd = node[at]
+            go_left = x_at[(at // n_trees) * n_feat + self.feature[nd]] <= self.threshold[nd]
+            nxt = np.where(go_left, self.left[nd], self.right[nd])
+            node[at] = nxt
+            at = at[self.left[nxt] != -1]
+        return node.reshape(n, n_trees)
 
     def predict_proba(self, Z):
         node = self.leaves(Z)

@@ -77,6 +77,29 @@ def test_knn_window_search_on_a_large_quantized_training_set_equals_sklearn(weig
     assert model._predictor._index is not None      # the chunk index answered
 
 
+@pytest.mark.parametrize("weights", ["distance", "uniform"])
+def test_knn_window_with_the_fingers_still_closing_equals_sklearn(weights, monkeypatch):
+    # the window's first readings ramp in from far away (the contact building up): they leave
+    # most chunks as candidates and are searched by brute force, the rest by the chunk index
+    import analysis.classifier as clf
+
+    rng = np.random.default_rng(4)
+    centres = rng.normal(0, 6, (100, 15))
+    X = rng.normal(0, 0.5, (3000, 15)) + np.repeat(centres, 30, axis=0)   # episodes: tight chunks
+    y = np.repeat(rng.integers(0, 4, 100), 30)
+    settled = rng.normal(0, 0.5, (160, 15)) + centres[7]
+    ramp = np.linspace(1.0, 0.0, 20)[:, None]
+    window = settled.copy()
+    window[:20] = settled[:20] + ramp * 60.0
+    model = fit_model(X, y, "knn", {"weights": weights})
+    brute_rows = []
+    real = clf.knn_neighbors
+    monkeypatch.setattr(clf, "knn_neighbors", lambda t, q, *a, **kw: brute_rows.append(len(q)) or real(t, q, *a, **kw))
+    expected = sklearn_estimator("knn", {"weights": weights}).fit(X, y).predict(window)
+    np.testing.assert_array_equal(model.predict(window), expected)
+    assert brute_rows and 0 < sum(brute_rows) < 160      # some readings, not the whole window
+
+
 def test_knn_reading_equal_to_a_training_reading_takes_its_class():
     rng = np.random.default_rng(3)
     X, y = gaussian_classes(rng, 40, [np.zeros(15), np.full(15, 1.0)], 5.0)
