@@ -317,10 +317,16 @@ def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights
             from concurrent.futures import ThreadPoolExecutor
 
             with ThreadPoolExecutor(workers) as pool:
-                for pred in pool.map(one, folds):   # in fold order
-                    out.append(pred)
-                    if on_fold:
-                        on_fold()
+                futures = [pool.submit(one, fold) for fold in folds]
+                try:
+                    for fut in futures:             # in fold order
+                        out.append(fut.result())
+                        if on_fold:
+                            on_fold()
+                except BaseException:               # Ctrl-C: only the folds already running finish
+                    for fut in futures:
+                        fut.cancel()
+                    raise
     return out
 
 

@@ -200,3 +200,23 @@ def test_train_verb_default_name_in_models(logs, tmp_path, capsys, monkeypatch):
     files = list((tmp_path / "models").glob("knn_all_tare_*.npz"))
     assert len(files) == 1 and load_model(files[0]).metadata["training"]["tared"] is True
     assert "wrote models/knn_all_tare_" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_ctrl_c_during_the_folds_stops_them_without_running_the_rest(compiled, monkeypatch):
+    if compiled:
+        pytest.importorskip("numba")
+    import analysis.classifier as clf
+
+    rng = np.random.default_rng(6)
+    data = dataset_from_episodes(episodes(rng, n_per_class=5, n=50))
+    folds = episode_folds(data.episode_labels, 60, seed=1)
+    fitted = []
+    real_fit = clf.Standardizer.fit.__func__
+    monkeypatch.setattr(clf.Standardizer, "fit", classmethod(lambda cls, X: fitted.append(1) or real_fit(cls, X)))
+
+    def ctrl_c():
+        raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        knn_cv_predictions(data.X, data.y, data.groups, folds, workers=2, compiled=compiled, on_fold=ctrl_c)
+    assert 1 <= len(fitted) <= 4          # the first fold and those already running, not all 60
