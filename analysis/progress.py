@@ -49,10 +49,13 @@ class Progress:
         self._last = -float("inf")
         self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self._drawn = False
+        self._first = (0.0, 0)      # (seconds, steps) of the first advance
 
     def advance(self, n: int = 1) -> None:
-        self.done += n
         now = time.monotonic()
+        if self.done == 0:
+            self._first = (now - self._t0, n)
+        self.done += n
         if not self.enabled:
             return
         if self._tty and now - self._last >= 0.1 or not self._tty and now - self._last >= self.every_s:
@@ -63,8 +66,12 @@ class Progress:
         elapsed = now - self._t0
         prefix = f"{self.label}: " if self.label else ""
         if self.total:
-            eta = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
-            tail = f", ~{eta:.0f} s left" if self.done and self.done < self.total else ""
+            # the rate after the first step: it carries one-off costs (imports, compiling the kNN search)
+            first_s, first_n = self._first
+            tail = ""
+            if first_n < self.done < self.total:
+                eta = (elapsed - first_s) / (self.done - first_n) * (self.total - self.done)
+                tail = f", ~{eta:.0f} s left"
             return f"{prefix}{self.done}/{self.total} {self.what} ({elapsed:.1f} s{tail})"
         return f"{prefix}{self.done} {self.what} ({elapsed:.1f} s)"
 

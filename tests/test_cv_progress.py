@@ -28,3 +28,17 @@ def test_ctrl_c_ends_the_block_with_one_line_and_exit_130():
     with stop_on_interrupt("train", stream=err) as ok:
         pass
     assert ok.exit_code == 0
+
+
+def test_time_left_leaves_out_the_first_step(monkeypatch):
+    # the first fold pays one-off costs (compiling the kNN search): the estimate uses the later rate
+    clock = iter([0.0, 10.0, 11.0, 12.0])
+    monkeypatch.setattr("analysis.progress.time.monotonic", lambda: next(clock))
+    out = io.StringIO()
+    p = Progress(total=12, what="folds", label="cv", stream=out, every_s=0.0)
+    for _ in range(3):
+        p.advance()
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "cv: 1/12 folds (10.0 s)"
+    assert lines[1] == "cv: 2/12 folds (11.0 s, ~10 s left)"
+    assert lines[2] == "cv: 3/12 folds (12.0 s, ~9 s left)"
