@@ -152,16 +152,24 @@ class Recorder:
 
     def window(self, t0: float, t1: float) -> Readings:
         """Readings with ``t0 <= t_mono < t1`` still in the buffer."""
+        fields: tuple[list, list, list, list] = ([], [], [], [])
         with self._cond:
-            parts = []
             for batch in reversed(self._batches):  # windows are recent: walk back, stop early
-                if batch.t_mono[-1] < t0:
+                tm = batch.t_mono
+                if tm[-1] < t0:
                     break
-                if batch.t_mono[0] >= t1:
+                if tm[0] >= t1:
                     continue
-                m = (batch.t_mono >= t0) & (batch.t_mono < t1)
-                parts.append(Readings(batch.b[m], batch.temp[m], batch.t_mono[m], batch.t_wall[m]))
-        out = Readings.concat(parts[::-1])
+                arrays = (batch.b, batch.temp, tm, batch.t_wall)
+                if not (tm[0] >= t0 and tm[-1] < t1):   # only the batches at the edges are cut
+                    m = (tm >= t0) & (tm < t1)
+                    arrays = tuple(a[m] for a in arrays)
+                for into, a in zip(fields, arrays):
+                    into.append(a)
+        if not fields[0]:
+            out = Readings.empty()
+        else:   # a 4 s plot window is ~1,600 one-reading batches: one concatenate per field
+            out = Readings(*(np.concatenate(f[::-1]) for f in fields))
         out.t_start, out.t_end = t0, t1
         return out
 

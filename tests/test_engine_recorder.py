@@ -26,6 +26,19 @@ def test_window_is_cut_by_message_timestamps():
     assert rec.received == 800 and rec.missed == 0
 
 
+def test_window_cuts_the_batches_at_its_edges_and_keeps_every_field_aligned():
+    rec = Recorder()
+    for first in range(0, 800, 40):
+        rec.feed(*batch(first, 40), first_index=first)
+    w = rec.window(100.55, 100.95)              # inside batches 200-239 and 360-399
+    assert len(w) == 160 and (w.t_start, w.t_end) == (100.55, 100.95)
+    np.testing.assert_array_equal(w.b[:, 0], np.arange(220, 380))
+    np.testing.assert_allclose(w.t_mono, 100 + np.arange(220, 380) / 400.0)
+    np.testing.assert_allclose(w.t_wall - w.t_mono, 1.7e9)
+    assert w.temp.shape == (160, 5)
+    assert len(rec.window(99.0, 99.5)) == 0 and 40 <= len(rec.tail(0.1)) <= 41
+
+
 def test_gaps_in_first_index_are_counted_and_shown_in_the_window():
     rec = Recorder()
     rec.feed(*batch(0, 40), first_index=0)
