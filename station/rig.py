@@ -93,15 +93,6 @@ class Readings:
         """The ``{b, temp, t_mono, t_wall}`` dict stored in log records."""
         return {"b": self.b, "temp": self.temp, "t_mono": self.t_mono, "t_wall": self.t_wall}
 
-    @classmethod
-    def concat(cls, parts: list["Readings"]) -> "Readings":
-        parts = [p for p in parts if len(p)]
-        if not parts:
-            return cls.empty()
-        return cls(np.concatenate([p.b for p in parts]), np.concatenate([p.temp for p in parts]),
-                   np.concatenate([p.t_mono for p in parts]), np.concatenate([p.t_wall for p in parts]),
-                   sum(p.gaps for p in parts), parts[0].t_start, parts[-1].t_end)
-
 
 @dataclass
 class DaemonState:
