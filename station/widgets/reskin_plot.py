@@ -29,30 +29,10 @@ _VALUE_WIDTH = 11  # " +12345µT"
 def recent_readings(recorder, seconds: float) -> np.ndarray:
     """The last ``seconds`` of readings (by the skin's clock) from a ``station.recorder.Recorder``.
 
-    ``Recorder.window`` scans its whole 30 s buffer; at 10 Hz that alone cost
-    ~0.07 s per call here. The plot only needs the tail, so this walks the
-    batches from the newest back (a ``tail`` method on the recorder, if it
-    gains one, is used instead).
+    ``Recorder.tail`` walks the buffer from the newest batch back and cuts only
+    the oldest batch it keeps, so this is cheap at 10 Hz.
     """
-    tail = getattr(recorder, "tail", None)
-    if callable(tail):
-        return np.asarray(tail(seconds).b)
-    batches, lock = getattr(recorder, "_batches", None), getattr(recorder, "_cond", None)
-    if batches is None or lock is None:
-        newest = recorder.latest_t()
-        if newest is None:
-            return np.zeros((0, 15), np.float32)
-        return recorder.window(newest - seconds, newest + 1e-9).b
-    parts = []
-    with lock:
-        if not batches:
-            return np.zeros((0, 15), np.float32)
-        t0 = float(batches[-1].t_mono[-1]) - seconds
-        for batch in reversed(batches):
-            if float(batch.t_mono[-1]) < t0:
-                break
-            parts.append(batch.b)
-    return np.concatenate(parts[::-1])
+    return np.asarray(recorder.tail(seconds).b)
 
 
 class ReskinPlot(Widget):
