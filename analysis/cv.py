@@ -662,12 +662,12 @@ def _kernels():
 def _compiled_fold(Z, y_idx, tr_chunks, te_chunks, geo, k, weights):
     """The fold's kNN with the compiled chunk search; exact re-sort compiled too, proven or recomputed."""
     search, finish, centres = _kernels()
-    c_start, c_size, _slots, _ok, row_chunk = geo
+    c_start, c_size, slots, _ok, row_chunk = geo
     T = np.flatnonzero(tr_chunks)
     Qc = np.flatnonzero(te_chunks)
     centre = np.empty((c_start.size, Z.shape[1]))
     radius = np.empty(c_start.size)
-    TT = np.zeros((T.size, -(-_slots.shape[1] // 8), Z.shape[1], 8))
+    TT = np.zeros((T.size, -(-slots.shape[1] // 8), Z.shape[1], 8))
     centres(Z, c_start, c_size, centre, radius, T, TT)
     K = k + _HEAP_EXTRA
     te_rows = np.flatnonzero(te_chunks[row_chunk])          # test chunks' rows, in row order
