@@ -33,12 +33,10 @@ from typing import Any, Iterable, Iterator
 
 import numpy as np
 
+from analysis.vocabulary import LABELS, RECORD_TYPES, check_outcome
+
 __all__ = [
     "LOG_FILE",
-    "RECORD_TYPES",
-    "LABELS",
-    "OUTCOMES",
-    "FAILURE_TYPES",
     "LogError",
     "Problem",
     "SessionLog",
@@ -58,30 +56,6 @@ LOG_FILE = "session.jsonl"
 FORMAT_VERSION = 1
 ARRAY_KEY = "__ndarray__"
 
-RECORD_TYPES = frozenset(
-    {
-        "session",
-        "episode",
-        "label",
-        "discard",
-        "restore",
-        "experiment",
-        "trial_start",
-        "attempt",
-        "outcome",
-        "outcome_correction",
-        "trial_interrupted",
-        "trial_aborted",
-        "log_repair",  # written by SessionLog.open when it cut off a torn tail
-    }
-)
-LABELS = (0, 1, 2, 3)
-OUTCOMES = ("success", "prediction_failure", "grasp_failure")
-FAILURE_TYPES = {
-    "success": (None,),
-    "prediction_failure": ("premature", "exhausted", None),
-    "grasp_failure": ("wrong_layers", "slipped", None),
-}
 
 _SESSION_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _PREFIX = re.compile(rb'^\{"crc":"([0-9a-f]{8})","rec":')
@@ -905,14 +879,7 @@ class LogSet:
 
 
 def _check_outcome(rec: dict) -> str | None:
-    outcome = rec.get("outcome")
-    if outcome not in OUTCOMES:
-        return f"outcome {outcome!r} is not one of {', '.join(OUTCOMES)}"
-    ft = rec.get("failure_type")
-    if ft not in FAILURE_TYPES[outcome]:
-        allowed = ", ".join(str(x) for x in FAILURE_TYPES[outcome])
-        return f"failure_type {ft!r} does not go with {outcome!r} (allowed: {allowed})"
-    return None
+    return check_outcome(rec.get("outcome"), rec.get("failure_type"))
 
 
 def _session_dirs(root: Path) -> Iterable[Path]:

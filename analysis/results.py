@@ -19,6 +19,7 @@ from typing import Iterable
 
 from analysis.logs import LogSet, Session, Trial
 from analysis.stats import fisher_exact, mean_std, wilson_interval
+from analysis.vocabulary import FEEDBACK_TACTILE, FIXED_OPEN_LOOP, METHODS
 
 __all__ = [
     "METHODS",
@@ -31,10 +32,8 @@ __all__ = [
     "results_from_records",
 ]
 
-# The paper's column order (Table II).
-METHODS = ("Fixed-Open-Loop", "Random-Image", "Random-Tactile", "Feedback-Image", "Feedback-Tactile")
-REFERENCE_METHOD = "Feedback-Tactile"
-FIXED_METHOD = "Fixed-Open-Loop"
+REFERENCE_METHOD = FEEDBACK_TACTILE
+FIXED_METHOD = FIXED_OPEN_LOOP
 
 
 @dataclass
@@ -155,7 +154,7 @@ def results_table(
         ftypes: dict[str, int] = {}
         for t in ts:
             if t.outcome != "success":
-                name = f"{t.outcome}:{t.failure_type or 'unspecified'}"
+                name = f"{t.outcome}:{t.failure_type}"
                 ftypes[name] = ftypes.get(name, 0) + 1
         low, high = wilson_interval(s, n, confidence)
         rows.append(

@@ -72,16 +72,10 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from analysis.vocabulary import LABELS, check_outcome
 from station.policies import TACTILE_METHODS, Heights, Policy, make_policy
 from station.rig import NotSimulated, Readings, Rig, RigInterrupted, RigUnavailable
 from station.schedule import TrialSchedule
-
-OUTCOMES = ("success", "prediction_failure", "grasp_failure")
-FAILURE_TYPES = {
-    "success": (None,),
-    "prediction_failure": ("premature", "exhausted"),
-    "grasp_failure": ("wrong_layers", "slipped"),
-}
 
 #: Durations on the skin's clock (s).
 BASELINE_S = 0.1       # pre-contact readings kept for tare
@@ -719,7 +713,7 @@ class Engine:
     def label_episode(self, episode_id: str, label: int | None, *, by: str = "operator"
                       ) -> EpisodeView:
         """Label (or relabel) an episode: writes a ``label`` record; the last one wins."""
-        if label is not None and label not in (0, 1, 2, 3):
+        if label is not None and (isinstance(label, bool) or label not in LABELS):
             raise ValueError(f"label must be 0-3, got {label!r}")
         with self._lock:
             ep = self._get_episode(episode_id)
@@ -1169,11 +1163,9 @@ class Engine:
 
 
 def _check_outcome(outcome: str, failure_type: str | None) -> None:
-    if outcome not in FAILURE_TYPES:
-        raise ValueError(f"outcome must be one of {', '.join(OUTCOMES)}, got {outcome!r}")
-    if failure_type not in FAILURE_TYPES[outcome]:
-        allowed = ", ".join(str(f) for f in FAILURE_TYPES[outcome])
-        raise ValueError(f"failure_type for {outcome} must be one of {allowed}, got {failure_type!r}")
+    msg = check_outcome(outcome, failure_type)
+    if msg:
+        raise ValueError(msg)
 
 
 def _heights_record(h: Heights) -> dict:

@@ -19,15 +19,8 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
+from analysis.vocabulary import OUTCOME_KEYS, OUTCOME_WORDS
 from station.policies import FIXED_OPEN_LOOP, TACTILE_METHODS
-
-OUTCOME_KEYS = {
-    "s": ("success", None),
-    "pp": ("prediction_failure", "premature"),
-    "pe": ("prediction_failure", "exhausted"),
-    "gw": ("grasp_failure", "wrong_layers"),
-    "gs": ("grasp_failure", "slipped"),
-}
 
 
 class HeadlessError(Exception):
@@ -275,8 +268,8 @@ def _run_experiments(engine, rig, target_ks, cloths, methods, trials_per_method,
 
 
 def _ask_outcome(ask, view):
-    prompt = (f"trial {view.number}: outcome? s=success pp=premature pe=exhausted "
-              "gw=wrong layers gs=slipped (then an optional note): ")
+    keys = " ".join(f"{key}={OUTCOME_WORDS[pair]}" for key, pair in OUTCOME_KEYS.items())
+    prompt = f"trial {view.number}: outcome? {keys} (then an optional note): "
     while True:
         answer = ask(prompt).strip()
         key, _, note = answer.partition(" ")

@@ -17,15 +17,9 @@ import random
 from dataclasses import dataclass, field
 from typing import Mapping
 
-FIXED_OPEN_LOOP = "Fixed-Open-Loop"
-RANDOM_TACTILE = "Random-Tactile"
-FEEDBACK_TACTILE = "Feedback-Tactile"
-
-#: The tactile methods this package implements, in the paper's table order.
-TACTILE_METHODS = (FIXED_OPEN_LOOP, RANDOM_TACTILE, FEEDBACK_TACTILE)
-
-#: Actions written in ``attempt`` records.
-ACTIONS = ("lift", "deeper", "shallower", "redraw", "stop")
+# The method names, the station's default methods (no camera) and the actions written in
+# ``attempt`` records are the lab's vocabulary (analysis.vocabulary); re-exported here.
+from analysis.vocabulary import ACTIONS, FEEDBACK_TACTILE, FIXED_OPEN_LOOP, RANDOM_TACTILE, TACTILE_METHODS
 
 
 @dataclass(frozen=True)

@@ -50,7 +50,7 @@ def test_operator_judged_headless_run_asks_for_each_outcome(tmp_path):
     from station.policies import FEEDBACK_TACTILE
     from tests.test_engine_fakes import FakeRig
 
-    answers = iter(["x", "s", "gs crumpled at the edge"])   # a bad key is asked again
+    answers = iter(["x", "s", "l crumpled at the edge"])   # a bad key is asked again
     prompts = []
 
     def ask(prompt):

@@ -9,22 +9,8 @@ from textual.containers import Vertical
 from textual.screen import ModalScreen
 from textual.widgets import Input, Label, Static
 
-#: One key per outcome and the paper's failure sub-cases.
-OUTCOME_KEYS: dict[str, tuple[str, str | None]] = {
-    "s": ("success", None),
-    "p": ("prediction_failure", "premature"),
-    "e": ("prediction_failure", "exhausted"),
-    "w": ("grasp_failure", "wrong_layers"),
-    "l": ("grasp_failure", "slipped"),
-}
-
-_WORDS = {
-    ("success", None): "success",
-    ("prediction_failure", "premature"): "prediction failure: premature (said k, wasn't)",
-    ("prediction_failure", "exhausted"): "prediction failure: exhausted (k missed, attempts used up)",
-    ("grasp_failure", "wrong_layers"): "grasp failure: wrong layers",
-    ("grasp_failure", "slipped"): "grasp failure: slipped while lifting",
-}
+from analysis.vocabulary import OUTCOME_KEYS  # the one keymap (also the headless prompt's)
+from analysis.vocabulary import OUTCOME_WORDS as _WORDS
 
 
 def describe_outcome(outcome: str | None, failure_type: str | None) -> str:

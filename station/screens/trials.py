@@ -16,9 +16,10 @@ from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.widgets import DataTable, Label, Static
 
+from analysis.vocabulary import OUTCOME_KEYS, OUTCOME_WORDS
 from station.screens.experiment_setup import ExperimentSetupScreen
 from station.screens.note import NoteScreen
-from station.screens.outcome import OUTCOME_KEYS, OutcomeScreen, describe_outcome
+from station.screens.outcome import OutcomeScreen, describe_outcome
 from station.screens.pane import StationPane
 
 OPEN_STATES = ("ready", "running", "paused", "awaiting_outcome")
@@ -49,11 +50,8 @@ class TrialsPane(StationPane, can_focus=True):
     BINDINGS = [
         Binding("ctrl+n", "new_experiment", "New experiment"),
         Binding("enter", "confirm_cloth", "Run trial"),
-        Binding("s", "outcome('s')", "Success", show=False),
-        Binding("p", "outcome('p')", "Pred. premature", show=False),
-        Binding("e", "outcome('e')", "Pred. exhausted", show=False),
-        Binding("w", "outcome('w')", "Grasp wrong layers", show=False),
-        Binding("l", "outcome('l')", "Grasp slipped", show=False),
+        *(Binding(key, f"outcome('{key}')", OUTCOME_WORDS[pair], show=False)
+          for key, pair in OUTCOME_KEYS.items()),
         Binding("n", "note", "Note", show=False),          # the prompt lists these
         Binding("c", "correct", "Correct last", show=False),
     ]
@@ -188,11 +186,8 @@ class TrialsPane(StationPane, can_focus=True):
             prompt.update(Text.assemble(
                 (f"Trial {trial.number}: {len(trial.attempts)} attempt(s) done. Record the outcome:\n",
                  "bold"),
-                ("s", "bold"), " success     ",
-                ("p", "bold"), " prediction failure, premature (said k, wasn't)     ",
-                ("e", "bold"), " prediction failure, exhausted (k missed, attempts used up)\n",
-                ("w", "bold"), " grasp failure, wrong layers     ",
-                ("l", "bold"), " grasp failure, slipped while lifting     ",
+                *(part for i, (key, pair) in enumerate(OUTCOME_KEYS.items())
+                  for part in ((key, "bold"), f" {OUTCOME_WORDS[pair]}" + ("\n" if i == 2 else "     "))),
                 ("n", "bold"), " note first", note, seen))
         if trial is not None and trial.state == "done" and self.revealed:
             reveal.update(Text.assemble(
@@ -243,7 +238,7 @@ class TrialsPane(StationPane, can_focus=True):
             self.action_new_experiment()
             return
         if self.trial is not None and self.trial.state == "awaiting_outcome":
-            self.app.notify("Record this trial's outcome first (s/p/e/w/l).", severity="warning")
+            self.app.notify(f"Record this trial's outcome first ({'/'.join(OUTCOME_KEYS)}).", severity="warning")
             return
 
         def trial():

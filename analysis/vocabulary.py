@@ -1,0 +1,120 @@
+"""The lab's words, defined once: labels, outcomes, failure types, methods, record types, outcome keys.
+
+Everything that writes, reads or shows a session imports these names from
+here (the session log, the results tables, the station's engine, policies,
+headless prompt and screens); nothing defines its own copy.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "LABELS",
+    "OUTCOMES",
+    "FAILURE_TYPES",
+    "OUTCOME_KEYS",
+    "OUTCOME_WORDS",
+    "check_outcome",
+    "FIXED_OPEN_LOOP",
+    "RANDOM_IMAGE",
+    "RANDOM_TACTILE",
+    "FEEDBACK_IMAGE",
+    "FEEDBACK_TACTILE",
+    "METHODS",
+    "TACTILE",
+    "IMAGE",
+    "FEEDBACK",
+    "RANDOM",
+    "FIXED",
+    "TACTILE_METHODS",
+    "ACTIONS",
+    "RECORD_TYPES",
+]
+
+#: Layers pinched: the classifier's classes and a training episode's label.
+LABELS = (0, 1, 2, 3)
+
+#: A trial's outcome (the paper's Tables II/III columns).
+OUTCOMES = ("success", "prediction_failure", "grasp_failure")
+
+#: The failure types each outcome allows. A failure always says which kind it
+#: was (the paper counts them apart); a success has none.
+FAILURE_TYPES: dict[str, tuple[str | None, ...]] = {
+    "success": (None,),
+    "prediction_failure": ("premature", "exhausted"),
+    "grasp_failure": ("wrong_layers", "slipped"),
+}
+
+#: The one outcome keymap: one letter per (outcome, failure type), the same in
+#: the station's screens and on the headless prompt.
+OUTCOME_KEYS: dict[str, tuple[str, str | None]] = {
+    "s": ("success", None),
+    "p": ("prediction_failure", "premature"),
+    "e": ("prediction_failure", "exhausted"),
+    "w": ("grasp_failure", "wrong_layers"),
+    "l": ("grasp_failure", "slipped"),
+}
+
+#: The operator's words for each (outcome, failure type).
+OUTCOME_WORDS: dict[tuple[str, str | None], str] = {
+    ("success", None): "success",
+    ("prediction_failure", "premature"): "prediction failure: premature (said k, wasn't)",
+    ("prediction_failure", "exhausted"): "prediction failure: exhausted (k missed, attempts used up)",
+    ("grasp_failure", "wrong_layers"): "grasp failure: wrong layers",
+    ("grasp_failure", "slipped"): "grasp failure: slipped while lifting",
+}
+
+
+def check_outcome(outcome, failure_type) -> str | None:
+    """Why ``(outcome, failure_type)`` is not in the taxonomy, or ``None`` when it is."""
+    if not isinstance(outcome, str) or outcome not in FAILURE_TYPES:
+        return f"outcome {outcome!r} is not one of {', '.join(OUTCOMES)}"
+    allowed = FAILURE_TYPES[outcome]
+    if failure_type not in allowed or (failure_type is not None and not isinstance(failure_type, str)):
+        names = ", ".join(str(x) for x in allowed)
+        return f"failure_type {failure_type!r} does not go with {outcome!r} (allowed: {names})"
+    return None
+
+
+FIXED_OPEN_LOOP = "Fixed-Open-Loop"
+RANDOM_IMAGE = "Random-Image"
+RANDOM_TACTILE = "Random-Tactile"
+FEEDBACK_IMAGE = "Feedback-Image"
+FEEDBACK_TACTILE = "Feedback-Tactile"
+
+#: The five methods in the paper's column order (Table II).
+METHODS = (FIXED_OPEN_LOOP, RANDOM_IMAGE, RANDOM_TACTILE, FEEDBACK_IMAGE, FEEDBACK_TACTILE)
+
+#: Methods whose classifier reads the tactile skin / the camera.
+TACTILE = frozenset({RANDOM_TACTILE, FEEDBACK_TACTILE})
+IMAGE = frozenset({RANDOM_IMAGE, FEEDBACK_IMAGE})
+#: How the height is chosen: stepped by the classifier's verdict, drawn at
+#: random until the classifier says k, or one hand-tuned grasp (no classifier).
+FEEDBACK = frozenset({FEEDBACK_IMAGE, FEEDBACK_TACTILE})
+RANDOM = frozenset({RANDOM_IMAGE, RANDOM_TACTILE})
+FIXED = frozenset({FIXED_OPEN_LOOP})
+
+#: The methods that need no camera, in paper order: the station's default experiment.
+TACTILE_METHODS = tuple(m for m in METHODS if m not in IMAGE)
+
+#: What an attempt ended with (``attempt.action``): the final lift, a step
+#: deeper or shallower, a new random height, or attempts exhausted.
+ACTIONS = ("lift", "deeper", "shallower", "redraw", "stop")
+
+#: Every record type of the session log (``docs/logs.md`` has one table each).
+RECORD_TYPES = frozenset(
+    {
+        "session",
+        "episode",
+        "label",
+        "discard",
+        "restore",
+        "experiment",
+        "trial_start",
+        "attempt",
+        "outcome",
+        "outcome_correction",
+        "trial_interrupted",
+        "trial_aborted",
+        "log_repair",  # written by SessionLog.open when it cut off a torn tail
+    }
+)
