@@ -7,6 +7,12 @@ on a real robot the operator labels every episode), trains the analysis
 package's kNN on it and saves the model under ``models_dir``. The episodes are
 a normal session under ``logs_dir``, so they can be inspected, relabelled and
 used again like any other.
+
+An episode aimed at two layers often pinches one or three (the paper's
+protocol draws the height within ±2 mm), so the count that matters is by the
+recorded label: after the planned batch the bootstrap keeps collecting
+episodes aimed at the labels still short until each has its count, at most
+``max_episodes`` in all, and says in its report when one fell short.
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ from station.rig import NotSimulated, Rig, RigInterrupted
 
 #: The model file ``ensure_model`` writes and looks for first.
 DEFAULT_MODEL_NAME = "tactile_knn.npz"
+#: The labels a bootstrap collects (layers pinched).
+LABELS = (0, 1, 2, 3)
 
 
 @dataclass
@@ -27,7 +35,9 @@ class BootstrapReport:
     """What ``ensure_model`` did.
 
     ``trained`` is False when an existing model was loaded; then ``session``
-    is None and the counts are empty.
+    is None and the counts are empty. ``episodes_per_label`` counts the kept
+    episodes by their recorded label; ``short`` names the labels that have
+    fewer than the episodes asked for (the message then warns).
     """
 
     model_path: Path
@@ -36,6 +46,7 @@ class BootstrapReport:
     episodes: int = 0
     readings: int = 0
     episodes_per_label: dict = field(default_factory=dict)
+    short: dict = field(default_factory=dict)
     message: str = ""
 
 
@@ -53,7 +64,7 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                  progress: Callable[[int, int, str], None] | None = None, *,
                  n_per_label: int = 15, cloth: str = "gray_towel", seed: int = 0,
                  operator: str = "bootstrap", tare: bool = True,
-                 cancel: threading.Event | None = None):
+                 cancel: threading.Event | None = None, max_episodes: int | None = None):
     """Load the classifier, or collect simulated episodes and train one.
 
     Parameters
@@ -65,7 +76,11 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     progress : callable, optional
         ``progress(done, total, message)`` after each episode and step.
     n_per_label : int
-        Episodes per label 0–3.
+        Episodes per label 0–3, counted by the recorded label: labels still
+        short after the planned batch get more episodes aimed at them.
+    max_episodes : int, optional
+        Stop topping up after this many episodes in all (default: three times
+        the planned ``4 * n_per_label``); the report warns about short labels.
     tare : bool
         Train on tared readings (the engine then tares each attempt's window
         with the readings just before its close).
@@ -112,16 +127,11 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                 engine.stop_collection("bootstrap stopped")
                 return
     threading.Thread(target=watch, name="bootstrap-watch", daemon=True).start()
-    total = 4 * n_per_label + 1
+    max_episodes = 3 * len(LABELS) * n_per_label if max_episodes is None else int(max_episodes)
     try:
         rig.set_cloth(cloth)
         engine.cloth = cloth
-        for i, view in enumerate(engine.collect_batch(n_per_label, label_from_truth=True)):
-            say(i + 1, total, f"episode {i + 1} of {total - 1}: intended {view.intended_layers}, "
-                f"labelled {view.label} from the simulator's ground truth")
-        if cancel is not None and cancel.is_set():
-            raise RigInterrupted("bootstrap stopped before the training set was complete")
-        counts = engine.episode_counts().get(cloth, {})
+        counts = _collect(engine, cloth, n_per_label, max_episodes, say, cancel)
         session_dir = Path(engine.log.path)
     finally:
         done.set()
@@ -134,9 +144,47 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                       training={**dataset.summary(), "source": "simulated bootstrap",
                                 "session": session_dir.name})
     path = model.save(Path(models_dir) / DEFAULT_MODEL_NAME)
+    short = {label: n for label, n in counts.items() if n < n_per_label}
     message = (f"trained a kNN on {dataset.n_episodes} simulated {cloth} episodes "
-               f"({dataset.n_readings} readings) from session {session_dir.name}; saved {path}")
+               f"({dataset.n_readings} readings; labels 0/1/2/3: "
+               f"{'/'.join(str(counts[label]) for label in LABELS)}) from session "
+               f"{session_dir.name}; saved {path}")
+    if short:
+        message += (f"; warning: fewer than {n_per_label} episodes of "
+                    + ", ".join(f"{label} layers ({n})" for label, n in short.items())
+                    + f" after {max_episodes} episodes, so the classifier knows them poorly")
+    total = sum(counts.values()) + 1
     say(total, total, message)
     return model, BootstrapReport(path, True, session_dir.name, dataset.n_episodes,
-                                  dataset.n_readings,
-                                  {k: v for k, v in counts.items() if k is not None}, message)
+                                  dataset.n_readings, counts, short, message)
+
+
+def _collect(engine, cloth: str, n_per_label: int, max_episodes: int, say,
+             cancel: threading.Event | None) -> dict[int, int]:
+    """The planned batch, then one episode per short label a round until none is short.
+
+    Returns the kept episodes per recorded label. Raises ``RigInterrupted``
+    when the caller's stop (or the engine's) ended the collection early.
+    """
+    def have() -> dict[int, int]:
+        c = engine.episode_counts().get(cloth, {})
+        return {label: c.get(label, 0) for label in LABELS}
+
+    collected, batch, aim = 0, n_per_label, list(LABELS)
+    total = min(len(LABELS) * n_per_label, max_episodes) + 1
+    while aim and collected < max_episodes:
+        before = collected
+        for view in engine.collect_batch(batch, aim, label_from_truth=True):
+            collected += 1
+            say(collected, total, f"episode {collected}: aimed at {view.intended_layers} layers, "
+                f"labelled {view.label} from the simulator's ground truth")
+            if collected >= max_episodes:
+                break
+        if (cancel is not None and cancel.is_set()) or collected == before:
+            raise RigInterrupted("bootstrap stopped before the training set was complete")
+        counts = have()
+        aim = [label for label in LABELS if counts[label] < n_per_label]
+        missing = sum(n_per_label - counts[label] for label in aim)
+        total = max(total, min(collected + missing, max_episodes) + 1)
+        batch = 1
+    return have()

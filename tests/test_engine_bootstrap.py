@@ -13,15 +13,16 @@ def test_trains_once_then_loads(tmp_path):
     seen = []
     model, report = ensure_model(SimRig(seed=4), tmp_path / "logs", tmp_path / "models",
                                  lambda done, total, msg: seen.append((done, total)), n_per_label=3)
-    assert report.trained and report.episodes == 12 and report.readings == 12 * 400
+    n = report.episodes   # at least 3 of each label: short labels were topped up
+    assert report.trained and n >= 12 and report.readings == n * 400
     assert (tmp_path / "models" / DEFAULT_MODEL_NAME).is_file()
-    assert seen[-1][0] == seen[-1][1] and len(seen) == 13
+    assert seen[-1][0] == seen[-1][1] and len(seen) == n + 1
     assert model.metadata["training"]["tared"] is True
     eps = read_logs(tmp_path / "logs").episodes()
-    assert len(eps) == 12 and all(e.label is not None for e in eps)
+    assert len(eps) == n and all(e.label is not None for e in eps)
     again, report2 = ensure_model(SimRig(seed=4), tmp_path / "logs", tmp_path / "models")
     assert not report2.trained and report2.model_path == report.model_path
-    assert len(read_logs(tmp_path / "logs").episodes()) == 12  # nothing collected the second time
+    assert len(read_logs(tmp_path / "logs").episodes()) == n  # nothing collected the second time
 
 
 def test_real_robot_without_a_model_is_told_what_to_do(tmp_path):
@@ -46,3 +47,29 @@ def test_stopping_the_bootstrap_writes_no_model_and_gives_the_rig_back(tmp_path)
     assert not (tmp_path / "models" / DEFAULT_MODEL_NAME).exists()
     assert rig.cancel is station_cancel
     assert len(read_logs(tmp_path / "logs").episodes()) < 20
+
+
+def test_collects_until_every_label_has_its_count_by_the_recorded_label(tmp_path):
+    # issue 11: "8 episodes for each of 0-3 layers" by intended height gave
+    # ground-truth labels 0:9, 1:10, 2:1, 3:12; the bootstrap tops up short labels
+    seen = []
+    model, report = ensure_model(SimRig(seed=1000), tmp_path / "logs", tmp_path / "models",
+                                 lambda done, total, msg: seen.append((done, total, msg)),
+                                 n_per_label=8)
+    eps = [e for e in read_logs(tmp_path / "logs").episodes() if not e.discarded]
+    by_label = {label: sum(e.label == label for e in eps) for label in (0, 1, 2, 3)}
+    assert all(n >= 8 for n in by_label.values()), by_label
+    assert report.episodes_per_label == by_label and report.episodes == len(eps) > 32
+    assert not report.short
+    assert "0/1/2/3: " + "/".join(str(by_label[label]) for label in range(4)) in report.message
+    assert seen[-1][0] == seen[-1][1]                     # the progress ends full
+    assert all(a[0] <= b[0] for a, b in zip(seen, seen[1:]))
+
+
+def test_warns_when_a_label_falls_short(tmp_path):
+    # at most 6 episodes cannot give 3 of each of four labels
+    model, report = ensure_model(SimRig(seed=4), tmp_path / "logs", tmp_path / "models",
+                                 n_per_label=3, max_episodes=6)
+    assert report.trained and report.episodes == 6
+    assert report.short and all(report.episodes_per_label[label] < 3 for label in report.short)
+    assert "warning" in report.message and "fewer than 3" in report.message
