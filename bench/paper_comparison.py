@@ -1,0 +1,246 @@
+"""The paper's comparison (Tables I-III) in the simulated lab, cell by cell beside the paper's.
+
+For each seed: the station's bootstrap classifier (``station.bootstrap.ensure_model``
+on ``SimRig(seed + 10_000)``, the same rig seed ``singulate station --study``
+uses: the paper's protocol on the gray towel, labelled from the world's ground
+truth, tared kNN), then ``station.study.run_study`` with it: every method on the
+gray towel for k = 1 and 2 (Table II / III, top) and Feedback-Tactile on the
+unseen cloths for k = 1 and 2 (bottom), ``--trials`` trials per cell, judged from
+the world's ground truth. The seeds' trials are pooled per cell and printed beside
+the paper's n/10 and its 95 % Wilson interval (n = 10), with whether the pooled
+rate lands inside; then the attempts (mean ± sd) and the failures, and Table I:
+the 100-fold episode-grouped cross-validation of each seed's bootstrap training
+set (``analysis.cv.cross_validate``) against the paper's confusion matrix and
+the bands of docs/simulator.md.
+
+The image cells (Random-Image, Feedback-Image) show "not run yet" until the
+station has image methods.
+
+Usage (from the repo root)::
+
+    .venv/bin/python bench/paper_comparison.py                    # 3 seeds x 100 trials
+    .venv/bin/python bench/paper_comparison.py --seeds 3 4 5 --trials 50 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import binomtest
+
+from analysis.cv import cross_validate
+from analysis.dataset import load_dataset
+from analysis.results import results_from_records
+from station.bootstrap import ensure_model
+from station.policies import FEEDBACK_TACTILE, FIXED_OPEN_LOOP, RANDOM_TACTILE, TACTILE_METHODS
+from station.rig_sim import SimRig
+from station.study import run_study
+
+RANDOM_IMAGE, FEEDBACK_IMAGE = "Random-Image", "Feedback-Image"
+GRAY, UNSEEN = "gray_towel", ("white_towel", "patterned_cloth")
+#: The bootstrap's rig seed is the trial seed plus this (as ``singulate station --study``).
+BOOTSTRAP_SEED_OFFSET = 10_000
+
+
+@dataclass(frozen=True)
+class PaperCell:
+    """One cell of the paper's Tables II / III (10 trials)."""
+
+    cloth: str
+    k: int
+    method: str
+    successes: int
+    prediction_failures: int | None     # None: "-" (Fixed-Open-Loop)
+    grasp_failures: int
+    attempts: tuple[float, float] | None   # mean, sd; None: "1 (fixed)"
+    n: int = 10
+
+    def interval(self) -> tuple[float, float]:
+        ci = binomtest(self.successes, self.n).proportion_ci(0.95, method="wilson")
+        return float(ci.low), float(ci.high)
+
+
+def _cells() -> list[PaperCell]:
+    rows = [  # cloth, k, method, success, prediction failures, grasp failures, attempts
+        (GRAY, 1, FIXED_OPEN_LOOP, 6, None, 4, None),
+        (GRAY, 1, RANDOM_IMAGE, 5, 5, 0, (1.8, 0.7)),
+        (GRAY, 1, RANDOM_TACTILE, 6, 3, 1, (4.8, 2.8)),
+        (GRAY, 1, FEEDBACK_IMAGE, 8, 2, 0, (2.3, 0.8)),
+        (GRAY, 1, FEEDBACK_TACTILE, 10, 0, 0, (3.1, 1.0)),
+        ("white_towel", 1, FEEDBACK_IMAGE, 3, 5, 2, (1.6, 0.5)),
+        ("white_towel", 1, FEEDBACK_TACTILE, 8, 0, 2, (2.3, 0.8)),
+        ("patterned_cloth", 1, FEEDBACK_IMAGE, 2, 8, 0, (5.1, 4.3)),
+        ("patterned_cloth", 1, FEEDBACK_TACTILE, 7, 2, 1, (4.6, 3.2)),
+        (GRAY, 2, FIXED_OPEN_LOOP, 7, None, 3, None),
+        (GRAY, 2, RANDOM_IMAGE, 6, 1, 3, (5.3, 3.0)),
+        (GRAY, 2, RANDOM_TACTILE, 4, 4, 2, (6.0, 3.0)),
+        (GRAY, 2, FEEDBACK_IMAGE, 9, 0, 1, (4.7, 0.9)),
+        (GRAY, 2, FEEDBACK_TACTILE, 7, 1, 2, (6.4, 2.6)),
+        ("white_towel", 2, FEEDBACK_IMAGE, 0, 8, 2, (9.2, 1.8)),
+        ("white_towel", 2, FEEDBACK_TACTILE, 4, 2, 4, (5.0, 3.4)),
+        ("patterned_cloth", 2, FEEDBACK_IMAGE, 0, 10, 0, (10.0, 0.0)),
+        ("patterned_cloth", 2, FEEDBACK_TACTILE, 1, 3, 6, (6.4, 3.6)),
+    ]
+    return [PaperCell(*r) for r in rows]
+
+
+#: The paper's Tables II and III, in their row order (18 cells).
+PAPER_CELLS = _cells()
+#: The paper's Table I (rows: true class, columns: predicted), balanced accuracy 0.84 ± 0.06.
+PAPER_TABLE_I = np.array([[1.000, 0.000, 0.000, 0.000],
+                          [0.000, 0.999, 0.000, 0.001],
+                          [0.030, 0.003, 0.866, 0.100],
+                          [0.128, 0.256, 0.138, 0.478]])
+#: What the simulated classifier must show (docs/simulator.md): recall bands and balanced accuracy.
+TABLE_I_BANDS = {"recall 0": (0.95, 1.0), "recall 1": (0.95, 1.0), "recall 2": (0.75, 0.92),
+                 "recall 3": (0.35, 0.65), "balanced accuracy": (0.75, 0.90)}
+
+
+def bootstrap(seed: int, root: Path):
+    """The station's bootstrap classifier for ``seed``, and its training set."""
+    logs, models = root / f"seed{seed}" / "logs", root / f"seed{seed}" / "models"
+    model, report = ensure_model(SimRig(seed=seed + BOOTSTRAP_SEED_OFFSET), logs, models)
+    return model, report, load_dataset(logs, cloth=GRAY, tare=True)
+
+
+def run_seed(model, seed: int, trials: int, workers: int) -> list[dict]:
+    """Trial records of the tactile plan for one seed (gray: every method; unseen: Feedback)."""
+    plan = [([GRAY], list(TACTILE_METHODS)), (list(UNSEEN), [FEEDBACK_TACTILE])]
+    records: list[dict] = []
+    for cloths, methods in plan:
+        study = run_study(model, target_ks=(1, 2), cloths=cloths, methods=methods,
+                          trials_per_method=trials, seed=seed, workers=workers)
+        records += study.records if not records else study.records[1:]
+    return [{**r, "id": i} for i, r in enumerate(records)]
+
+
+def rows_by_cell(records: list[dict]) -> dict:
+    return {(r.cloth, r.target_k, r.method): r for r in results_from_records(records).rows}
+
+
+def _fmt_att(att) -> str:
+    return "1 (fixed)" if att is None else f"{att[0]:.1f} ± {att[1]:.1f}"
+
+
+def comparison_table(pooled: dict, per_seed: list[dict]) -> tuple[str, int, int]:
+    """Markdown: every cell beside the paper's; and how many run cells land inside."""
+    lines = ["| cloth | k | method | paper | paper 95 % interval | simulated (pooled) | per seed | in? "
+             "| attempts (paper) | attempts (sim) | pred. / grasp fail (paper, per 10) "
+             "| pred. / grasp fail (sim, per 10) |",
+             "|---|---|---|---:|---|---:|---|---|---:|---:|---:|---:|"]
+    inside = ran = 0
+    for c in PAPER_CELLS:
+        lo, hi = c.interval()
+        head = f"| {c.cloth} | {c.k} | {c.method} | {c.successes}/{c.n} | [{lo:.3f}, {hi:.3f}] "
+        pf_paper = "-" if c.prediction_failures is None else str(c.prediction_failures)
+        row = pooled.get((c.cloth, c.k, c.method))
+        if row is None:
+            lines.append(head + f"| not run yet | | | {_fmt_att(c.attempts)} | | "
+                         f"{pf_paper} / {c.grasp_failures} | |")
+            continue
+        ran += 1
+        rate = row.successes / row.n
+        ok = lo <= rate <= hi
+        inside += ok
+        seeds = " ".join(f"{s[(c.cloth, c.k, c.method)].success_rate:.2f}" for s in per_seed)
+        att = "1 (fixed)" if row.fixed else f"{row.attempts_mean:.1f} ± {row.attempts_std:.1f}"
+        pf = "-" if row.fixed else f"{10 * row.prediction_failures / row.n:.1f}"
+        lines.append(head + f"| {rate:.3f} ({row.successes}/{row.n}) | {seeds} | "
+                     f"{'in' if ok else '**out**'} | {_fmt_att(c.attempts)} | {att} | "
+                     f"{pf_paper} / {c.grasp_failures} | {pf} / {10 * row.grasp_failures / row.n:.1f} |")
+    return "\n".join(lines), inside, ran
+
+
+def table_i(seeds, datasets) -> tuple[str, list[str]]:
+    """Table I from each seed's bootstrap training set: CV beside the paper's, and the bands."""
+    results = [cross_validate(ds, "knn", n_folds=100, seed=0) for ds in datasets]
+    lines = ["| true \\ pred | 0 | 1 | 2 | 3 | paper row |", "|---|---|---|---|---|---|"]
+    mean = np.nanmean([r.confusion for r in results], axis=0)
+    for i in range(4):
+        lines.append(f"| {i} | " + " | ".join(f"{v:.3f}" for v in mean[i]) + " | "
+                     + " ".join(f"{v:.3f}" for v in PAPER_TABLE_I[i]) + " |")
+    lines += ["", "| bootstrap of seed | episodes 0/1/2/3 | recall 0 | recall 1 | recall 2 | recall 3 "
+              "| 2 → 1 | 2 → 3 | 3 → 1 | 3 → 2 | balanced accuracy |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    problems = []
+    for seed, ds, r in zip(seeds, datasets, results):
+        c = r.confusion
+        counts = np.bincount(ds.episode_labels, minlength=4)
+        lines.append(f"| {seed} | {'/'.join(map(str, counts))} | " + " | ".join(
+            f"{c[i, i]:.3f}" for i in range(4)) + f" | {c[2, 1]:.3f} | {c[2, 3]:.3f} | {c[3, 1]:.3f}"
+            f" | {c[3, 2]:.3f} | {r.balanced_accuracy_mean:.3f} ± {r.balanced_accuracy_std:.3f} |")
+        values = {f"recall {i}": c[i, i] for i in range(4)}
+        values["balanced accuracy"] = r.balanced_accuracy_mean
+        for name, (lo, hi) in TABLE_I_BANDS.items():
+            if not lo <= values[name] <= hi:
+                problems.append(f"seed {seed}: {name} {values[name]:.3f} outside [{lo}, {hi}]")
+        if not c[2, 3] > c[2, 1]:
+            problems.append(f"seed {seed}: 2 layers read as 1 ({c[2, 1]:.3f}) more often than "
+                            f"as 3 ({c[2, 3]:.3f}); the paper's are 0.003 and 0.100")
+    lines.append("| paper | (18,838 readings) | " + " | ".join(
+        f"{PAPER_TABLE_I[i, i]:.3f}" for i in range(4)) + " | 0.003 | 0.100 | 0.256 | 0.138 | 0.84 ± 0.06 |")
+    return "\n".join(lines), problems
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                   help="trial seeds; each bootstraps its own classifier (default 0 1 2)")
+    p.add_argument("--trials", type=int, default=100, help="trials per cell and seed (default 100)")
+    p.add_argument("--workers", type=int, default=1, help="processes per study (default 1)")
+    p.add_argument("--no-table-i", action="store_true", help="skip the cross-validation of Table I")
+    args = p.parse_args(argv)
+    if args.trials < 1 or args.workers < 1:
+        p.error("--trials and --workers must be >= 1")
+
+    t0 = time.perf_counter()
+    root = Path(tempfile.mkdtemp(prefix="paper_comparison_"))
+    all_records: list[dict] = []
+    per_seed, datasets = [], []
+    for seed in args.seeds:
+        t = time.perf_counter()
+        model, report, ds = bootstrap(seed, root)
+        datasets.append(ds)
+        print(f"seed {seed}: bootstrap {report.message} "
+              f"(labels {report.episodes_per_label}) in {time.perf_counter() - t:.0f} s", flush=True)
+        t = time.perf_counter()
+        records = run_seed(model, seed, args.trials, args.workers)
+        per_seed.append(rows_by_cell(records))
+        print(f"seed {seed}: trials in {time.perf_counter() - t:.0f} s", flush=True)
+        offset = len(all_records)
+        all_records += [{**r, "id": offset + i} for i, r in enumerate(records if not offset else records[1:])]
+    pooled = rows_by_cell(all_records)
+    table, inside, ran = comparison_table(pooled, per_seed)
+    print()
+    print(f"## Tables II and III: {len(args.seeds)} seeds x {args.trials} trials per cell, pooled")
+    print()
+    print(table)
+    print()
+    print(f"{inside} of {ran} simulated cells inside the paper's 95 % Wilson interval "
+          f"({len(PAPER_CELLS) - ran} not run yet)")
+    if not args.no_table_i:
+        text, problems = table_i(args.seeds, datasets)
+        print()
+        print("## Table I: 100-fold episode-grouped CV of each seed's bootstrap training set (tared)")
+        print()
+        print(text)
+        print()
+        print("Table I bands: " + ("all met" if not problems else "; ".join(problems)))
+    print()
+    print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, load "
+          f"{' '.join(f'{v:.1f}' for v in os.getloadavg())} at the end, Python {platform.python_version()}")
+    print(f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; seeds {args.seeds}, "
+          f"{args.trials} trials, {args.workers} worker(s); took {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
