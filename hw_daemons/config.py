@@ -17,7 +17,7 @@ DEFAULTS_FILE = Path(__file__).with_name("default_config.toml")
 
 # Port offsets from network.base_port: (stream, commands).
 PORT_OFFSETS = {"reskin": 0, "franka": 2, "delta": 4, "world": 6, "camera": 8}
-DEVICE_DAEMONS = ("reskin", "franka", "delta")
+DEVICE_DAEMONS = ("reskin", "franka", "delta", "camera")
 
 
 class ConfigError(ValueError):
@@ -135,6 +135,7 @@ def load_config(path: str | Path | None = None, sim: bool = False) -> Config:
     if sim:
         for name in DEVICE_DAEMONS:
             data["daemons"][name]["backend"] = "sim"
-    data["_sim"] = sim or all(data["daemons"][n]["backend"] == "sim" for n in DEVICE_DAEMONS)
+    data["_sim"] = sim or all(data["daemons"][n]["backend"] == "sim" for n in DEVICE_DAEMONS
+                              if data["daemons"][n].get("enabled", True))
     _fill_endpoints(data)
     return Config(data, source)

@@ -32,7 +32,7 @@ def test_status_shows_every_daemon_alive(daemons):
     r = singulate("status", "--config", str(daemons.config), "--json")
     assert r.returncode == 0, r.stderr
     rows = {row["daemon"]: row for row in json.loads(r.stdout)}
-    assert set(rows) == {"reskin", "franka", "delta", "world"}
+    assert set(rows) == {"reskin", "franka", "delta", "camera", "world"}
     assert all(row["liveness"] == "alive" for row in rows.values())
     text = singulate("status", "--config", str(daemons.config))
     assert text.returncode == 0 and "reskin" in text.stdout and "alive" in text.stdout
@@ -48,6 +48,34 @@ def test_reskin_stream_carries_readings_with_timestamps(daemons):
     assert b.shape[1] == 15 and b.dtype == np.float32
     assert np.all(np.diff(t) > 0)
     assert np.abs(b).max() > 100  # real-looking baselines of hundreds of µT
+
+
+def test_camera_stream_carries_rgb_frames_at_an_eighth_of_the_skin_rate(daemons):
+    cfg = load_config(daemons.config, sim=True)
+    with Subscriber(cfg.endpoint("camera", "pub"), ["camera", "hb.camera"]) as sub:
+        frames, t, beats = [], [], []
+        while len(t) < 25 or not beats:
+            m = sub.recv(timeout=5)
+            assert m is not None, "no camera message for 5 s"
+            if m.topic == "hb.camera":
+                beats.append(m.fields)
+                continue
+            assert m.fields["n"] == len(m.arrays["frame"]) == len(m.arrays["t_mono"])
+            frames.append(m.arrays["frame"])
+            t.extend(m.arrays["t_mono"])
+    f = np.concatenate(frames)
+    assert f.dtype == np.uint8 and f.shape[1:] == (480, 640, 3)
+    assert np.all(np.diff(t) > 0)
+    # 50 frames per simulated second (speed 1 here): 400 Hz of ReSkin / 8
+    assert np.median(np.diff(t)) == pytest.approx(1 / 50, rel=0.01)
+    assert f.std() > 10  # a picture, not a blank frame
+    assert beats[-1]["daemon"] == "camera" and beats[-1]["backend"] == "sim"
+
+
+def test_tap_camera_describes_frames(daemons):
+    r = singulate("tap", "camera", "--config", str(daemons.config), "--count", "2", "--timeout", "10")
+    assert r.returncode == 0, r.stderr
+    assert "frame[1, 480, 640, 3]" in r.stdout
 
 
 def test_tap_json_prints_one_object_per_line(daemons):
