@@ -40,7 +40,7 @@ def _cpu_s() -> float:
 async def _measure(config, seconds: float, logs: Path, plot_hz: float, size) -> dict:
     from station.app import make_app
     from station.engine import Engine
-    from station.rig import DaemonRig
+    from station.rig_daemons import DaemonRig
 
     rig = DaemonRig(config)
     engine = Engine.create(logs, rig, cloth="gray_towel", operator="bench")
@@ -87,14 +87,16 @@ def main(argv=None) -> int:
 
     from hw_daemons.config import load_config
     from hw_daemons.ports import free_base_port
-    from station.launch import DaemonProcess, wait_for_daemons, write_demo_config
+    from station.launch import DaemonProcess, write_demo_config
+    from station.rig_daemons import DaemonRig
 
     work = Path(tempfile.mkdtemp(prefix="bench-station-"))
     path = write_demo_config(work / "bench.toml", None, speed=1.0, base_port=free_base_port())
     config = load_config(path, sim=True)
     daemons = DaemonProcess(path, log_path=work / "daemons.log").start()
     try:
-        missing = wait_for_daemons(config, config.daemons, 30.0, daemons)
+        with DaemonRig(config, simulated=True) as rig:
+            missing = rig.wait_ready(30.0, give_up=lambda: not daemons.running)
         if missing:
             print(f"daemons did not come up: {missing}; see {work / 'daemons.log'}", file=sys.stderr)
             return 1

@@ -4,8 +4,11 @@ Built by :func:`make_app` so tests can make it with a chosen config and an
 in-process rig. Threads follow the Dolphie pattern: one worker per live
 source (the status poll; the robot worker running the engine's blocking
 calls), and the UI changes only on its own thread, when a worker's message
-arrives. Engine events are posted as :class:`EngineEventMessage` (posting is
-thread-safe and never blocks the robot). The live plot is refreshed by a
+arrives. Each engine event is posted as the Textual message of its kind
+(``station.messages``) to the app and to every pane (posting is thread-safe
+and never blocks the robot). The robot's busy flag is the run control's
+(``station.run_control``), claimed here when a robot call starts and released
+when its result is back. The live plot is refreshed by a
 timer on the UI thread from the recorder's ring buffer; recording itself
 happens in the recorder's thread, never here.
 """
@@ -24,8 +27,12 @@ from textual.binding import Binding
 from textual.message import Message
 from textual.widgets import Footer, Header, Static, TabbedContent, TabPane, Tabs
 
-from station.engine import Engine, EngineError, EngineEvent
-from station.rig import RigError, RigInterrupted
+from station import messages
+from station.engine import Engine
+from station.events import EngineEvent
+from station.messages import message_for
+from station.rig import RigError
+from station.run_control import EngineBusy, EngineError, EngineStopped, Run, RunControl
 from station.screens.collect import CollectPane
 from station.screens.results import ResultsPane
 from station.screens.trials import TrialsPane
@@ -36,14 +43,6 @@ RELEASE_STOP = "release the emergency stop"
 
 #: Seconds of ReSkin history the live plot spans (on the skin's own clock).
 PLOT_SECONDS = 4.0
-
-
-class EngineEventMessage(Message):
-    """An engine event, carried from the engine's thread to the UI thread."""
-
-    def __init__(self, event: EngineEvent) -> None:
-        super().__init__()
-        self.event = event
 
 
 class StatusSnapshot(Message):
@@ -57,9 +56,10 @@ class StatusSnapshot(Message):
 class RobotFinished(Message):
     """A robot-moving engine call ended; ``error`` says why if it failed."""
 
-    def __init__(self, what: str, result: Any = None, error: BaseException | None = None) -> None:
+    def __init__(self, what: str, run: Run, result: Any = None,
+                 error: BaseException | None = None) -> None:
         super().__init__()
-        self.what, self.result, self.error = what, result, error
+        self.what, self.run, self.result, self.error = what, run, result, error
 
 
 @dataclass
@@ -96,17 +96,20 @@ class StationApp(App):
 
     def __init__(self, engine: Engine | None = None, config: Mapping | None = None,
                  options: StationOptions | None = None,
-                 on_start: Callable[["StationApp"], None] | None = None, rig=None) -> None:
+                 on_start: Callable[["StationApp"], None] | None = None, rig=None,
+                 control: RunControl | None = None) -> None:
         super().__init__()
         self.engine: Engine | None = None
-        # The rig is known before the session is: status and plot work from the start.
+        # The rig and its run control are known before the session is: status, plot
+        # and the E-STOP work from the start (the bootstrap runs on the same control).
         self.rig = rig if rig is not None else getattr(engine, "rig", None)
+        self.control = control or getattr(engine, "control", None) or \
+            (RunControl(self.rig) if self.rig is not None else None)
         self.config = config or {}
         self.options = options or StationOptions()
         self._on_start = on_start
-        self._unsubscribe: Callable[[], None] | None = None
+        self._unsubscribe: list[Callable[[], None]] = []
         self._station_closing = threading.Event()
-        self.robot_busy = False
         self.plot_frames = 0            # plot refreshes done (the benchmark reads it)
         self._pending_engine = engine
         self._stop_message: str | None = None
@@ -142,6 +145,8 @@ class StationApp(App):
         self.collect_pane.focus_main()
         self.set_interval(1.0 / max(self.options.plot_hz, 1.0), self._refresh_plot)
         self._poll_status()
+        if self.control is not None:
+            self._unsubscribe.append(self.control.subscribe(self._engine_callback))
         if self._pending_engine is not None:
             self.attach_engine(self._pending_engine)
             self._pending_engine = None
@@ -150,11 +155,16 @@ class StationApp(App):
 
     def attach_engine(self, engine: Engine) -> None:
         """Connect the UI to an engine (after the session was chosen)."""
-        if self._unsubscribe is not None:
-            self._unsubscribe()
+        if self.engine is not None:
+            self._unsubscribe.pop()()
         self.engine = engine
         self.rig = engine.rig
-        self._unsubscribe = engine.subscribe(self._engine_callback)
+        if engine.control is not self.control:   # an engine on a control of its own
+            for unsubscribe in self._unsubscribe:
+                unsubscribe()
+            self.control = engine.control
+            self._unsubscribe = [self.control.subscribe(self._engine_callback)]
+        self._unsubscribe.append(engine.subscribe(self._engine_callback))
         self.sub_title = self.session_id
         for pane in self._panes():
             pane.engine_attached(engine)
@@ -173,71 +183,81 @@ class StationApp(App):
 
     @property
     def session_id(self) -> str:
-        log = getattr(self.engine, "log", None)
-        sid = getattr(log, "session_id", None)
-        if sid:
-            return str(sid)
-        rec = next((r for r in getattr(log, "records", []) if r.get("type") == "session"), {})
-        return str(rec.get("session_id", ""))
+        return self.engine.session_id if self.engine is not None else ""
 
     # ------------------------------------------------------------ engine events
 
     def _engine_callback(self, event: EngineEvent) -> None:
         # Runs in whichever thread emitted; post_message is thread-safe and non-blocking.
-        self.post_message(EngineEventMessage(event))
+        for target in (self, *self._panes()):
+            target.post_message(message_for(event))
 
-    def on_engine_event_message(self, message: EngineEventMessage) -> None:
-        event = message.event
-        if event.kind == "paused":
-            self._show_banner(f"PAUSED — {event.message} Press r when it is back.")
-            self.notify(event.message, title="Run paused", severity="error", timeout=8)
-        elif event.kind == "resumed":
-            self._show_banner(None)
-            self.notify("Continuing the run.", title="Resumed")
-        elif event.kind == "emergency_stop" and self._stop_message is None:
+    def on_paused(self, message: messages.Paused) -> None:
+        text = message.event.message
+        self._show_banner(f"PAUSED — {text} Press r when it is back.")
+        self.notify(text, title="Run paused", severity="error", timeout=8)
+
+    def on_resumed(self, message: messages.Resumed) -> None:
+        self._show_banner(None)
+        self.notify("Continuing the run.", title="Resumed")
+
+    def on_emergency_stop(self, message: messages.EmergencyStop) -> None:
+        if self._stop_message is None:
             self._stop_message = ("EMERGENCY STOP engaged. Check the robot, then press r to "
                                   "release the stop.")
             self._show_banner(self._stop_message)
-        for pane in self._panes():
-            pane.engine_event(event)
+
+    def on_stop_released(self, message: messages.StopReleased) -> None:
+        self._stop_message = None
+        self._show_banner(None)
+        self.notify("Emergency stop released: the robot may move again.", title="Resume")
 
     def _show_banner(self, text: str | None) -> None:
         banner = self.banner
-        if text is None and self.engine is not None and self.engine.state == "stopped":
+        if text is None and self.control is not None and self.control.stopped:
             text = self._stop_message or "EMERGENCY STOP engaged: press r to release it."
         banner.update(text or "")
         banner.set_class(bool(text), "-shown")
 
     # ------------------------------------------------------------ robot worker
 
-    def run_robot(self, what: str, fn: Callable[[], Any]) -> bool:
+    @property
+    def robot_busy(self) -> bool:
+        """The run control's one busy flag: a robot call runs (or its result is not yet shown)."""
+        return self.control is not None and self.control.busy
+
+    def run_robot(self, what: str, fn: Callable[[], Any], *, stopped_ok: bool = False) -> bool:
         """Run a robot-moving engine call in the robot worker thread.
 
-        Returns False (and tells the operator) when the robot is already busy.
-        The result or error comes back as a :class:`RobotFinished` message.
+        The robot is claimed here, on the UI thread, and released when the
+        result is back. Returns False (and tells the operator) when the robot
+        is busy or the emergency stop is engaged. The result or error comes
+        back as a :class:`RobotFinished` message.
         """
-        if self.robot_busy:
+        try:
+            run = self.control.claim(what, stopped_ok=stopped_ok)
+        except EngineBusy:
             self.notify(f"The robot is busy; {what} not started.", severity="warning")
             return False
-        self.robot_busy = True
-        self._robot_worker(what, fn)
+        except EngineStopped:
+            self.notify(f"The emergency stop is engaged; {what} not started. "
+                        "Check the robot, then press r to release the stop.", severity="warning")
+            return False
+        self._robot_worker(run, what, fn)
         return True
 
     @work(thread=True, exclusive=False, group="robot", exit_on_error=False)
-    def _robot_worker(self, what: str, fn: Callable[[], Any]) -> None:
+    def _robot_worker(self, run: Run, what: str, fn: Callable[[], Any]) -> None:
+        self.control.hand_over(run)
         try:
             result = fn()
         except BaseException as exc:  # every failure is shown; none kills the station
-            self.post_message(RobotFinished(what, error=exc))
+            self.post_message(RobotFinished(what, run, error=exc))
         else:
-            self.post_message(RobotFinished(what, result=result))
+            self.post_message(RobotFinished(what, run, result=result))
 
     def on_robot_finished(self, message: RobotFinished) -> None:
-        self.robot_busy = False
-        if message.what == RELEASE_STOP and message.error is None:
-            self._stop_message = None
-            self._show_banner(None)
-            self.notify("Emergency stop released: the robot may move again.", title="Resume")
+        self.control.release(message.run)
         if message.error is not None and not isinstance(message.error, (KeyboardInterrupt,)):
             self.report_error(f"{message.what}: {message.error}")
         for pane in self._panes():
@@ -281,7 +301,7 @@ class StationApp(App):
             log_folder=self.options.log_folder,
             classifier=(self.options.classifier or "loaded") if engine.model is not None else "",
             activity=activity,
-            paused_reason=engine.pause_reason)
+            paused_reason=engine.control.pause_reason)
 
     def on_status_snapshot(self, message: StatusSnapshot) -> None:
         self.status_panel.show(message.status)
@@ -321,18 +341,11 @@ class StationApp(App):
         # never be swallowed by one. A running bootstrap stays: it shows its own end.
         while len(self.screen_stack) > 1 and not getattr(self.screen, "keeps_on_stop", False):
             self.screen.dismiss(None)
+        if self.control is None:
+            return
         try:
-            if self.engine is not None:
-                self.engine.emergency_stop("operator pressed E-STOP")
-            elif self.rig is not None:
-                # No session yet (e.g. the bootstrap is collecting): stop the rig itself
-                # and cut short whatever is waiting on it.
-                cancel = getattr(self.rig, "cancel", None)
-                if cancel is not None:
-                    cancel.set()
-                self.rig.stop()
-            else:
-                return
+            # the one control: it cuts short whatever runs, the bootstrap's episodes too
+            self.control.emergency_stop("operator pressed E-STOP")
         except (RigError, EngineError, OSError) as exc:
             self._stop_message = (f"EMERGENCY STOP engaged, but not every device confirmed: {exc}. "
                                   "If anything still moves, use the robot's hardware stop. "
@@ -349,13 +362,13 @@ class StationApp(App):
         if self.engine is None:
             return
         self.collect_pane.stop_batch()
-        trial = self.engine.current_trial
+        trial = self.engine.experiments.current_trial
         if trial is None:
             if not self.collect_pane.batch_running:
                 self.notify("Nothing to abort.", severity="warning")
             return
         try:
-            self.engine.abort_trial("operator")
+            self.engine.experiments.abort_trial("operator")
         except Exception as exc:
             self.report_error(str(exc))
             return
@@ -363,38 +376,22 @@ class StationApp(App):
 
     def action_resume(self) -> None:
         """Release the emergency stop, or continue a paused run once its daemon is back."""
-        engine = self.engine
-        if engine is None:
-            if self._stop_message is not None:   # stopped before a session was open
-                self._stop_message = None
-                self._show_banner(None)
-                self.notify("Emergency stop released.", title="Resume")
+        control = self.control
+        if control is None:
             return
-        if engine.state == "stopped":
-            def release():
-                # Recovering the arm is a command: it runs in the robot worker.
-                try:
-                    engine.clear_stop()
-                except RigInterrupted:
-                    # The engine still holds its cancel flag while it recovers the arm,
-                    # which cuts the recover command short: clear it and try once more.
-                    cancel = getattr(engine.rig, "cancel", None)
-                    if cancel is None:
-                        raise
-                    cancel.clear()
-                    engine.clear_stop()
-            self.run_robot(RELEASE_STOP, release)
+        if control.stopped:
+            # Recovering the arm is a command: it runs in the robot worker.
+            self.run_robot(RELEASE_STOP, control.clear_stop, stopped_ok=True)
             return
-        if engine.state == "paused":
-            reason = engine.pause_reason or ""
-            daemon = reason.split(":", 1)[0]
-            liveness = {d.name: d.liveness for d in engine.rig.health()}
+        if control.paused:
+            daemon = control.pause_source
+            liveness = {d.name: d.liveness for d in control.rig.health()}
             if liveness.get(daemon, "alive") != "alive":
                 self.notify(f"{daemon} is still {liveness[daemon]}; nothing moves until it is back.",
                             title="Still paused", severity="error")
                 return
             try:
-                engine.continue_run()
+                control.continue_run()
             except Exception as exc:
                 self.report_error(f"Continue: {exc}")
             return
@@ -403,10 +400,10 @@ class StationApp(App):
     # ------------------------------------------------------------ shutdown
 
     async def action_quit(self) -> None:
-        if self.robot_busy and self.engine is not None:
+        if self.robot_busy:
             # Leave the robot safe: stop and open, then quit.
             try:
-                self.engine.emergency_stop("station closed")
+                self.control.emergency_stop("station closed")
             except Exception:
                 pass
         self._station_closing.set()
@@ -414,13 +411,13 @@ class StationApp(App):
 
     def on_unmount(self) -> None:
         self._station_closing.set()
-        if self._unsubscribe is not None:
-            self._unsubscribe()
+        for unsubscribe in self._unsubscribe:
+            unsubscribe()
 
 
 def make_app(config: Mapping | None = None, *, engine: Engine | None = None, rig=None,
-             log_folder: str | Path = "", classifier: str = "",
-             status_interval_s: float = 0.25, plot_hz: float = 10.0,
+             control: RunControl | None = None, log_folder: str | Path = "",
+             classifier: str = "", status_interval_s: float = 0.25, plot_hz: float = 10.0,
              on_start: Callable[[StationApp], None] | None = None) -> StationApp:
     """Build the operator station.
 
@@ -433,6 +430,9 @@ def make_app(config: Mapping | None = None, *, engine: Engine | None = None, rig
         attach one (e.g. after the resume prompt) with ``app.attach_engine``.
     rig : Rig, optional
         The rig before an engine exists (status and live plot during start-up).
+    control : RunControl, optional
+        The rig's run control (the busy flag and the E-STOP) before an engine
+        exists; the engine's by default, else a new one on ``rig``.
     log_folder, classifier : str
         Shown in the status panel.
     status_interval_s, plot_hz : float
@@ -443,4 +443,5 @@ def make_app(config: Mapping | None = None, *, engine: Engine | None = None, rig
     """
     options = StationOptions(log_folder=str(log_folder), classifier=classifier,
                              status_interval_s=status_interval_s, plot_hz=plot_hz)
-    return StationApp(engine=engine, config=config, options=options, on_start=on_start, rig=rig)
+    return StationApp(engine=engine, config=config, options=options, on_start=on_start, rig=rig,
+                      control=control)

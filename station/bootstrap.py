@@ -17,17 +17,16 @@ episodes aimed at the labels still short until each has its count, at most
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from analysis.vocabulary import LABELS
 from station.rig import NotSimulated, Rig, RigInterrupted
+from station.run_control import RunControl
 
 #: The model file ``ensure_model`` writes and looks for first.
 DEFAULT_MODEL_NAME = "tactile_knn.npz"
-#: The labels a bootstrap collects (layers pinched).
-LABELS = (0, 1, 2, 3)
 
 
 @dataclass
@@ -64,7 +63,7 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                  progress: Callable[[int, int, str], None] | None = None, *,
                  n_per_label: int = 15, cloth: str = "gray_towel", seed: int = 0,
                  operator: str = "bootstrap", tare: bool = True,
-                 cancel: threading.Event | None = None, max_episodes: int | None = None):
+                 control: RunControl | None = None, max_episodes: int | None = None):
     """Load the classifier, or collect simulated episodes and train one.
 
     Parameters
@@ -84,11 +83,10 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     tare : bool
         Train on tared readings (the engine then tares each attempt's window
         with the readings just before its close).
-    cancel : threading.Event, optional
-        Set it (from any thread) to stop collecting; ``RigInterrupted`` is
-        raised and no model is written. Defaults to the rig's current
-        ``cancel`` (the station engine's abort/stop event), which is given
-        back to the rig afterwards.
+    control : RunControl, optional
+        The rig's run control (the station's, so its E-STOP stops the
+        collection); an emergency stop or ``control.cancel`` from any thread
+        ends it with ``RigInterrupted`` and no model is written.
 
     Returns
     -------
@@ -115,28 +113,15 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
 
     from station.engine import Engine
 
-    previous = rig.cancel
-    cancel = cancel if cancel is not None else previous
     engine = Engine.create(logs_dir, rig, cloth=cloth, operator=operator, seed=seed,
-                           session_id=f"bootstrap_{cloth}")
-    done = threading.Event()
-
-    def watch():  # the caller's stop reaches the bootstrap's own engine
-        while cancel is not None and not done.wait(0.05):
-            if cancel.is_set():
-                engine.stop_collection("bootstrap stopped")
-                return
-    threading.Thread(target=watch, name="bootstrap-watch", daemon=True).start()
+                           session_id=f"bootstrap_{cloth}", control=control)
     max_episodes = 3 * len(LABELS) * n_per_label if max_episodes is None else int(max_episodes)
     try:
         rig.set_cloth(cloth)
-        engine.cloth = cloth
-        counts = _collect(engine, cloth, n_per_label, max_episodes, say, cancel)
+        counts = _collect(engine, cloth, n_per_label, max_episodes, say)
         session_dir = Path(engine.log.path)
     finally:
-        done.set()
         engine.close()
-        rig.cancel = previous
     # tared (each episode minus its pre-contact baseline): the skin's slow drift
     # then does not shift every reading away from the training set
     dataset = load_dataset(session_dir, cloth=cloth, tare=tare)
@@ -159,28 +144,27 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                                   dataset.n_readings, counts, short, message)
 
 
-def _collect(engine, cloth: str, n_per_label: int, max_episodes: int, say,
-             cancel: threading.Event | None) -> dict[int, int]:
+def _collect(engine, cloth: str, n_per_label: int, max_episodes: int, say) -> dict[int, int]:
     """The planned batch, then one episode per short label a round until none is short.
 
     Returns the kept episodes per recorded label. Raises ``RigInterrupted``
-    when the caller's stop (or the engine's) ended the collection early.
+    when the run control's stop ended the collection early.
     """
     def have() -> dict[int, int]:
-        c = engine.episode_counts().get(cloth, {})
+        c = engine.collection.episode_counts().get(cloth, {})
         return {label: c.get(label, 0) for label in LABELS}
 
     collected, batch, aim = 0, n_per_label, list(LABELS)
     total = min(len(LABELS) * n_per_label, max_episodes) + 1
     while aim and collected < max_episodes:
         before = collected
-        for view in engine.collect_batch(batch, aim, label_from_truth=True):
+        for view in engine.collection.collect_batch(batch, aim, label_from_truth=True):
             collected += 1
             say(collected, total, f"episode {collected}: aimed at {view.intended_layers} layers, "
                 f"labelled {view.label} from the simulator's ground truth")
             if collected >= max_episodes:
                 break
-        if (cancel is not None and cancel.is_set()) or collected == before:
+        if engine.control.stopped or collected == before:   # the batch ended at once: stopped
             raise RigInterrupted("bootstrap stopped before the training set was complete")
         counts = have()
         aim = [label for label in LABELS if counts[label] < n_per_label]

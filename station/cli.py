@@ -17,26 +17,22 @@ from hw_daemons import cli as hw
 
 
 def _station_parsers(sub, chosen: str | None) -> None:
-    """``demo`` and ``station`` take their options from the station's own modules (imported only when chosen)."""
+    """``demo`` and ``station`` take their options from ``station.options`` (imported only when chosen)."""
+    options = _optional("station.options") if chosen in ("demo", "station") else None
+    demo_parents = [options.session_options(), options.demo_options()] if options else []
+    station_parents = [options.session_options(), options.experiment_options()] if options else []
     demo = sub.add_parser("demo", help="start the simulated daemons and the operator station",
-                          description="Start the simulated lab (daemons as processes) and the operator station.")
+                          description="Start the simulated lab (daemons as processes) and the operator station.",
+                          parents=demo_parents)
     demo.set_defaults(_run=lambda a: _launch("run_demo", a))
     station = sub.add_parser("station", help="the operator station, connected to running daemons",
                              description="The operator station. --headless runs an experiment without the UI.",
-                             conflict_handler="resolve")
+                             parents=station_parents)
     station.set_defaults(_run=_run_station)
-    if chosen not in ("demo", "station"):
-        return
-    launch = _optional("station.launch")
-    if launch is not None:
-        launch.add_demo_arguments(demo)
-        launch.add_station_arguments(station)
-    headless = _optional("station.headless")
-    station.add_argument("--headless", action="store_true", help="run an experiment without the UI")
-    station.add_argument("--study", action="store_true",
-                         help="in-process simulated study: no daemons, many trials fast")
-    if headless is not None:
-        headless.add_arguments(station)
+    if options is not None:
+        station.add_argument("--headless", action="store_true", help="run an experiment without the UI")
+        station.add_argument("--study", action="store_true",
+                             help="in-process simulated study: no daemons, many trials fast")
 
 
 def _optional(module: str):
@@ -57,8 +53,9 @@ def _launch(fn: str, args) -> int:
 
 
 def _run_station(args) -> int:
-    if args.headless or args.study:
-        mod = _optional("station.headless")
+    study = getattr(args, "study", False)
+    if study or getattr(args, "headless", False):
+        mod = _optional("station.study" if study else "station.headless")
         if mod is None:
             print("singulate station: headless runs are not part of this build", file=sys.stderr)
             return 2

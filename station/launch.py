@@ -9,53 +9,14 @@ so every screen behaves the same against the simulated world and the robot.
 
 from __future__ import annotations
 
-import argparse
-import os
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-
-def _add(parser: argparse.ArgumentParser, *flags: str, **kwargs) -> None:
-    """Add an option unless the caller's parser already has it (e.g. a global --config)."""
-    if any(f in parser._option_string_actions for f in flags):
-        return
-    parser.add_argument(*flags, **kwargs)
-
-
-def _add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    _add(parser, "--config", default=None, metavar="TOML",
-         help="config file (defaults for every key in hw_daemons/default_config.toml)")
-    _add(parser, "--logs", default="logs", metavar="DIR",
-         help="folder of session logs (default: ./logs)")
-    _add(parser, "--models", default="models", metavar="DIR",
-         help="folder of trained classifiers (default: ./models)")
-    _add(parser, "--session", default=None, metavar="NAME",
-         help="resume this session (or start it under this name); without it the station offers to resume the last one")
-    _add(parser, "--cloth", default=None, metavar="NAME",
-         help="cloth of a new session (gray_towel, white_towel, patterned_cloth)")
-    _add(parser, "--operator", default=os.environ.get("USER", "operator"), metavar="NAME",
-         help="operator's name written in a new session's log")
-
-
-def add_demo_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``singulate demo`` (simulated daemons started as a child process)."""
-    _add_common_arguments(parser)
-    _add(parser, "--speed", type=float, default=None, metavar="X",
-         help="simulated seconds per real second (default: the config's sim.speed)")
-    _add(parser, "--base-port", type=int, default=None, metavar="PORT",
-         help="first TCP port of the simulated daemons (default: the config's network.base_port)")
-    _add(parser, "--ready-timeout", type=float, default=20.0, metavar="S",
-         help="how long to wait for the daemons to come up (default 20 s)")
-
-
-def add_station_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``singulate station`` (connect to daemons already running)."""
-    _add_common_arguments(parser)
+from station.options import normalize, user_name
 
 
 # -- the simulated daemons as a child process ---------------------------------------
@@ -173,30 +134,6 @@ class DaemonProcess:
         self.stop()
 
 
-def wait_for_daemons(config, daemons, timeout: float, proc: DaemonProcess | None = None) -> list[str]:
-    """Wait until every daemon's heartbeat is heard; return the names still not heard.
-
-    Heartbeats are ``hb.<daemon>`` on each daemon's stream endpoint.
-    """
-    from hw_daemons.heartbeat import Liveness, ALIVE, topic_for
-    from hw_daemons.streams import Subscriber
-
-    endpoints = [config.endpoint(d, "pub") for d in daemons]
-    live = Liveness(daemons)
-    deadline = time.monotonic() + timeout
-    with Subscriber(endpoints, [topic_for(d) for d in daemons]) as sub:
-        while time.monotonic() < deadline:
-            if proc is not None and not proc.running:
-                break
-            msg = sub.recv(timeout=0.2)
-            if msg is not None:
-                live.observe(msg)
-            missing = [d for d in daemons if live.state(d) != ALIVE]
-            if not missing:
-                return []
-    return [d for d in daemons if live.state(d) != ALIVE]
-
-
 # -- the session and the classifier, chosen inside the running station --------------
 
 def _session_dirs(logs_dir: Path) -> list[Path]:
@@ -214,9 +151,9 @@ def describe_session(session_dir: Path) -> str:
     """One line about a session for the resume prompt: cloth, episodes, trials."""
     from analysis.logs import read_session
 
-    records = read_session(session_dir).records
-    kinds = [r.get("type") for r in records]
-    first = next((r for r in records if r.get("type") == "session"), {})
+    session = read_session(session_dir)
+    kinds = [r.get("type") for r in session.records]
+    first = session.meta
     return (f"cloth {first.get('cloth', '?')}, operator {first.get('operator', '?') or '?'}: "
             f"{kinds.count('episode')} episodes, {kinds.count('trial_start')} trials started, "
             f"{kinds.count('outcome')} with an outcome")
@@ -233,7 +170,8 @@ class StationStartup:
        name); otherwise the newest session is offered for resuming;
     4. attach the engine and say what was done.
 
-    The rig is built by the caller; the engine is created here.
+    The rig is built by the caller; the engine is created here, on the app's
+    run control (which the bootstrap uses too, so the E-STOP reaches it).
     """
 
     def __init__(self, rig, config, *, logs_dir: str | Path, models_dir: str | Path,
@@ -260,15 +198,7 @@ class StationStartup:
     # 1. daemons --------------------------------------------------------------------
     def _wait_for_daemons(self) -> None:
         def wait():
-            deadline = time.monotonic() + self.ready_timeout
-            names = set(getattr(self.rig, "_names", ()) or ())
-            while time.monotonic() < deadline:
-                health = {d.name: d.liveness for d in self.rig.health()}
-                if all(v == "alive" for v in health.values()) and names <= set(health):
-                    return []
-                time.sleep(0.1)
-            health = {d.name: d.liveness for d in self.rig.health()}
-            return sorted(n for n in names | set(health) if health.get(n) != "alive")
+            return self.rig.wait_ready(self.ready_timeout)
 
         def done(missing):
             if missing:
@@ -305,7 +235,7 @@ class StationStartup:
         def run(progress):
             from station.bootstrap import ensure_model
             return ensure_model(self.rig, self.logs_dir, self.models_dir, progress,
-                                n_per_label=self.n_per_label)
+                                n_per_label=self.n_per_label, control=self.app.control)
 
         def finished(model) -> None:
             screen_report = getattr(self, "_bootstrap_screen", None)
@@ -343,16 +273,18 @@ class StationStartup:
     def _attach(self, session_dir: Path | None, resume: bool) -> None:
         from station.engine import Engine
 
-        config = _config_dict(self.config)
+        config, control = self.config, self.app.control
         try:
             if resume and session_dir is not None:
-                engine = Engine.resume(session_dir, self.rig, config=config, model=self.model)
+                engine = Engine.resume(session_dir, self.rig, config=config, model=self.model,
+                                       control=control)
                 self._say(f"Resumed session {session_dir.name}.")
             else:
                 engine = Engine.create(self.logs_dir, self.rig, cloth=self.cloth or "gray_towel",
                                        operator=self.operator, config=config, model=self.model,
-                                       session_id=session_dir.name if session_dir else None)
-                self._say(f"New session {engine.log.session_id} in {self.logs_dir}/.")
+                                       session_id=session_dir.name if session_dir else None,
+                                       control=control)
+                self._say(f"New session {engine.session_id} in {self.logs_dir}/.")
         except Exception as exc:
             self.app.report_error(f"Could not open the session: {exc}")
             return
@@ -362,11 +294,6 @@ class StationStartup:
         self.app.attach_engine(engine)
 
 
-def _config_dict(config) -> dict:
-    to_dict = getattr(config, "to_dict", None)
-    return to_dict() if to_dict else dict(config or {})
-
-
 # -- the two entry points --------------------------------------------------------------
 
 def _load_config(path: str | None, sim: bool = False):
@@ -374,13 +301,11 @@ def _load_config(path: str | None, sim: bool = False):
     return load_config(path, sim=sim)
 
 
-def _run_app(config, args, ready_timeout: float) -> int:
+def _run_app(config, args, rig, ready_timeout: float) -> int:
     from station.app import make_app
-    from station.rig import DaemonRig
 
-    rig = DaemonRig(config)
     startup = StationStartup(rig, config, logs_dir=args.logs, models_dir=args.models,
-                             session=args.session, cloth=args.cloth, operator=args.operator,
+                             session=args.session, cloth=args.cloth[0], operator=args.operator,
                              ready_timeout=ready_timeout)
     app = make_app(config, rig=rig, log_folder=args.logs, on_start=startup)
     try:
@@ -388,7 +313,6 @@ def _run_app(config, args, ready_timeout: float) -> int:
     finally:
         if startup.engine is not None:
             startup.engine.close()
-        rig.close()
     if app.return_code not in (None, 0):
         return int(app.return_code)
     return 0
@@ -397,16 +321,19 @@ def _run_app(config, args, ready_timeout: float) -> int:
 def run_station(args) -> int:
     """``singulate station``: the operator station on daemons that already run."""
     from hw_daemons.config import ConfigError
+    from station.rig_daemons import DaemonRig
+
+    normalize(args, operator=user_name())
     try:
         config = _load_config(args.config)
-    except ConfigError as exc:
+        rig = DaemonRig(config)
+    except (ConfigError, ValueError) as exc:   # ValueError: a daemon disabled in the config
         print(f"singulate station: {exc}", file=sys.stderr)
         return 2
     try:
-        return _run_app(config, args, ready_timeout=10.0)
-    except ValueError as exc:   # e.g. a daemon disabled in the config
-        print(f"singulate station: {exc}", file=sys.stderr)
-        return 2
+        return _run_app(config, args, rig, ready_timeout=10.0)
+    finally:
+        rig.close()
 
 
 def run_demo(args) -> int:
@@ -415,7 +342,9 @@ def run_demo(args) -> int:
     The daemons stop when the station exits (also after Ctrl-C or an error).
     """
     from hw_daemons.config import ConfigError
+    from station.rig_daemons import DaemonRig
 
+    normalize(args, operator=user_name())
     workdir = Path(tempfile.mkdtemp(prefix="singulate-demo-"))
     try:
         config_path = write_demo_config(workdir / "demo.toml", args.config,
@@ -427,10 +356,12 @@ def run_demo(args) -> int:
     Path(args.logs).mkdir(parents=True, exist_ok=True)
     daemon_log = Path(args.logs) / "demo-daemons.log"
     daemons = DaemonProcess(config_path, log_path=daemon_log).start()
+    rig = None
     try:
         print(f"singulate demo: starting the simulated daemons (output in {daemon_log})…",
               file=sys.stderr, flush=True)
-        missing = wait_for_daemons(config, [d for d in config.daemons], args.ready_timeout, daemons)
+        rig = DaemonRig(config, simulated=True)
+        missing = rig.wait_ready(args.ready_timeout, give_up=lambda: not daemons.running)
         if not daemons.running:
             print(f"singulate demo: the simulated daemons exited (code {daemons.proc.returncode}); "
                   f"see {daemon_log}", file=sys.stderr)
@@ -439,7 +370,9 @@ def run_demo(args) -> int:
             print(f"singulate demo: no heartbeat from {', '.join(missing)} after "
                   f"{args.ready_timeout:g} s; see {daemon_log}", file=sys.stderr)
             return 1
-        return _run_app(config, args, ready_timeout=args.ready_timeout)
+        return _run_app(config, args, rig, ready_timeout=args.ready_timeout)
     finally:
+        if rig is not None:
+            rig.close()
         daemons.stop()
         shutil.rmtree(workdir, ignore_errors=True)

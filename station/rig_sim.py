@@ -87,22 +87,22 @@ class SimRig(Rig):
 
     # ------------------------------------------------------------ motion
 
-    def start_pose(self) -> None:
+    def start_pose(self, cancel: threading.Event | None = None) -> None:
         self.arm.move_to_start(self.speed)
 
-    def move(self, dx: float, dy: float, dz: float) -> None:
+    def move(self, dx: float, dy: float, dz: float, cancel: threading.Event | None = None) -> None:
         self.arm.move_relative(float(dx), float(dy), float(dz), self.speed)
 
-    def close_gripper(self) -> None:
+    def close_gripper(self, cancel: threading.Event | None = None) -> None:
         self.gripper.send_strokes(self._close_strokes, pinch=True)
 
-    def open_gripper(self) -> None:
+    def open_gripper(self, cancel: threading.Event | None = None) -> None:
         self.gripper.send_strokes(self._open_strokes, pinch=False)
 
     def start_z(self) -> float:
         return self._start[2]
 
-    def recover(self) -> None:
+    def recover(self, cancel: threading.Event | None = None) -> None:
         self.arm.recover()
 
     def stop(self) -> None:
@@ -114,7 +114,6 @@ class SimRig(Rig):
 
     def record(self, duration_s: float, cancel: threading.Event | None = None) -> Readings:
         """Readings with ``now <= t < now + duration_s`` on the simulated clock."""
-        cancel = cancel or self.cancel
         with self._lock:
             t0 = self.clock.now()
             t1 = t0 + float(duration_s)
@@ -150,10 +149,10 @@ class SimRig(Rig):
 
     # ------------------------------------------------------------ the world
 
-    def set_cloth(self, cloth: str | None = None) -> None:
+    def set_cloth(self, cloth: str | None = None, cancel: threading.Event | None = None) -> None:
         self.world.reset_stack(cloth)
 
-    def ground_truth(self) -> dict:
+    def ground_truth(self, cancel: threading.Event | None = None) -> dict:
         return self.world.ground_truth()
 
     def health(self) -> list[DaemonState]:

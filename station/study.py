@@ -19,7 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-from station.engine import Engine
+from station.engine import Engine, config_dict
+from station.experiments import run_experiment
+from station.options import experiment_options, normalize, session_options
 from station.policies import TACTILE_METHODS
 from station.rig_sim import SimRig
 
@@ -36,8 +38,9 @@ class MemoryLog:
     def __init__(self, cloth: str = "gray_towel", operator: str = "study", config=None):
         self.records: list[dict] = []
         self.path = None
-        self.append({"type": "session", "session_id": "study", "cloth": cloth,
-                     "operator": operator, "config": dict(config or {})})
+        self.session_id = "study"
+        self.append({"type": "session", "session_id": self.session_id, "cloth": cloth,
+                     "operator": operator, "config": config_dict(config)})
 
     def append(self, record: dict) -> int:
         rec = {"type": record["type"], "id": len(self.records),
@@ -130,15 +133,15 @@ def run_condition(model, cloth: str, k: int, methods: Sequence[str], trials_per_
     c0 = time.process_time()
     rig = SimRig(seed=seed, cloth=cloth, config=config)
     engine = Engine(rig, MemoryLog(cloth, config=config), config=config, model=model, seed=seed)
-    engine.start_experiment(k, cloth, methods, trials_per_method, seed=seed,
+    trials = engine.experiments
+    trials.start_experiment(k, cloth, methods, trials_per_method, seed=seed,
                             experiment_id=f"{cloth}-k{k}-s{seed}")
-    while not engine.experiment.finished:
-        engine.begin_trial()
-        engine.run_trial()
-        j = engine.auto_judge()
-        engine.record_outcome(j.outcome, j.failure_type, note=j.reason, judged_by="auto")
-        if tick:
-            tick(f"{cloth} k={k}")
+
+    def auto(view):
+        j = trials.auto_judge()
+        return j.outcome, j.failure_type, j.reason, "auto"
+    run_experiment(trials, auto, release=False,
+                   after=lambda view, method, answer: tick and tick(f"{cloth} k={k}"))
     records = [r for r in engine.log.records if r["type"] != "session"]
     return records, rig.clock.now(), time.process_time() - c0
 
@@ -170,20 +173,13 @@ def _save(records: list[dict], logs_dir, cloth: str) -> Path:
 # ---------------------------------------------------------------- command line
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of a study: the same as ``singulate station --headless`` (see ``station.headless``)."""
-    from station.headless import add_arguments as headless_arguments
-
-    headless_arguments(parser)
-
-
 def run(args) -> int:
-    """Run a study from parsed arguments; prints the results tables. Returns the exit code."""
+    """``singulate station --study``: run a study from parsed arguments, print the results
+    tables. Returns the exit code. The study stays in memory unless ``--logs`` is given."""
     from analysis.classifier import ModelFileError, load_model
-    from analysis.verbs.tables import render
-    from station.headless import normalize_args
+    from analysis.tables import render
 
-    normalize_args(args)
+    normalize(args, operator="study", logs=None)
     args.trials = 100 if args.trials is None else args.trials
     args.seed = 0 if args.seed is None else args.seed
     try:
@@ -222,9 +218,8 @@ def _progress_printer():
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m station.study", description=__doc__.split("\n")[0])
-    add_arguments(parser)
-    parser.set_defaults(logs=None)  # in memory unless --logs is given
+    parser = argparse.ArgumentParser(prog="python -m station.study", description=__doc__.split("\n")[0],
+                                     parents=[session_options(), experiment_options()])
     return run(parser.parse_args(argv))
 
 

@@ -79,7 +79,7 @@ async def start_experiment(pilot, app, trials_per_method: int = 2, k2: bool = Fa
         for m in methods:
             chooser.select(m)
     await pilot.press("ctrl+s")
-    await until(pilot, lambda: app.engine.experiment is not None, "experiment started")
+    await until(pilot, lambda: app.engine.experiments.current is not None, "experiment started")
     # the dialog gives the keyboard back to the Trials tab before the next key
     await until(pilot, lambda: len(app.screen_stack) == 1 and app.focused is app.trials_pane,
                 "trials pane focused again")
@@ -88,7 +88,7 @@ async def start_experiment(pilot, app, trials_per_method: int = 2, k2: bool = Fa
 async def run_trial(pilot, app) -> None:
     """Confirm the cloth (Enter) and wait until the trial's attempts are done."""
     await pilot.press("enter")
-    await until(pilot, lambda: app.robot_busy or app.engine.current_trial is not None, "trial began")
+    await until(pilot, lambda: app.robot_busy or app.engine.experiments.current_trial is not None, "trial began")
     await robot_idle(pilot, app)
 
 

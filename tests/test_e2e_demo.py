@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from hw_daemons.ports import free_base_port
-from station.launch import DaemonProcess, StationStartup, wait_for_daemons, write_demo_config
+from station.launch import DaemonProcess, StationStartup, write_demo_config
 from tests.station_ui_helpers import SIZE, records, run_trial, screen_shown, start_experiment, until
 
 pytestmark = pytest.mark.timeout(240)
@@ -28,10 +28,13 @@ def sim_daemons(tmp_path):
     from hw_daemons.config import load_config
 
     path = write_demo_config(tmp_path / "demo.toml", None, speed=10.0, base_port=free_base_port())
+    from station.rig_daemons import DaemonRig
+
     config = load_config(path, sim=True)
     daemons = DaemonProcess(path, log_path=tmp_path / "daemons.log").start()
     try:
-        missing = wait_for_daemons(config, config.daemons, timeout=30.0, proc=daemons)
+        with DaemonRig(config, simulated=True) as rig:
+            missing = rig.wait_ready(30.0, give_up=lambda: not daemons.running)
         assert not missing, f"daemons did not come up: {missing}; " + \
             (tmp_path / "daemons.log").read_text()[-2000:]
         yield config
@@ -41,7 +44,7 @@ def sim_daemons(tmp_path):
 
 async def test_demo_reaches_trials_and_the_tables_verb_shows_them(tmp_path, sim_daemons):
     from station.app import make_app
-    from station.rig import DaemonRig
+    from station.rig_daemons import DaemonRig
 
     config = sim_daemons
     rig = DaemonRig(config)
@@ -64,7 +67,7 @@ async def test_demo_reaches_trials_and_the_tables_verb_shows_them(tmp_path, sim_
                                    methods=("Fixed-Open-Loop", "Feedback-Tactile"))
             for key in ("s", "w"):
                 await run_trial(pilot, app)
-                assert engine.current_trial.state == "awaiting_outcome", engine.current_trial
+                assert engine.experiments.current_trial.state == "awaiting_outcome", engine.experiments.current_trial
                 await pilot.press(key)
                 await pilot.pause()
             outcomes = records(engine, "outcome")

@@ -30,23 +30,22 @@ def test_real_robot_without_a_model_is_told_what_to_do(tmp_path):
         ensure_model(FakeRig(simulated=False), tmp_path / "logs", tmp_path / "models")
 
 
-def test_stopping_the_bootstrap_writes_no_model_and_gives_the_rig_back(tmp_path):
-    import threading
-
+def test_the_stations_emergency_stop_ends_the_bootstrap_and_writes_no_model(tmp_path):
     from station.rig import RigInterrupted
+    from station.run_control import RunControl
 
     rig = SimRig(seed=5)
-    station_cancel = threading.Event()
-    rig.cancel = station_cancel
+    control = RunControl(rig)            # the station's, shared with the bootstrap's engine
 
     def progress(done, total, msg):
         if done == 3:
-            station_cancel.set()   # the operator pressed stop in the station
+            control.emergency_stop("operator pressed E-STOP")
     with pytest.raises(RigInterrupted):
-        ensure_model(rig, tmp_path / "logs", tmp_path / "models", progress, n_per_label=5)
+        ensure_model(rig, tmp_path / "logs", tmp_path / "models", progress, n_per_label=5,
+                     control=control)
     assert not (tmp_path / "models" / DEFAULT_MODEL_NAME).exists()
-    assert rig.cancel is station_cancel
-    assert len(read_logs(tmp_path / "logs").episodes()) < 20
+    assert len(read_logs(tmp_path / "logs").episodes()) == 3
+    assert control.stopped and rig.stops == 1 and not control.busy
 
 
 def test_collects_until_every_label_has_its_count_by_the_recorded_label(tmp_path):

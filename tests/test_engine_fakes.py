@@ -8,7 +8,6 @@ the classifier's decisions (``wrong`` maps true -> predicted).
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -44,35 +43,35 @@ class FakeRig(Rig):
         self.fail_next: Exception | None = None
         self.lifted = False
 
-    def _act(self, name):
+    def _act(self, name, cancel=None):
+        """One motion: ``step_delay`` real seconds, cut short (not done) when ``cancel`` is set."""
         self.calls.append(name)
         if self.fail_next is not None:
             exc, self.fail_next = self.fail_next, None
             raise exc
-        if self.step_delay:
-            time.sleep(self.step_delay)
+        _wait(self.step_delay, cancel, name)
         self.t += 0.5
 
-    def start_pose(self):
-        self._act("start_pose")
+    def start_pose(self, cancel=None):
+        self._act("start_pose", cancel)
         self.pos = list(START)
         self.lifted = False
 
-    def move(self, dx, dy, dz):
-        self._act(f"move({dx:+.3f},{dy:+.3f},{dz:+.3f})")
+    def move(self, dx, dy, dz, cancel=None):
+        self._act(f"move({dx:+.3f},{dy:+.3f},{dz:+.3f})", cancel)
         if dx > 0:
             self.slide_z = self.pos[2]
         if self.closed and dz > 0.03:
             self.lifted = True
         self.pos = [self.pos[0] + dx, self.pos[1] + dy, self.pos[2] + dz]
 
-    def close_gripper(self):
-        self._act("close")
+    def close_gripper(self, cancel=None):
+        self._act("close", cancel)
         self.closed = True
         self.pinched = layers_at(self.slide_z) if self.slide_z is not None else 0
 
-    def open_gripper(self):
-        self._act("open")
+    def open_gripper(self, cancel=None):
+        self._act("open", cancel)
         self.closed = False
         self.pinched = 0
 
@@ -81,12 +80,7 @@ class FakeRig(Rig):
 
     def record(self, duration_s, cancel=None):
         self.calls.append(f"record({duration_s})")
-        cancel = cancel or self.cancel
-        end = time.monotonic() + (self.step_delay * 4 if self.step_delay else 0)
-        while time.monotonic() < end:
-            if cancel is not None and cancel.is_set():
-                raise RigInterrupted("recording cut short")
-            time.sleep(0.005)
+        _wait(self.step_delay * 4, cancel, "recording")
         n = int(duration_s * self.rate)
         t = self.t + np.arange(n) / self.rate
         self.t += duration_s
@@ -100,17 +94,17 @@ class FakeRig(Rig):
         self.calls.append("stop")
         self.closed = False
 
-    def recover(self):
-        if self.cancel is not None and self.cancel.is_set():
+    def recover(self, cancel=None):
+        if cancel is not None and cancel.is_set():
             raise RigInterrupted("recover cut short")  # as DaemonRig's commands are
         self.calls.append("recover")
 
-    def set_cloth(self, cloth=None):
+    def set_cloth(self, cloth=None, cancel=None):
         if not self.simulated:
             raise NotSimulated("no")
         self.resets += 1
 
-    def ground_truth(self):
+    def ground_truth(self, cancel=None):
         if not self.simulated:
             raise NotSimulated("no")
         held = self.pinched if self.lifted else 0
@@ -118,6 +112,14 @@ class FakeRig(Rig):
             held = max(0, held - 1)
         return {"layers_pinched": self.pinched, "layers_held": held,
                 "slipped": bool(self.slip and self.lifted), "cloth": "gray_towel"}
+
+
+def _wait(seconds, cancel, what):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if cancel is not None and cancel.is_set():
+            raise RigInterrupted(f"{what} cut short")
+        time.sleep(0.005)
 
 
 class FakeModel:

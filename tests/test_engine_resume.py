@@ -25,17 +25,17 @@ CHILD = textwrap.dedent("""
     logs = sys.argv[1]
     eng = Engine.create(logs, FakeRig(step_delay=0.01), cloth="gray_towel", operator="t",
                         model=FakeModel(wrong={1: 0}), seed=2, session_id="killed")
-    ep = eng.collect_episode(1)
-    eng.label_episode(ep.episode_id, 1)
-    eng.start_experiment(1, "gray_towel", %r, 3, seed=42)
+    ep = eng.collection.collect_episode(1)
+    eng.collection.label_episode(ep.episode_id, 1)
+    eng.experiments.start_experiment(1, "gray_towel", %r, 3, seed=42)
     for _ in range(2):
-        eng.begin_trial()
-        eng.run_trial()
-        j = eng.auto_judge()
-        eng.record_outcome(j.outcome, j.failure_type)
-    eng.begin_trial()
-    eng.subscribe(lambda ev: ev.kind == "attempt" and print("ATTEMPT", flush=True))
-    eng.run_trial()          # never says 1: runs 10 slow attempts; killed during them
+        eng.experiments.begin_trial()
+        eng.experiments.run_trial()
+        j = eng.experiments.auto_judge()
+        eng.experiments.record_outcome(j.outcome, j.failure_type)
+    eng.experiments.begin_trial()
+    eng.subscribe(lambda ev: type(ev).__name__ == "AttemptMade" and print("ATTEMPT", flush=True))
+    eng.experiments.run_trial()          # never says 1: runs 10 slow attempts; killed during them
     print("FINISHED", flush=True)
 """ % (list(TACTILE_METHODS),))
 
@@ -60,18 +60,18 @@ def test_sigkill_mid_trial_then_resume(tmp_path):
     recs = eng.log.records
     # everything before the kill is there
     assert [r["type"] for r in recs].count("outcome") == 2
-    assert eng.episodes()[0].label == 1
+    assert eng.collection.episodes()[0].label == 1
     interrupted = [r for r in recs if r["type"] == "trial_interrupted"]
     assert len(interrupted) == 1
     assert interrupted[0]["trial"] == [r for r in recs if r["type"] == "trial_start"][2]["trial"]
-    exp = eng.experiment
+    exp = eng.experiments.current
     assert (exp.seed, exp.n_started, exp.n_trials) == (42, 3, 9)
     # the schedule continues at trial 4 with the method the seed put there
-    view = eng.begin_trial()
+    view = eng.experiments.begin_trial()
     assert view.number == 4 and view.method is None
-    eng.run_trial()
-    j = eng.auto_judge()
-    method = eng.record_outcome(j.outcome, j.failure_type)
+    eng.experiments.run_trial()
+    j = eng.experiments.auto_judge()
+    method = eng.experiments.record_outcome(j.outcome, j.failure_type)
     assert method == TrialSchedule(TACTILE_METHODS, 3, 42)[3].method
     eng.close()
     # the analysis reader sees the interrupted trial as not completed, the others as judged
@@ -82,19 +82,19 @@ def test_sigkill_mid_trial_then_resume(tmp_path):
 def test_resume_restores_undo_history_and_last_outcome(tmp_path):
     eng = Engine.create(tmp_path, FakeRig(), cloth="gray_towel", operator="t", model=FakeModel(),
                         session_id="s")
-    ep = eng.collect_episode(2)
-    eng.label_episode(ep.episode_id, 2)
-    eng.label_episode(ep.episode_id, 3)
-    eng.undo()                                  # back to 2
-    eng.start_experiment(1, "gray_towel", TACTILE_METHODS, 1, seed=1)
-    eng.begin_trial()
-    eng.run_trial()
-    eng.record_outcome("success")
+    ep = eng.collection.collect_episode(2)
+    eng.collection.label_episode(ep.episode_id, 2)
+    eng.collection.label_episode(ep.episode_id, 3)
+    eng.collection.undo()                                  # back to 2
+    eng.experiments.start_experiment(1, "gray_towel", TACTILE_METHODS, 1, seed=1)
+    eng.experiments.begin_trial()
+    eng.experiments.run_trial()
+    eng.experiments.record_outcome("success")
     eng.close()
     again = Engine.resume(tmp_path / "s", FakeRig(), model=FakeModel())
-    assert again.episodes()[0].label == 2
-    assert again.undo().label is None           # the remaining history: the first label
-    view = again.correct_outcome("grasp_failure", "slipped")
+    assert again.collection.episodes()[0].label == 2
+    assert again.collection.undo().label is None           # the remaining history: the first label
+    view = again.experiments.correct_outcome("grasp_failure", "slipped")
     assert view.number == 1 and view.method is not None   # judged trials show their method
     assert not [r for r in again.log.records if r["type"] == "trial_interrupted"]
     again.close()

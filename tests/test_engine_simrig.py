@@ -37,15 +37,15 @@ def test_closing_on_cloth_changes_the_readings_and_truth_follows_the_height():
 def test_episodes_and_trials_run_in_process(tmp_path):
     rig = SimRig(seed=3)
     eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="sim", seed=3)
-    views = list(eng.collect_batch(1, label_from_truth=True))
+    views = list(eng.collection.collect_batch(1, label_from_truth=True))
     assert len(views) == 4 and all(v.n_readings == 400 for v in views)
-    eng.start_experiment(1, methods=[FIXED_OPEN_LOOP], trials_per_method=2, seed=0)
+    eng.experiments.start_experiment(1, methods=[FIXED_OPEN_LOOP], trials_per_method=2, seed=0)
     for _ in range(2):
-        eng.begin_trial()
-        view = eng.run_trial()
+        eng.experiments.begin_trial()
+        view = eng.experiments.run_trial()
         assert len(view.attempts) == 1 and view.attempts[0].height_m == 0.237
-        j = eng.auto_judge()
-        assert eng.record_outcome(j.outcome, j.failure_type) == FIXED_OPEN_LOOP
+        j = eng.experiments.auto_judge()
+        assert eng.experiments.record_outcome(j.outcome, j.failure_type) == FIXED_OPEN_LOOP
     att = [r for r in eng.log.records if r["type"] == "attempt"]
     assert all("layers_pinched" in r["sim_truth"] for r in att)
     assert all("layers_held" in r["sim_truth_after_lift"] for r in att)

@@ -8,7 +8,10 @@ import time
 import pytest
 
 from analysis.logs import SessionLog
-from station.engine import Engine, EngineError, EngineStopped, judge
+from station import events as ev
+from station.engine import Engine
+from station.judge import judge
+from station.run_control import EngineError, EngineStopped
 from station.policies import FEEDBACK_TACTILE, FIXED_OPEN_LOOP, RANDOM_TACTILE, TACTILE_METHODS
 from station.rig import NotSimulated, RigUnavailable
 from tests.test_engine_fakes import FakeModel, FakeRig
@@ -31,7 +34,7 @@ def records(eng, kind):
 
 
 def test_episode_is_logged_at_once_unlabelled_with_readings_and_baseline(engine):
-    view = engine.collect_episode(2)
+    view = engine.collection.collect_episode(2)
     (rec,) = records(engine, "episode")
     assert rec["id"] == view.episode_id and rec["label"] is None
     assert abs(rec["height_m"] - 0.235) <= 0.002 + 1e-9
@@ -41,15 +44,15 @@ def test_episode_is_logged_at_once_unlabelled_with_readings_and_baseline(engine)
 
 
 def test_labels_are_records_and_undo_writes_the_inverse(engine):
-    ep = engine.collect_episode(1)
-    engine.label_episode(ep.episode_id, 1)
-    engine.label_episode(ep.episode_id, 2)          # relabel
-    engine.discard_episode(ep.episode_id, "crumpled")
-    assert engine.episode_counts() == {}
-    assert engine.undo().discarded is False         # -> restore record
-    assert engine.undo().label == 1                 # -> label record with the previous label
-    assert engine.undo().label is None
-    assert engine.undo() is None
+    ep = engine.collection.collect_episode(1)
+    engine.collection.label_episode(ep.episode_id, 1)
+    engine.collection.label_episode(ep.episode_id, 2)          # relabel
+    engine.collection.discard_episode(ep.episode_id, "crumpled")
+    assert engine.collection.episode_counts() == {}
+    assert engine.collection.undo().discarded is False         # -> restore record
+    assert engine.collection.undo().label == 1                 # -> label record with the previous label
+    assert engine.collection.undo().label is None
+    assert engine.collection.undo() is None
     kinds = [r["type"] for r in engine.log.records[2:]]
     assert kinds == ["label", "label", "discard", "restore", "label", "label"]
     assert [r["label"] for r in records(engine, "label")] == [1, 2, 1, None]
@@ -58,25 +61,25 @@ def test_labels_are_records_and_undo_writes_the_inverse(engine):
 
 def test_counts_per_cloth_and_label(engine):
     for layers in (0, 1, 1):
-        ep = engine.collect_episode(layers)
-        engine.label_episode(ep.episode_id, layers)
-    engine.collect_episode(3)
-    assert engine.episode_counts() == {"gray_towel": {0: 1, 1: 2, 2: 0, 3: 0, None: 1}}
+        ep = engine.collection.collect_episode(layers)
+        engine.collection.label_episode(ep.episode_id, layers)
+    engine.collection.collect_episode(3)
+    assert engine.collection.episode_counts() == {"gray_towel": {0: 1, 1: 2, 2: 0, 3: 0, None: 1}}
 
 
 def test_batch_is_shuffled_balanced_and_labels_from_truth(engine):
-    views = list(engine.collect_batch(2, label_from_truth=True))
+    views = list(engine.collection.collect_batch(2, label_from_truth=True))
     assert sorted(v.intended_layers for v in views) == [0, 0, 1, 1, 2, 2, 3, 3]
     assert all(v.label is not None for v in views)
     assert all(r["by"] == "ground_truth" for r in records(engine, "label"))
 
 
 def test_label_out_of_range_is_refused(engine):
-    ep = engine.collect_episode(1)
+    ep = engine.collection.collect_episode(1)
     with pytest.raises(ValueError, match="0-3"):
-        engine.label_episode(ep.episode_id, 4)
+        engine.collection.label_episode(ep.episode_id, 4)
     with pytest.raises(EngineError, match="no episode"):
-        engine.label_episode("nope", 1)
+        engine.collection.label_episode("nope", 1)
 
 
 # ------------------------------------------------------------ trials and blinding
@@ -85,29 +88,29 @@ def test_label_out_of_range_is_refused(engine):
 def run_experiment(engine, k=1, n=2, seed=11):
     events = []
     engine.subscribe(events.append)
-    engine.start_experiment(k, "gray_towel", TACTILE_METHODS, n, seed=seed)
+    engine.experiments.start_experiment(k, "gray_towel", TACTILE_METHODS, n, seed=seed)
     revealed = []
     for _ in range(n * 3):
-        view = engine.begin_trial()
+        view = engine.experiments.begin_trial()
         assert view.method is None
-        done = engine.run_trial()
+        done = engine.experiments.run_trial()
         assert done.state == "awaiting_outcome" and done.method is None
-        j = engine.auto_judge()
-        revealed.append(engine.record_outcome(j.outcome, j.failure_type, judged_by="auto"))
+        j = engine.experiments.auto_judge()
+        revealed.append(engine.experiments.record_outcome(j.outcome, j.failure_type, judged_by="auto"))
     return events, revealed
 
 
 def test_no_view_or_event_names_the_method_before_the_outcome(engine):
     events, revealed = run_experiment(engine)
     assert sorted(revealed) == sorted(TACTILE_METHODS * 2)
-    in_trial = [e for e in events if e.kind not in ("experiment", "outcome")]
-    assert {e.kind for e in in_trial} >= {"trial_started", "step", "attempt", "trial_finished"}
-    for ev in in_trial:  # the experiment's own method list is not a draw
-        text = repr(ev)
+    in_trial = [e for e in events if not isinstance(e, (ev.ExperimentStarted, ev.OutcomeRecorded))]
+    assert {type(e) for e in in_trial} >= {ev.TrialStarted, ev.Step, ev.AttemptMade, ev.TrialFinished}
+    for e in in_trial:  # the experiment's own method list is not a draw
+        text = repr(e) + e.message
         for m in TACTILE_METHODS:
-            assert m not in text, (ev.kind, text)
-    outcome_events = [e for e in events if e.kind == "outcome"]
-    assert [e.data["method"] for e in outcome_events] == revealed
+            assert m not in text, text
+    outcome_events = [e for e in events if isinstance(e, ev.OutcomeRecorded)]
+    assert [e.method for e in outcome_events] == revealed
     # the log holds the method from trial_start on
     starts = records(engine, "trial_start")
     assert [r["method"] for r in starts] == revealed
@@ -115,76 +118,76 @@ def test_no_view_or_event_names_the_method_before_the_outcome(engine):
 
 
 def test_trial_records_attempts_with_decisions_and_actions(engine):
-    engine.start_experiment(2, "gray_towel", [FEEDBACK_TACTILE], 1, seed=0)
-    engine.begin_trial()
-    view = engine.run_trial()
+    engine.experiments.start_experiment(2, "gray_towel", [FEEDBACK_TACTILE], 1, seed=0)
+    engine.experiments.begin_trial()
+    view = engine.experiments.run_trial()
     assert [a.height_m for a in view.attempts] == [0.239, 0.237, 0.235]
     assert [a.decision for a in view.attempts] == [1, 1, 2]
     assert [a.action for a in view.attempts] == ["deeper", "deeper", "lift"]
     att = records(engine, "attempt")
     assert [r["n"] for r in att] == [1, 2, 3]
     assert att[0]["counts"] == [0, 180, 0, 0] and len(att[0]["predictions"]) == 180
-    assert engine.auto_judge().outcome == "success"
-    assert engine.record_outcome("success") == FEEDBACK_TACTILE
+    assert engine.experiments.auto_judge().outcome == "success"
+    assert engine.experiments.record_outcome("success") == FEEDBACK_TACTILE
     assert records(engine, "outcome")[0]["attempts"] == 3
 
 
 def test_each_outcome_type_and_a_correction(engine):
-    engine.start_experiment(1, "gray_towel", [FIXED_OPEN_LOOP], 5, seed=0)
+    engine.experiments.start_experiment(1, "gray_towel", [FIXED_OPEN_LOOP], 5, seed=0)
     cases = [("success", None), ("prediction_failure", "premature"),
              ("prediction_failure", "exhausted"), ("grasp_failure", "wrong_layers"),
              ("grasp_failure", "slipped")]
     for outcome, ftype in cases:
-        engine.begin_trial()
-        engine.run_trial()
-        assert engine.record_outcome(outcome, ftype, note=f"n {ftype}") == FIXED_OPEN_LOOP
+        engine.experiments.begin_trial()
+        engine.experiments.run_trial()
+        assert engine.experiments.record_outcome(outcome, ftype, note=f"n {ftype}") == FIXED_OPEN_LOOP
     assert [(r["outcome"], r["failure_type"]) for r in records(engine, "outcome")] == cases
-    view = engine.correct_outcome("success", None, "looked again")
+    view = engine.experiments.correct_outcome("success", None, "looked again")
     assert view.outcome == "success" and view.number == 5
     (corr,) = records(engine, "outcome_correction")
     assert corr["trial"] == records(engine, "trial_start")[-1]["trial"]
     with pytest.raises(ValueError, match="failure_type"):
-        engine.correct_outcome("grasp_failure", "premature")
-    assert engine.experiment.finished
+        engine.experiments.correct_outcome("grasp_failure", "premature")
+    assert engine.experiments.current.finished
     with pytest.raises(EngineError, match="finished"):
-        engine.begin_trial()
+        engine.experiments.begin_trial()
 
 
 def test_live_results_match_the_analysis_tables(engine):
     run_experiment(engine, n=2)
-    table = engine.results()
+    table = engine.experiments.results()
     assert sum(r.n for r in table.rows) == 6
     assert {r.method for r in table.rows} == set(TACTILE_METHODS)
 
 
 def test_live_results_do_not_name_the_running_trials_method(engine):
-    engine.start_experiment(1, "gray_towel", TACTILE_METHODS, 1, seed=4)
-    engine.begin_trial()
-    engine.run_trial()
-    live = engine.results().to_dict()
+    engine.experiments.start_experiment(1, "gray_towel", TACTILE_METHODS, 1, seed=4)
+    engine.experiments.begin_trial()
+    engine.experiments.run_trial()
+    live = engine.experiments.results().to_dict()
     assert live["rows"] == [] and live["not_completed"] == []  # the row would name the method
-    method = engine.record_outcome("success")
-    assert [r.method for r in engine.results().rows] == [method]
+    method = engine.experiments.record_outcome("success")
+    assert [r.method for r in engine.experiments.results().rows] == [method]
 
 
 def test_outcome_needs_a_finished_trial_and_method_needs_a_model(tmp_path):
     eng = Engine.create(tmp_path, FakeRig(), cloth="gray_towel", operator="t")
     with pytest.raises(EngineError, match="classifier"):
-        eng.start_experiment(1, methods=TACTILE_METHODS, trials_per_method=1, seed=0)
-    eng.start_experiment(1, methods=[FIXED_OPEN_LOOP], trials_per_method=1, seed=0)
-    eng.begin_trial()
+        eng.experiments.start_experiment(1, methods=TACTILE_METHODS, trials_per_method=1, seed=0)
+    eng.experiments.start_experiment(1, methods=[FIXED_OPEN_LOOP], trials_per_method=1, seed=0)
+    eng.experiments.begin_trial()
     with pytest.raises(EngineError, match="waiting for an outcome"):
-        eng.record_outcome("success")
+        eng.experiments.record_outcome("success")
     with pytest.raises(EngineError, match="not finished"):
-        eng.begin_trial()
+        eng.experiments.begin_trial()
     eng.close()
 
 
 def test_operator_sets_the_cloth_before_the_draw(engine):
-    engine.start_experiment(1, "gray_towel", [FIXED_OPEN_LOOP], 2, seed=0)
+    engine.experiments.start_experiment(1, "gray_towel", [FIXED_OPEN_LOOP], 2, seed=0)
     n_records = len(engine.log.records)
     assert engine.rig.resets == 0
-    engine.begin_trial()
+    engine.experiments.begin_trial()
     assert engine.rig.resets == 1                  # stack re-laid (simulator) ...
     assert len(engine.log.records) == n_records + 1  # ... then trial_start written
 
@@ -210,28 +213,28 @@ def test_auto_judge_rules(args, expected):
 def test_auto_judge_on_the_fake_world(tmp_path):
     rig = FakeRig(slip=True)
     eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="t", model=FakeModel())
-    eng.start_experiment(1, methods=[FEEDBACK_TACTILE], trials_per_method=2, seed=0)
-    eng.begin_trial()
-    eng.run_trial()
-    assert (eng.auto_judge().outcome, eng.auto_judge().failure_type) == ("grasp_failure", "slipped")
-    eng.record_outcome("grasp_failure", "slipped")
+    eng.experiments.start_experiment(1, methods=[FEEDBACK_TACTILE], trials_per_method=2, seed=0)
+    eng.experiments.begin_trial()
+    eng.experiments.run_trial()
+    assert (eng.experiments.auto_judge().outcome, eng.experiments.auto_judge().failure_type) == ("grasp_failure", "slipped")
+    eng.experiments.record_outcome("grasp_failure", "slipped")
     eng.model = FakeModel(wrong={1: 0})   # never says 1: exhausted though 1 was pinched
     rig.slip = False
-    eng.begin_trial()
-    view = eng.run_trial()
+    eng.experiments.begin_trial()
+    view = eng.experiments.run_trial()
     assert len(view.attempts) == 10
-    assert eng.auto_judge().failure_type == "exhausted"
+    assert eng.experiments.auto_judge().failure_type == "exhausted"
     eng.close()
 
 
 def test_auto_judge_refused_on_a_real_robot(tmp_path):
     eng = Engine.create(tmp_path, FakeRig(simulated=False), cloth="gray_towel", operator="t",
                         model=FakeModel())
-    eng.start_experiment(1, methods=[FIXED_OPEN_LOOP], trials_per_method=1, seed=0)
-    eng.begin_trial()
-    eng.run_trial()
+    eng.experiments.start_experiment(1, methods=[FIXED_OPEN_LOOP], trials_per_method=1, seed=0)
+    eng.experiments.begin_trial()
+    eng.experiments.run_trial()
     with pytest.raises(NotSimulated):
-        eng.auto_judge()
+        eng.experiments.auto_judge()
     eng.close()
 
 
@@ -243,7 +246,7 @@ def _run_in_thread(engine):
 
     def work():
         try:
-            result["view"] = engine.run_trial()
+            result["view"] = engine.experiments.run_trial()
         except Exception as exc:  # pragma: no cover - reported by the assertion
             result["error"] = exc
     th = threading.Thread(target=work)
@@ -254,42 +257,42 @@ def _run_in_thread(engine):
 def test_abort_from_another_thread_ends_the_running_trial(tmp_path):
     rig = FakeRig(step_delay=0.02)
     eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="t", model=FakeModel(wrong={1: 0}))
-    eng.start_experiment(1, methods=[RANDOM_TACTILE], trials_per_method=2, seed=0)
-    eng.begin_trial()
+    eng.experiments.start_experiment(1, methods=[RANDOM_TACTILE], trials_per_method=2, seed=0)
+    eng.experiments.begin_trial()
     th, result = _run_in_thread(eng)
     while not records(eng, "attempt"):
         time.sleep(0.005)
-    eng.abort_trial("cloth fell")
+    eng.experiments.abort_trial("cloth fell")
     th.join(2.0)
     assert not th.is_alive()
     assert result["view"].state == "aborted"
     (ab,) = records(eng, "trial_aborted")
     assert "cloth fell" in ab["reason"]
     assert len(records(eng, "attempt")) < 10
-    eng.begin_trial()  # the next one may start
+    eng.experiments.begin_trial()  # the next one may start
     eng.close()
 
 
 def test_emergency_stop_from_another_thread_stops_rig_and_run(tmp_path):
     rig = FakeRig(step_delay=0.02)
     eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="t", model=FakeModel(wrong={1: 0}))
-    eng.start_experiment(1, methods=[FEEDBACK_TACTILE], trials_per_method=2, seed=0)
-    eng.begin_trial()
+    eng.experiments.start_experiment(1, methods=[FEEDBACK_TACTILE], trials_per_method=2, seed=0)
+    eng.experiments.begin_trial()
     th, result = _run_in_thread(eng)
     time.sleep(0.1)
-    eng.emergency_stop("hand in the workspace")
+    eng.control.emergency_stop("hand in the workspace")
     th.join(2.0)
     assert not th.is_alive() and rig.stops == 1
     assert result["view"].state == "aborted"
     assert "emergency" in records(eng, "trial_aborted")[0]["reason"]
     assert eng.state == "stopped"
     with pytest.raises(EngineStopped):
-        eng.begin_trial()
+        eng.experiments.begin_trial()
     with pytest.raises(EngineStopped):
-        eng.collect_episode(1)
-    eng.clear_stop()
+        eng.collection.collect_episode(1)
+    eng.control.clear_stop()
     assert rig.calls[-1] == "recover" and eng.state == "idle"
-    eng.begin_trial()
+    eng.experiments.begin_trial()
     eng.close()
 
 
@@ -297,9 +300,9 @@ def test_daemon_gone_pauses_until_the_operator_continues(tmp_path):
     rig = FakeRig()
     eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="t", model=FakeModel())
     events = []
-    eng.subscribe(events.append)
-    eng.start_experiment(1, methods=[FEEDBACK_TACTILE], trials_per_method=1, seed=0)
-    eng.begin_trial()
+    eng.control.subscribe(events.append)
+    eng.experiments.start_experiment(1, methods=[FEEDBACK_TACTILE], trials_per_method=1, seed=0)
+    eng.experiments.begin_trial()
     rig.fail_next = RigUnavailable("franka", "no reply after 2 tries")
     th, result = _run_in_thread(eng)
     while eng.state != "paused":
@@ -307,11 +310,11 @@ def test_daemon_gone_pauses_until_the_operator_continues(tmp_path):
     n_calls = len(rig.calls)
     time.sleep(0.1)
     assert len(rig.calls) == n_calls        # nothing moves while paused
-    assert "franka" in eng.pause_reason
-    eng.continue_run()
+    assert "franka" in eng.control.pause_reason
+    eng.control.continue_run()
     th.join(2.0)
     assert result["view"].state == "awaiting_outcome"
-    assert [e.kind for e in events if e.kind in ("paused", "resumed")] == ["paused", "resumed"]
+    assert [type(e) for e in events] == [ev.Paused, ev.Resumed]
     assert len(records(eng, "attempt")) == 1  # the interrupted attempt was redone, logged once
     eng.close()
 
@@ -321,13 +324,13 @@ def test_refused_motion_aborts_the_trial_with_the_reason(tmp_path):
 
     rig = FakeRig()
     eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="t", model=FakeModel())
-    eng.start_experiment(1, methods=[FEEDBACK_TACTILE], trials_per_method=2, seed=0)
-    eng.begin_trial()
+    eng.experiments.start_experiment(1, methods=[FEEDBACK_TACTILE], trials_per_method=2, seed=0)
+    eng.experiments.begin_trial()
     rig.fail_next = RigRefused("franka", "refused", "move: z below limits.z_min")
     with pytest.raises(RigRefused):
-        eng.run_trial()
+        eng.experiments.run_trial()
     (ab,) = records(eng, "trial_aborted")
     assert "z_min" in ab["reason"]
     assert eng.state == "idle"
-    eng.begin_trial()  # the run goes on with the next trial
+    eng.experiments.begin_trial()  # the run goes on with the next trial
     eng.close()

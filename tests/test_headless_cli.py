@@ -3,7 +3,7 @@
 from pathlib import Path
 
 from station.cli import build_parser
-from station.headless import normalize_args, run
+from station.options import normalize
 from station.policies import FIXED_OPEN_LOOP
 
 
@@ -15,17 +15,24 @@ def test_headless_options_parse_next_to_the_station_options():
     args = parse("--headless", "--auto-judge", "--k", "2", "--cloth", "white_towel",
                  "--methods", FIXED_OPEN_LOOP, "--trials", "3", "--seed", "9",
                  "--model", "m.npz", "--session", "night")
-    normalize_args(args)
-    assert args.headless and args.auto_judge
+    normalize(args, operator="headless")
+    assert args.headless and args.auto_judge and args.operator == "headless"
     assert args.k == [2] and args.cloth == ["white_towel"] and args.methods == [FIXED_OPEN_LOOP]
     assert (args.trials, args.seed, args.model, args.session) == (3, 9, Path("m.npz"), "night")
     assert isinstance(args.logs, Path) and isinstance(args.models, Path)
 
 
+def test_several_cloths_run_one_experiment_each():
+    # docs/simulator.md: `singulate station --study --k 1 2 --cloth gray_towel white_towel ...`
+    args = parse("--study", "--k", "1", "2", "--cloth", "gray_towel", "white_towel")
+    normalize(args, operator="study")
+    assert args.cloth == ["gray_towel", "white_towel"] and args.k == [1, 2]
+
+
 def test_study_through_the_cli_entry_prints_the_tables(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     args = parse("--study", "--methods", FIXED_OPEN_LOOP, "--trials", "2", "--seed", "1")
-    assert run(args) == 0
+    assert args._run(args) == 0
     out = capsys.readouterr().out
     assert "Fixed-Open-Loop" in out and "2 simulated trials" in out
     assert (tmp_path / "models" / "tactile_knn.npz").is_file()  # bootstrapped for the newcomer
@@ -37,7 +44,7 @@ def test_headless_without_daemons_fails_with_one_line(tmp_path, capsys):
     write_sim_config(cfg, free_base_port())
     args = parse("--headless", "--config", str(cfg), "--models", str(tmp_path),
                  "--logs", str(tmp_path / "logs"))
-    assert run(args) == 2
+    assert args._run(args) == 2
     assert "singulate daemons --sim" in capsys.readouterr().err
 
 

@@ -9,7 +9,8 @@ from analysis.logs import SessionLog
 from hw_daemons.config import load_config
 from station.engine import Engine
 from station.policies import FIXED_OPEN_LOOP
-from station.rig import DaemonRig
+from station.events import Paused, Step
+from station.rig_daemons import DaemonRig
 from tests.helpers import SimDaemons, free_base_port, write_sim_config
 
 
@@ -26,24 +27,25 @@ def test_killed_daemons_pause_the_trial_then_abort(tmp_path):
 
         def on_event(ev):
             events.append(ev)
-            if ev.kind == "step" and ev.data["step"] == "slide":
+            if isinstance(ev, Step) and ev.step == "slide":
                 slid.set()
-            if ev.kind == "paused":
+            if isinstance(ev, Paused):
                 paused.set()
         eng.subscribe(on_event)
-        eng.start_experiment(1, methods=[FIXED_OPEN_LOOP], trials_per_method=1, seed=0)
-        eng.begin_trial()
+        eng.control.subscribe(on_event)
+        eng.experiments.start_experiment(1, methods=[FIXED_OPEN_LOOP], trials_per_method=1, seed=0)
+        eng.experiments.begin_trial()
         result = {}
-        worker = threading.Thread(target=lambda: result.setdefault("view", eng.run_trial()))
+        worker = threading.Thread(target=lambda: result.setdefault("view", eng.experiments.run_trial()))
         worker.start()
         assert slid.wait(20)
         daemons.proc.kill()                       # the whole lab goes away mid-attempt
-        assert paused.wait(30), [e.kind for e in events][-5:]
-        assert eng.state == "paused" and eng.pause_reason
-        n_steps = sum(e.kind == "step" for e in events)
+        assert paused.wait(30), events[-5:]
+        assert eng.state == "paused" and eng.control.pause_reason
+        n_steps = sum(isinstance(e, Step) for e in events)
         time.sleep(0.3)
-        assert sum(e.kind == "step" for e in events) == n_steps  # nothing moves while paused
-        eng.abort_trial("lab gone")
+        assert sum(isinstance(e, Step) for e in events) == n_steps  # nothing moves while paused
+        eng.experiments.abort_trial("lab gone")
         worker.join(10)
         assert not worker.is_alive() and result["view"].state == "aborted"
         assert [r for r in log.records if r["type"] == "trial_aborted"]

@@ -2,7 +2,7 @@
 
 from hw_daemons.commands import CommandFailed
 from hw_daemons.protocol import BUSY
-from station.rig import DaemonRig
+from station.rig_daemons import DaemonRig
 
 
 class FakeClient:

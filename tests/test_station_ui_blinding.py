@@ -26,14 +26,14 @@ async def test_no_method_name_anywhere_while_a_trial_runs_or_waits_for_its_outco
         await pilot.pause()
         assert leaked(all_rendered_text(app))       # revealed after the outcome
         await pilot.press("enter")                    # the next trial: method drawn, hidden
-        await until(pilot, lambda: engine.current_trial is not None
-                    and engine.current_trial.state == "running", "trial running")
+        await until(pilot, lambda: engine.experiments.current_trial is not None
+                    and engine.experiments.current_trial.state == "running", "trial running")
         for tab in ("f2", "f3", "f1", "f2"):        # every tab while it runs
             await show_tab(pilot, app, tab)
             await pilot.pause()
             assert leaked(all_rendered_text(app)) == [], tab
         await robot_idle(pilot, app)
-        assert engine.current_trial.state == "awaiting_outcome"
+        assert engine.experiments.current_trial.state == "awaiting_outcome"
         for tab in ("f3", "f2"):
             await show_tab(pilot, app, tab)
             assert leaked(all_rendered_text(app)) == [], tab

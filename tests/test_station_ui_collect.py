@@ -51,7 +51,7 @@ async def test_relabel_discard_and_undo_are_new_records_and_show_at_once(tmp_pat
         assert table.get_row_at(0)[5] == "3 layers"
         kinds = [r["type"] for r in engine.log.records if r["type"] in ("label", "discard", "restore")]
         assert kinds == ["label", "label", "label", "discard", "restore", "label"]
-        assert [e.label for e in engine.episodes()] == [3, 1]
+        assert [e.label for e in engine.collection.episodes()] == [3, 1]
         assert records(engine, "episode")[0]["label"] is None   # never edited
 
 

@@ -2,28 +2,24 @@
 
 from __future__ import annotations
 
-import argparse
 import tomllib
 
 import pytest
 
-from station.launch import (add_demo_arguments, add_station_arguments, describe_session,
-                            write_demo_config)
+from station.cli import build_parser
+from station.launch import describe_session, write_demo_config
 
 
-def test_demo_and_station_options_with_a_parser_that_already_has_config():
-    demo = argparse.ArgumentParser()
-    demo.add_argument("--config")           # the lead's CLI may define it globally
-    add_demo_arguments(demo)
-    args = demo.parse_args(["--speed", "4", "--base-port", "17000", "--session", "day1"])
+def test_demo_and_station_options():
+    args = build_parser("demo").parse_args(["demo", "--speed", "4", "--base-port", "17000",
+                                            "--session", "day1"])
     assert (args.speed, args.base_port, args.session, args.logs, args.models) == \
-        (4.0, 17000, "day1", "logs", "models")
-    station = argparse.ArgumentParser()
-    add_station_arguments(station)
-    args = station.parse_args(["--config", "robot.toml", "--cloth", "white_towel"])
-    assert args.config == "robot.toml" and args.cloth == "white_towel"
+        (4.0, 17000, "day1", None, "models")      # --logs: each runner has its default
+    args = build_parser("station").parse_args(["station", "--config", "robot.toml",
+                                               "--cloth", "white_towel"])
+    assert args.config == "robot.toml" and args.cloth == ["white_towel"]
     with pytest.raises(SystemExit):
-        station.parse_args(["--speed", "4"])   # only the demo has a simulated clock
+        build_parser("station").parse_args(["station", "--speed", "4"])   # only the demo has a simulated clock
 
 
 def test_demo_config_keeps_the_users_keys_and_overrides_port_and_speed(tmp_path):
@@ -45,10 +41,10 @@ def test_describe_session_counts_episodes_and_trials(tmp_path):
     from tests.test_engine_fakes import FakeModel, FakeRig
 
     engine = Engine.create(tmp_path, FakeRig(), cloth="gray_towel", operator="ana", model=FakeModel())
-    engine.collect_episode(1)
-    engine.collect_episode(2)
-    engine.start_experiment(1, trials_per_method=1)
-    engine.begin_trial()
+    engine.collection.collect_episode(1)
+    engine.collection.collect_episode(2)
+    engine.experiments.start_experiment(1, trials_per_method=1)
+    engine.experiments.begin_trial()
     path = engine.log.path
     engine.close()
     text = describe_session(path)

@@ -18,8 +18,8 @@ async def test_abort_key_aborts_a_running_trial_and_logs_it(tmp_path):
     async with app.run_test(size=SIZE) as pilot:
         await start_experiment(pilot, app, trials_per_method=1)
         await pilot.press("enter")
-        await until(pilot, lambda: engine.current_trial is not None
-                    and engine.current_trial.state == "running", "trial running")
+        await until(pilot, lambda: engine.experiments.current_trial is not None
+                    and engine.experiments.current_trial.state == "running", "trial running")
         await pilot.press("a")
         await robot_idle(pilot, app)
         (rec,) = records(engine, "trial_aborted")
@@ -27,7 +27,7 @@ async def test_abort_key_aborts_a_running_trial_and_logs_it(tmp_path):
         assert records(engine, "outcome") == []
         assert "aborted" in str(app.trials_pane.query_one("#method-reveal").render())
         await run_trial(pilot, app)                      # the next trial runs normally
-        assert engine.current_trial.state == "awaiting_outcome"
+        assert engine.experiments.current_trial.state == "awaiting_outcome"
 
 
 async def test_abort_before_running_aborts_the_waiting_trial_too(tmp_path):
@@ -38,7 +38,7 @@ async def test_abort_before_running_aborts_the_waiting_trial_too(tmp_path):
         await run_trial(pilot, app)                      # awaiting its outcome
         await pilot.press("a")
         await pilot.pause()
-        assert len(records(engine, "trial_aborted")) == 1 and engine.current_trial is None
+        assert len(records(engine, "trial_aborted")) == 1 and engine.experiments.current_trial is None
 
 
 async def test_escape_stops_the_arm_and_opens_the_gripper_from_any_screen(tmp_path):
@@ -47,11 +47,11 @@ async def test_escape_stops_the_arm_and_opens_the_gripper_from_any_screen(tmp_pa
     async with app.run_test(size=SIZE) as pilot:
         await start_experiment(pilot, app, trials_per_method=1)
         await pilot.press("enter")
-        await until(pilot, lambda: engine.current_trial is not None
-                    and engine.current_trial.state == "running", "trial running")
+        await until(pilot, lambda: engine.experiments.current_trial is not None
+                    and engine.experiments.current_trial.state == "running", "trial running")
         await pilot.press("n")                           # a dialog is open...
         await screen_shown(pilot, app, "NoteScreen")
-        assert engine.current_trial.state == "running"
+        assert engine.experiments.current_trial.state == "running"
         await pilot.press("escape")                      # ...the panic key still works
         await robot_idle(pilot, app)
         assert engine.rig.stops >= 1 and not engine.rig.closed
@@ -61,12 +61,12 @@ async def test_escape_stops_the_arm_and_opens_the_gripper_from_any_screen(tmp_pa
         assert len(records(engine, "trial_aborted")) == 1
         await pilot.press("enter")                       # nothing moves while stopped
         await pilot.pause()
-        assert engine.current_trial is None and not app.robot_busy
+        assert engine.experiments.current_trial is None and not app.robot_busy
         await pilot.press("r")                           # the operator releases the stop
         await until(pilot, lambda: engine.state == "idle" and banner_text(app) == "", "released")
         engine.rig.step_delay = 0.0
         await run_trial(pilot, app)
-        assert engine.current_trial.state == "awaiting_outcome"
+        assert engine.experiments.current_trial.state == "awaiting_outcome"
 
 
 async def test_escape_during_collection_stops_too(tmp_path):
@@ -98,7 +98,7 @@ async def test_a_daemon_that_stops_answering_pauses_until_resumed(tmp_path):
         await show_tab(pilot, app, "f1")                 # resume works from any tab
         await pilot.press("r")
         await robot_idle(pilot, app)
-        assert engine.current_trial.state == "awaiting_outcome"
+        assert engine.experiments.current_trial.state == "awaiting_outcome"
         assert banner_text(app) == ""
 
 
@@ -123,4 +123,42 @@ async def test_resume_refuses_while_the_daemon_is_still_gone(tmp_path):
         gone[:] = [DaemonState("franka", "alive")]       # it is back
         await pilot.press("r")
         await robot_idle(pilot, app)
-        assert engine.current_trial.state == "awaiting_outcome"
+        assert engine.experiments.current_trial.state == "awaiting_outcome"
+
+
+async def test_the_app_reads_the_engines_one_busy_flag(tmp_path):
+    # a robot call started outside the UI (a headless caller, the bootstrap) holds the robot:
+    # the station sees it busy and starts nothing of its own
+    import threading
+
+    engine = fake_engine(tmp_path, step_delay=0.1)
+    app = station(engine)
+    shown = []
+    app.notify = lambda message, **kw: shown.append(message)
+    async with app.run_test(size=SIZE) as pilot:
+        await keyboard_ready(pilot, app)
+        worker = threading.Thread(target=lambda: engine.collection.collect_episode(1))
+        worker.start()
+        await until(pilot, lambda: engine.control.busy, "the other call claimed the robot")
+        assert app.robot_busy
+        await pilot.press("space")
+        await pilot.pause()
+        assert any("busy" in m for m in shown)
+        worker.join(10)
+        await until(pilot, lambda: not app.robot_busy, "robot free again")
+        assert len(records(engine, "episode")) == 1
+
+
+async def test_a_stop_before_the_session_is_open_recovers_the_arm_when_released(tmp_path):
+    from station.app import make_app
+    from tests.test_engine_fakes import FakeRig
+
+    rig = FakeRig()
+    app = make_app({}, rig=rig, status_interval_s=0.2, plot_hz=4.0)   # no engine yet
+    async with app.run_test(size=SIZE) as pilot:
+        await pilot.press("escape")
+        await until(pilot, lambda: "EMERGENCY STOP" in banner_text(app), "stop banner")
+        assert rig.stops == 1 and app.control.stopped
+        await pilot.press("r")
+        await until(pilot, lambda: not app.control.stopped and banner_text(app) == "", "released")
+        assert rig.calls[-1] == "recover"      # the arm's stop latch is cleared, not only the banner

@@ -55,10 +55,10 @@ def _interrupted_session(tmp_path) -> str:
     """A session killed mid-trial: trial_start written, no outcome."""
     engine = Engine.create(tmp_path / "logs", FakeRig(), cloth="gray_towel", operator="test",
                            model=FakeModel(), seed=1, session_id="lab_day")
-    engine.collect_episode(1)
-    engine.start_experiment(1, trials_per_method=1)
-    engine.begin_trial()
-    engine.run_trial()
+    engine.collection.collect_episode(1)
+    engine.experiments.start_experiment(1, trials_per_method=1)
+    engine.experiments.begin_trial()
+    engine.experiments.run_trial()
     engine.log.close()          # the station died here (no outcome)
     return "lab_day"
 
@@ -83,10 +83,10 @@ async def test_session_option_resumes_after_a_kill_and_the_next_trial_runs(tmp_p
         await until(pilot, lambda: app.engine is not None, "engine attached")
         engine = app.engine
         assert engine.log.path.name == name
-        assert len(engine.episodes()) == 1
-        assert "interrupted" in [t.state for t in engine.trials()]
+        assert len(engine.collection.episodes()) == 1
+        assert "interrupted" in [t.state for t in engine.experiments.trials()]
         assert any("Resumed session lab_day" in m for m in startup.said)
-        await start_experiment(pilot, app, trials_per_method=1) if engine.experiment is None else None
+        await start_experiment(pilot, app, trials_per_method=1) if engine.experiments.current is None else None
         await pilot.press("f2")
         await run_trial(pilot, app)
         await pilot.press("s")
@@ -120,4 +120,4 @@ async def test_new_session_instead_of_resuming(tmp_path):
         await screen_shown(pilot, app, "ResumeScreen")
         await pilot.press("n")
         await until(pilot, lambda: app.engine is not None, "engine attached")
-        assert app.engine.log.path.name != "lab_day" and app.engine.episodes() == []
+        assert app.engine.log.path.name != "lab_day" and app.engine.collection.episodes() == []

@@ -19,7 +19,7 @@ async def test_setup_dialog_starts_an_experiment_with_ten_trials_per_method_by_d
         dialog = await screen_shown(pilot, app, "ExperimentSetupScreen")
         assert dialog.query_one("#setup-trials").value == "10"
         await pilot.press("ctrl+s")
-        await until(pilot, lambda: engine.experiment is not None, "experiment")
+        await until(pilot, lambda: engine.experiments.current is not None, "experiment")
     (exp,) = records(engine, "experiment")
     assert exp["target_k"] == 1 and exp["trials_per_method"] == 10 and exp["cloth"] == "gray_towel"
     assert len(exp["methods"]) == 3
@@ -36,7 +36,7 @@ async def test_setup_dialog_refuses_zero_trials_and_names_the_field(tmp_path):
         await pilot.press("ctrl+s")
         await pilot.pause()
         assert "trials per method must be at least 1" in str(app.screen.query_one("#setup-error").render())
-        assert engine.experiment is None
+        assert engine.experiments.current is None
 
 
 async def test_a_trial_shows_each_attempt_and_waits_for_the_outcome(tmp_path):
@@ -45,7 +45,7 @@ async def test_a_trial_shows_each_attempt_and_waits_for_the_outcome(tmp_path):
     async with app.run_test(size=SIZE) as pilot:
         await start_experiment(pilot, app, trials_per_method=1)
         await run_trial(pilot, app)
-        trial = engine.current_trial
+        trial = engine.experiments.current_trial
         assert trial.state == "awaiting_outcome"
         table = app.trials_pane.query_one("#trial-attempts", DataTable)
         assert table.row_count == len(trial.attempts) >= 1
@@ -126,3 +126,17 @@ async def test_next_trial_after_the_outcome_and_results_tab_counts_it(tmp_path):
         progress = app.results_pane.query_one("#method-progress", DataTable)
         done = {progress.get_row(m)[1] for m in methods}
         assert done == {"1/1"}
+
+
+async def test_without_a_classifier_the_setup_dialog_offers_the_methods_that_can_run(tmp_path):
+    engine = fake_engine(tmp_path, model=False)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await show_tab(pilot, app, "f2")
+        await pilot.press("ctrl+n")
+        dialog = await screen_shown(pilot, app, "ExperimentSetupScreen")
+        offered = [o.value for o in dialog.query_one("#setup-methods")._options]
+        assert offered == ["Fixed-Open-Loop"]    # the tactile methods need a classifier
+        await pilot.press("ctrl+s")
+        await until(pilot, lambda: engine.experiments.current is not None, "experiment")
+    assert records(engine, "experiment")[0]["methods"] == ["Fixed-Open-Loop"]

@@ -9,6 +9,7 @@ from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.widgets import DataTable, Input, Label, Static
 
+from station import messages
 from station.screens.pane import StationPane
 
 LABEL_COLUMNS = (0, 1, 2, 3)
@@ -73,20 +74,26 @@ class CollectPane(StationPane):
         table = self.query_one("#episodes", DataTable)
         table.clear()
         self._ids.clear()
-        for ep in engine.episodes():
+        for ep in engine.collection.episodes():
             self._put_episode(ep)
         if table.row_count:
             table.move_cursor(row=table.row_count - 1)
         self._update_counts()
 
-    def engine_event(self, event) -> None:
-        if event.kind in ("episode", "episode_updated"):
-            self._put_episode(event.data["episode"], newest=event.kind == "episode")
-            self._update_counts()
-        elif event.kind == "step" and (self.batch_running or self.app.robot_busy):
-            self.query_one("#collect-activity", Static).update(f"robot: {event.data.get('step', '')}")
-        elif event.kind == "progress":
-            self.query_one("#collect-activity", Static).update(event.message)
+    def on_episode_recorded(self, message: messages.EpisodeRecorded) -> None:
+        self._put_episode(message.event.episode, newest=True)
+        self._update_counts()
+
+    def on_episode_updated(self, message: messages.EpisodeUpdated) -> None:
+        self._put_episode(message.event.episode)
+        self._update_counts()
+
+    def on_step(self, message: messages.Step) -> None:
+        if self.batch_running or self.app.robot_busy:
+            self.query_one("#collect-activity", Static).update(f"robot: {message.event.step}")
+
+    def on_progress(self, message: messages.Progress) -> None:
+        self.query_one("#collect-activity", Static).update(message.event.message)
 
     def robot_finished(self, message) -> None:
         if message.what.startswith("episode") or message.what.startswith("batch"):
@@ -125,7 +132,7 @@ class CollectPane(StationPane):
             return
         table = self.query_one("#episode-counts", DataTable)
         table.clear()
-        counts = self.engine.episode_counts()
+        counts = self.engine.collection.episode_counts()
         for cloth in sorted(counts):
             per = counts[cloth]
             table.add_row(cloth, *(str(per.get(l, 0)) for l in LABEL_COLUMNS), str(per.get(None, 0)),
@@ -160,7 +167,7 @@ class CollectPane(StationPane):
             return
         layers = self.intended_layers
         if self.app.run_robot(f"episode (intended {layers})",
-                              lambda: self.engine.collect_episode(layers)):
+                              lambda: self.engine.collection.collect_episode(layers)):
             self.query_one("#collect-activity", Static).update("recording an episode…")
 
     def action_run_batch(self) -> None:
@@ -178,7 +185,7 @@ class CollectPane(StationPane):
 
         def batch():
             done = 0
-            for _ in self.engine.collect_batch(n):
+            for _ in self.engine.collection.collect_batch(n):
                 done += 1
                 if self._batch_stop:   # the operator pressed abort: stop after this episode
                     break
@@ -200,7 +207,7 @@ class CollectPane(StationPane):
             self.app.notify("No episode to label yet: run one with space.", severity="warning")
             return
         try:
-            self.engine.label_episode(episode_id, int(label))
+            self.engine.collection.label_episode(episode_id, int(label))
         except Exception as exc:
             self.app.report_error(f"Label: {exc}")
             return
@@ -211,11 +218,11 @@ class CollectPane(StationPane):
         if self.engine is None or episode_id is None:
             return
         try:
-            current = next(e for e in self.engine.episodes() if e.episode_id == episode_id)
-            if current.discarded:
-                self.engine.restore_episode(episode_id)
+            collection = self.engine.collection
+            if collection.episode(episode_id).discarded:
+                collection.restore_episode(episode_id)
             else:
-                self.engine.discard_episode(episode_id, "operator")
+                collection.discard_episode(episode_id, "operator")
         except Exception as exc:
             self.app.report_error(f"Discard: {exc}")
 
@@ -223,7 +230,7 @@ class CollectPane(StationPane):
         if self.engine is None:
             return
         try:
-            ep = self.engine.undo()
+            ep = self.engine.collection.undo()
         except Exception as exc:
             self.app.report_error(f"Undo: {exc}")
             return

@@ -1,4 +1,8 @@
-"""What every tab pane of the station has: hooks the app calls on the UI thread."""
+"""What every tab pane of the station has: hooks the app calls on the UI thread.
+
+Engine events arrive as Textual messages (``station.messages``): a pane
+handles the kinds it shows with ``on_<kind>`` methods.
+"""
 
 from __future__ import annotations
 
@@ -13,9 +17,6 @@ class StationPane(Vertical):
     def engine_attached(self, engine) -> None:
         """The session is open: show its state."""
         self.engine = engine
-
-    def engine_event(self, event) -> None:
-        """An ``EngineEvent`` arrived (see ``station.engine``)."""
 
     def focus_main(self) -> None:
         """Give the keyboard to this pane, so its single-key bindings work."""

@@ -9,13 +9,13 @@ from __future__ import annotations
 from textual.app import ComposeResult
 from textual.widgets import DataTable, Label, Static
 
+from station import messages
 from station.screens.pane import StationPane
+from station.views import OPEN_STATES
 
 _RESULT_COLUMNS = (("cloth", "cloth"), ("k", "k"), ("method", "method"), ("success", "success"),
                    ("pred", "prediction failures"), ("grasp", "grasp failures"),
                    ("attempts", "attempts"), ("ci", "success 95 % CI"), ("p", "p vs reference"))
-
-OPEN_STATES = ("ready", "running", "paused", "awaiting_outcome")
 
 
 def _attempts_text(row) -> str:
@@ -72,17 +72,31 @@ class ResultsPane(StationPane):
         self._dirty = True
         self.refresh_results()
 
-    def engine_event(self, event) -> None:
-        if event.kind in ("trial_started", "outcome", "trial_aborted", "experiment", "interrupted"):
-            self._dirty = True
-            # Hide at once when a trial opens, even while the tab is not shown.
-            self.refresh_results(force=event.kind == "trial_started")
+    def on_trial_started(self, message: messages.TrialStarted) -> None:
+        self._dirty = True
+        self.refresh_results(force=True)   # hide at once, even while the tab is not shown
+
+    def on_outcome_recorded(self, message: messages.OutcomeRecorded) -> None:
+        self._changed()
+
+    def on_trial_aborted(self, message: messages.TrialAborted) -> None:
+        self._changed()
+
+    def on_trial_interrupted(self, message: messages.TrialInterrupted) -> None:
+        self._changed()
+
+    def on_experiment_started(self, message: messages.ExperimentStarted) -> None:
+        self._changed()
+
+    def _changed(self) -> None:
+        self._dirty = True
+        self.refresh_results()
 
     def on_show(self) -> None:
         self.refresh_results()
 
     def _trial_open(self) -> bool:
-        trial = self.engine.current_trial if self.engine is not None else None
+        trial = self.engine.experiments.current_trial if self.engine is not None else None
         return trial is not None and trial.state in OPEN_STATES
 
     def refresh_results(self, force: bool = False) -> None:
@@ -106,9 +120,9 @@ class ResultsPane(StationPane):
         self._dirty = False
         note.update(f"Session {getattr(self.app, 'session_id', '')}")
         progress.clear()
-        exp = self.engine.experiment
+        exp = self.engine.experiments.current
         if exp is not None:
-            trials = self.engine.trials()
+            trials = self.engine.experiments.trials()
             for method in exp.methods:
                 mine = [t for t in trials if t.method == method]
                 done = [t for t in mine if t.state == "done"]
@@ -118,7 +132,7 @@ class ResultsPane(StationPane):
             lost = sum(t.state in ("aborted", "interrupted") for t in trials)
             progress.add_row("(not counted)", "", "", str(lost), key="_lost")
         try:
-            results = self.engine.results()
+            results = self.engine.experiments.results()
         except Exception as exc:  # the table is a view: show why, keep the station up
             note.update(f"Results unavailable: {exc}")
             return

@@ -19,10 +19,10 @@ from textual.widgets import DataTable, Label, Static
 from analysis.vocabulary import OUTCOME_KEYS, OUTCOME_WORDS
 from station.screens.experiment_setup import ExperimentSetupScreen
 from station.screens.note import NoteScreen
+from station import messages
 from station.screens.outcome import OutcomeScreen, describe_outcome
 from station.screens.pane import StationPane
-
-OPEN_STATES = ("ready", "running", "paused", "awaiting_outcome")
+from station.views import OPEN_STATES
 
 
 def describe_next(attempt, next_height_m: float | None) -> str:
@@ -84,32 +84,53 @@ class TrialsPane(StationPane, can_focus=True):
 
     def engine_attached(self, engine) -> None:
         super().engine_attached(engine)
-        self.trial = engine.current_trial
+        self.trial = engine.experiments.current_trial
         self._reload_attempts()
         self._redraw()
 
-    def engine_event(self, event) -> None:
-        kind = event.kind
-        if kind == "trial_started":
-            self.trial, self.revealed = event.data["trial"], None
-            self.pending_note = ""
-            self._reload_attempts()
-        elif kind == "attempt":
-            self.trial = event.data["trial"]
-            self._reload_attempts()
-        elif kind in ("trial_finished", "trial_aborted", "interrupted"):
-            self.trial = event.data["trial"]
-            if kind == "trial_aborted":
-                self.app.notify(f"Trial {self.trial.number} aborted: {event.data.get('reason', '')}",
-                                severity="warning")
-        elif kind == "outcome":
-            self.trial = event.data["trial"]
-            self.revealed = event.data.get("method")
-        elif kind == "step" and self.trial is not None and self.trial.state in OPEN_STATES:
-            self.query_one("#trial-step", Static).update(f"robot: {event.data.get('step', '')}")
-            return
-        elif kind not in ("experiment", "emergency_stop", "paused", "resumed"):
-            return
+    def on_trial_started(self, message: messages.TrialStarted) -> None:
+        self.trial, self.revealed = message.event.trial, None
+        self.pending_note = ""
+        self._reload_attempts()
+        self._redraw()
+
+    def on_attempt_made(self, message: messages.AttemptMade) -> None:
+        self.trial = message.event.trial
+        self._reload_attempts()
+        self._redraw()
+
+    def on_trial_finished(self, message: messages.TrialFinished) -> None:
+        self.trial = message.event.trial
+        self._redraw()
+
+    def on_trial_aborted(self, message: messages.TrialAborted) -> None:
+        self.trial = message.event.trial
+        self.app.notify(f"Trial {self.trial.number} aborted: {message.event.reason}",
+                        severity="warning")
+        self._redraw()
+
+    def on_trial_interrupted(self, message: messages.TrialInterrupted) -> None:
+        self.trial = message.event.trial
+        self._redraw()
+
+    def on_outcome_recorded(self, message: messages.OutcomeRecorded) -> None:
+        self.trial, self.revealed = message.event.trial, message.event.method
+        self._redraw()
+
+    def on_step(self, message: messages.Step) -> None:
+        if self.trial is not None and self.trial.state in OPEN_STATES:
+            self.query_one("#trial-step", Static).update(f"robot: {message.event.step}")
+
+    def on_experiment_started(self, message: messages.ExperimentStarted) -> None:
+        self._redraw()
+
+    def on_emergency_stop(self, message: messages.EmergencyStop) -> None:
+        self._redraw()
+
+    def on_paused(self, message: messages.Paused) -> None:
+        self._redraw()
+
+    def on_resumed(self, message: messages.Resumed) -> None:
         self._redraw()
 
     def robot_finished(self, message) -> None:
@@ -118,7 +139,7 @@ class TrialsPane(StationPane, can_focus=True):
                 self.sim_truth = message.result[1]
             self.query_one("#trial-step", Static).update("")
             if self.engine is not None:
-                self.trial = self.engine.current_trial or self.trial
+                self.trial = self.engine.experiments.current_trial or self.trial
             self._redraw()
 
     # ------------------------------------------------------------ drawing
@@ -148,7 +169,7 @@ class TrialsPane(StationPane, can_focus=True):
         info = self.query_one("#experiment-info", Static)
         prompt = self.query_one("#trial-prompt", Static)
         reveal = self.query_one("#method-reveal", Static)
-        exp = engine.experiment if engine is not None else None
+        exp = engine.experiments.current if engine is not None else None
         trial = self.trial
         if exp is None:
             info.update("No experiment yet.")
@@ -210,16 +231,14 @@ class TrialsPane(StationPane, can_focus=True):
         if self.trial is not None and self.trial.state in OPEN_STATES:
             self.app.report_error("Finish or abort the current trial before a new experiment.")
             return
-        from station.policies import TACTILE_METHODS
-
-        methods = tuple(getattr(self.engine, "methods", TACTILE_METHODS))
+        methods = self.engine.experiments.methods   # what can run now (tactile needs a classifier)
 
         def started(setup) -> None:
             if setup is None:
                 return
             try:
-                self.engine.start_experiment(setup.target_k, setup.cloth, setup.methods,
-                                             setup.trials_per_method)
+                self.engine.experiments.start_experiment(setup.target_k, setup.cloth, setup.methods,
+                                                         setup.trials_per_method)
             except Exception as exc:
                 self.app.report_error(f"Experiment: {exc}")
                 return
@@ -234,7 +253,8 @@ class TrialsPane(StationPane, can_focus=True):
         engine = self.engine
         if engine is None:
             return
-        if engine.experiment is None:
+        trials = engine.experiments
+        if trials.current is None:
             self.action_new_experiment()
             return
         if self.trial is not None and self.trial.state == "awaiting_outcome":
@@ -242,8 +262,8 @@ class TrialsPane(StationPane, can_focus=True):
             return
 
         def trial():
-            engine.begin_trial()
-            view = engine.run_trial()
+            trials.begin_trial()
+            view = trials.run_trial()
             truth = None
             if getattr(engine.rig, "simulated", False) and view.state == "awaiting_outcome":
                 try:   # the layers now in the gripper, as the operator would see them
@@ -263,13 +283,14 @@ class TrialsPane(StationPane, can_focus=True):
             return
         outcome, failure = OUTCOME_KEYS[key]
         try:
-            method = engine.record_outcome(outcome, failure, self.pending_note)
+            method = engine.experiments.record_outcome(outcome, failure, self.pending_note)
         except Exception as exc:
             self.app.report_error(f"Outcome: {exc}")
             return
         self.pending_note = ""
         self.revealed = method
-        self.trial = next((t for t in engine.trials() if t.trial_id == self.trial.trial_id), self.trial)
+        self.trial = next((t for t in engine.experiments.trials()
+                           if t.trial_id == self.trial.trial_id), self.trial)
         self._redraw()
 
     def action_note(self) -> None:
@@ -284,7 +305,7 @@ class TrialsPane(StationPane, can_focus=True):
         engine = self.engine
         if engine is None:
             return
-        done = [t for t in engine.trials() if t.state == "done"]
+        done = [t for t in engine.experiments.trials() if t.state == "done"]
         if not done:
             self.app.notify("No outcome to correct yet.", severity="warning")
             return
@@ -295,7 +316,7 @@ class TrialsPane(StationPane, can_focus=True):
                 return
             outcome, failure, note = choice
             try:
-                view = engine.correct_outcome(outcome, failure, note)
+                view = engine.experiments.correct_outcome(outcome, failure, note)
             except Exception as exc:
                 self.app.report_error(f"Correction: {exc}")
                 return

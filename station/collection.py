@@ -1,0 +1,284 @@
+"""Training episodes: collect them, label, relabel, discard, restore, undo.
+
+An episode is the paper's protocol at the nominal height for its intended
+layers (± ``episode_jitter``), with 1 s of readings while closed; its record
+is written at once, unlabelled. Every label, discard and restore is a new
+record (the log is never edited), and ``undo`` writes the inverse of the
+last one.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+from dataclasses import dataclass
+from typing import Callable, Iterator, Sequence
+
+from analysis.vocabulary import LABELS
+from station.events import EngineEvent, EpisodeRecorded, EpisodeUpdated, Progress
+from station.grasp import EPISODE_S, GraspSteps
+from station.policies import Heights
+from station.rig import NotSimulated, RigInterrupted
+from station.run_control import EngineError, Run, RunControl
+from station.views import EpisodeView
+
+
+@dataclass
+class _Episode:
+    episode_id: int
+    number: int
+    cloth: str
+    intended_layers: int
+    height_m: float
+    n_readings: int
+    label: int | None = None
+    discarded: bool = False
+    truth: dict | None = None
+
+    def view(self) -> EpisodeView:
+        return EpisodeView(self.episode_id, self.number, self.cloth, self.intended_layers,
+                           self.height_m, self.n_readings, self.label, self.discarded)
+
+
+class Collection:
+    """The session's training episodes (see the module docstring).
+
+    Parameters
+    ----------
+    steps : GraspSteps
+    control : RunControl
+    append : callable
+        ``append(record) -> id`` writes to the session log.
+    emit : callable
+        ``emit(event)``.
+    heights : Heights
+    cloth : str
+        Cloth of new episodes.
+    rng : random.Random
+        Draws the episode heights and shuffles batches.
+    """
+
+    def __init__(self, steps: GraspSteps, control: RunControl, append: Callable[[dict], int],
+                 emit: Callable[[EngineEvent], None], heights: Heights, cloth: str,
+                 rng: random.Random):
+        self.steps, self.control = steps, control
+        self._append, self._emit = append, emit
+        self.heights = heights
+        self.cloth = cloth
+        self._rng = rng
+        self._lock = threading.RLock()
+        self._episodes: dict[int, _Episode] = {}
+        self._undo: list[dict] = []   # label/discard/restore actions that can be undone
+        self._stop_batch = False
+
+    # ------------------------------------------------------------ recording
+
+    def collect_episode(self, intended_layers: int, cloth: str | None = None) -> EpisodeView:
+        """Record one training episode (the paper's protocol); label stays null.
+
+        Raises ``RigInterrupted`` when an emergency stop or ``stop_collection``
+        cut it short (nothing is logged for it), ``EngineStopped`` while the
+        stop is engaged and ``RigRefused`` when a daemon refused a motion.
+        """
+        nominal = self.heights.nominal(int(intended_layers))
+        with self.control.running("episode") as run:
+            height = round(nominal + self._rng.uniform(-self.heights.episode_jitter,
+                                                       self.heights.episode_jitter), 6)
+            try:
+                return self.control.with_pause(
+                    run, lambda: self._episode(run, int(intended_layers), height, cloth or self.cloth))
+            except RigInterrupted:
+                self.steps.safe_open()
+                raise
+
+    def _episode(self, run: Run, intended: int, height: float, cloth: str) -> EpisodeView:
+        baseline = self.steps.approach_and_close(run, height)
+        readings = self.steps.record(run, EPISODE_S)
+        truth = self.steps.truth()
+        self.steps.release(run)
+        record = {"type": "episode", "cloth": cloth, "intended_layers": intended,
+                  "height_m": height, "label": None, "readings": readings.as_record(),
+                  "baseline": baseline.as_record(), "t_close": readings.t_start,
+                  "t_open": readings.t_end, "gaps": readings.gaps}
+        if truth is not None:
+            record["sim_truth"] = truth
+        eid = self._append(record)
+        with self._lock:
+            ep = _Episode(eid, len(self._episodes) + 1, cloth, intended, height, len(readings),
+                          truth=truth)
+            self._episodes[eid] = ep
+        view = ep.view()
+        self._emit(EpisodeRecorded(view))
+        return view
+
+    def batch_order(self, n_per_label: int, labels: Sequence[int] = LABELS) -> list[int]:
+        """The shuffled list of intended layer counts for a batch."""
+        order = [int(label) for label in labels for _ in range(int(n_per_label))]
+        self._rng.shuffle(order)
+        return order
+
+    def collect_batch(self, n_per_label: int, labels: Sequence[int] = LABELS, *,
+                      label_from_truth: bool = False, reset_stack: bool = True
+                      ) -> Iterator[EpisodeView]:
+        """Collect ``n_per_label`` episodes per label in a shuffled order (a generator).
+
+        Yields each ``EpisodeView`` as it is recorded, so the operator can
+        label as they come. ``label_from_truth`` (simulator only) labels each
+        episode with the layers the world says were pinched. In the simulator
+        the stack is re-laid before each episode unless ``reset_stack=False``.
+        ``stop_collection()`` (or ``emergency_stop``) from another thread
+        ends the batch: the episode in progress raises ``RigInterrupted``.
+        """
+        rig = self.steps.rig
+        if label_from_truth and not rig.simulated:
+            raise NotSimulated("labels from ground truth need the simulator")
+        order = self.batch_order(n_per_label, labels)
+        self._stop_batch = False
+        for i, layers in enumerate(order):
+            if self.control.stopped or self._stop_batch:
+                return
+            if reset_stack and rig.simulated:
+                rig.set_cloth(self.cloth)
+            view = self.collect_episode(layers)
+            if label_from_truth:
+                truth = self._episodes[view.episode_id].truth or {}
+                pinched = truth.get("layers_pinched", truth.get("layers_held"))
+                if pinched is not None:
+                    view = self.label_episode(view.episode_id, min(int(pinched), 3),
+                                              by="ground_truth")
+            self._emit(Progress(i + 1, len(order)))
+            yield view
+
+    def stop_collection(self, reason: str = "operator") -> None:
+        """End a running ``collect_episode``/``collect_batch`` (nothing is logged for the
+        episode cut short; a batch stops after it). Any thread; the robot opens and stays."""
+        self._stop_batch = True
+        self.control.cancel(f"collection stopped: {reason}")
+
+    # ------------------------------------------------------------ labels
+
+    def label_episode(self, episode_id: int, label: int | None, *, by: str = "operator"
+                      ) -> EpisodeView:
+        """Label (or relabel) an episode: writes a ``label`` record; the last one wins."""
+        if label is not None and (isinstance(label, bool) or label not in LABELS):
+            raise ValueError(f"label must be 0-3, got {label!r}")
+        with self._lock:
+            ep = self._get(episode_id)
+            rid = self._append({"type": "label", "episode": episode_id, "label": label, "by": by})
+            self._undo.append({"id": rid, "episode": episode_id, "kind": "label",
+                               "previous": ep.label})
+            ep.label = label
+        return self._updated(ep, f"episode {ep.number} labelled {label}")
+
+    def discard_episode(self, episode_id: int, reason: str = "") -> EpisodeView:
+        """Discard an episode from training (a ``discard`` record; undo restores it)."""
+        with self._lock:
+            ep = self._get(episode_id)
+            rid = self._append({"type": "discard", "episode": episode_id, "reason": reason})
+            self._undo.append({"id": rid, "episode": episode_id, "kind": "discard",
+                               "previous": ep.discarded})
+            ep.discarded = True
+        return self._updated(ep, f"episode {ep.number} discarded")
+
+    def restore_episode(self, episode_id: int) -> EpisodeView:
+        """Take a discarded episode back (a ``restore`` record)."""
+        with self._lock:
+            ep = self._get(episode_id)
+            rid = self._append({"type": "restore", "episode": episode_id})
+            self._undo.append({"id": rid, "episode": episode_id, "kind": "restore",
+                               "previous": ep.discarded})
+            ep.discarded = False
+        return self._updated(ep, f"episode {ep.number} restored")
+
+    def undo(self) -> EpisodeView | None:
+        """Revert the last label/discard/restore by writing the inverse record.
+
+        Returns the episode as it is now, or ``None`` when there is nothing to undo.
+        """
+        with self._lock:
+            if not self._undo:
+                return None
+            action = self._undo.pop()
+            ep = self._get(action["episode"])
+            if action["kind"] == "label":
+                self._append({"type": "label", "episode": ep.episode_id,
+                              "label": action["previous"], "by": "undo", "undo_of": action["id"]})
+                ep.label = action["previous"]
+            elif action["previous"]:
+                self._append({"type": "discard", "episode": ep.episode_id, "reason": "undo",
+                              "undo_of": action["id"]})
+                ep.discarded = True
+            else:
+                self._append({"type": "restore", "episode": ep.episode_id,
+                              "undo_of": action["id"]})
+                ep.discarded = False
+        return self._updated(ep, f"undid {action['kind']} of episode {ep.number}")
+
+    def _get(self, episode_id: int) -> _Episode:
+        try:
+            return self._episodes[episode_id]
+        except KeyError:
+            raise EngineError(f"no episode {episode_id!r} in this session") from None
+
+    def _updated(self, ep: _Episode, change: str) -> EpisodeView:
+        view = ep.view()
+        self._emit(EpisodeUpdated(view, change))
+        return view
+
+    # ------------------------------------------------------------ views
+
+    def episodes(self) -> list[EpisodeView]:
+        """All episodes of the session, in order, with their current labels."""
+        with self._lock:
+            return [ep.view() for ep in self._episodes.values()]
+
+    def episode(self, episode_id: int) -> EpisodeView:
+        with self._lock:
+            return self._get(episode_id).view()
+
+    def truth(self, episode_id: int) -> dict | None:
+        """The simulator's ground truth at the episode's close (``None`` on a real robot)."""
+        with self._lock:
+            return self._get(episode_id).truth
+
+    def episode_counts(self) -> dict[str, dict]:
+        """Kept (not discarded) episodes per cloth and label: ``{cloth: {0: n, ..., None: n}}``."""
+        counts: dict[str, dict] = {}
+        with self._lock:
+            for ep in self._episodes.values():
+                if ep.discarded:
+                    continue
+                per = counts.setdefault(ep.cloth, {0: 0, 1: 0, 2: 0, 3: 0, None: 0})
+                per[ep.label] = per.get(ep.label, 0) + 1
+        return counts
+
+    # ------------------------------------------------------------ resume
+
+    def replay(self, rec: dict) -> None:
+        """Fold one logged record of this part into the state (resume)."""
+        kind, rid = rec.get("type"), rec.get("id")
+        if kind == "episode":
+            readings = rec.get("readings") or {}
+            b = readings.get("b")
+            n = int(b.shape[0]) if hasattr(b, "shape") else 0
+            self._episodes[rid] = _Episode(rid, len(self._episodes) + 1, rec.get("cloth", ""),
+                                           int(rec.get("intended_layers", 0)),
+                                           float(rec.get("height_m", math.nan)), n, rec.get("label"),
+                                           truth=rec.get("sim_truth"))
+        elif kind in ("label", "discard", "restore"):
+            ep = self._episodes.get(rec.get("episode"))
+            if ep is None:
+                return
+            undo_of = rec.get("undo_of")
+            if undo_of is not None:
+                if self._undo and self._undo[-1]["id"] == undo_of:
+                    self._undo.pop()
+            else:
+                previous = ep.label if kind == "label" else ep.discarded
+                self._undo.append({"id": rid, "episode": ep.episode_id, "kind": kind,
+                                   "previous": previous})
+            if kind == "label":
+                ep.label = rec.get("label")
+            else:
+                ep.discarded = kind == "discard"

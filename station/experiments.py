@@ -1,0 +1,612 @@
+"""Experiments and their blinded trials: the schedule, the attempts, the outcomes.
+
+An experiment fixes the target k, the cloth, the methods and the trials per
+method; its permuted-block schedule (``station.schedule``) comes from a seed
+written in the ``experiment`` record, so a resumed session continues it.
+A trial: the operator lays the cloth and confirms (``begin_trial`` draws the
+method, hidden), the attempts run (``run_trial``: the policy chooses each
+height from the classifier's window decision), the operator records the
+outcome (``record_outcome`` reveals the method) and the robot lets go
+(``release``). ``run_experiment`` is that loop for the headless runner and
+the studies.
+
+Blinding: the method is in the log (``trial_start``) but in nothing the UI
+receives before the outcome: ``TrialView.method`` is ``None`` and no event
+carries it until ``OutcomeRecorded``.
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from analysis.vocabulary import check_outcome
+from station.events import (AttemptMade, EngineEvent, ExperimentStarted, OutcomeRecorded, Step,
+                            TrialAborted, TrialFinished, TrialInterrupted, TrialStarted)
+from station.grasp import DECISION_S, GraspSteps
+from station.judge import Judgement, judge
+from station.policies import POLICIES, TACTILE_METHODS, Heights, Policy, make_policy
+from station.rig import NotSimulated, Readings, RigInterrupted, RigUnavailable
+from station.run_control import EngineError, Run, RunControl
+from station.schedule import TrialSchedule
+from station.views import OPEN_STATES, AttemptView, ExperimentView, TrialView
+
+# ---------------------------------------------------------------- state
+
+
+@dataclass
+class _Experiment:
+    experiment_id: str
+    target_k: int
+    cloth: str
+    methods: tuple[str, ...]
+    trials_per_method: int
+    seed: int
+    heights: Heights
+    schedule: TrialSchedule
+    next_index: int = 0
+    trials: list["_Trial"] = field(default_factory=list)
+
+    @property
+    def finished(self) -> bool:
+        return self.next_index >= len(self.schedule)
+
+    def view(self) -> ExperimentView:
+        done = sum(t.state in ("done", "aborted", "interrupted") for t in self.trials)
+        return ExperimentView(self.experiment_id, self.target_k, self.cloth, self.methods,
+                              self.trials_per_method, self.seed, len(self.schedule),
+                              self.next_index, done)
+
+
+@dataclass
+class _Trial:
+    trial_id: str
+    experiment: _Experiment
+    index: int
+    method: str
+    block: int
+    policy_seed: int
+    state: str = "ready"
+    attempts: list[AttemptView] = field(default_factory=list)
+    truths: list[dict | None] = field(default_factory=list)  # ground truth at each close
+    final_truth: dict | None = None                          # after the final lift
+    lifted: bool = False
+    outcome: str | None = None
+    failure_type: str | None = None
+    note: str = ""
+
+    def view(self) -> TrialView:
+        exp = self.experiment
+        return TrialView(self.trial_id, exp.experiment_id, self.index + 1, len(exp.schedule),
+                         exp.target_k, exp.cloth, self.state, tuple(self.attempts),
+                         self.outcome, self.failure_type, self.note,
+                         self.method if self.state == "done" else None)
+
+
+# ---------------------------------------------------------------- classifier glue
+
+
+def model_is_tared(model) -> bool:
+    """True when the model was trained on tared readings (each episode's baseline mean subtracted)."""
+    meta = getattr(model, "metadata", None) or {}
+    return bool((meta.get("training") or {}).get("tared", False))
+
+
+def window_decision(model, readings: Readings, baseline: Readings | None = None
+                    ) -> tuple[int | None, list[int], tuple[int, ...]]:
+    """Classify every reading of a window; the decision is the mode.
+
+    A model trained on tared readings (``model_is_tared``) gets the window
+    minus the mean of ``baseline`` (the readings just before the close), as
+    its training episodes had. Returns ``(decision, predictions, counts)``
+    with ``counts[c]`` the readings predicted c layers (c = 0..3);
+    ``(None, [], ())`` for an empty window or no model. Ties go to the fewest
+    layers (``analysis.classifier.Decision``).
+    """
+    if model is None or len(readings) == 0:
+        return None, [], ()
+    b = readings.b
+    if model_is_tared(model):
+        if baseline is None or len(baseline) == 0:
+            raise EngineError("the classifier was trained on tared readings but this attempt "
+                              "has no baseline readings to tare with")
+        b = (b.astype(np.float64) - baseline.b.astype(np.float64).mean(axis=0)).astype(np.float32)
+    if hasattr(model, "decide"):
+        d = model.decide(b)
+        return int(d.mode), [int(p) for p in d.predictions], tuple(int(c) for c in d.counts)
+    preds = np.asarray(model.predict(b)).astype(np.int64)
+    counts = np.bincount(preds, minlength=4)
+    return int(np.argmax(counts)), [int(p) for p in preds], tuple(int(c) for c in counts)
+
+
+# ---------------------------------------------------------------- experiments
+
+
+class Experiments:
+    """The session's experiments and trials (see the module docstring).
+
+    Parameters
+    ----------
+    steps : GraspSteps
+    control : RunControl
+    append : callable
+        ``append(record) -> id`` writes to the session log.
+    records : callable
+        ``records()`` is the log's records so far (for the live results).
+    emit : callable
+    heights : Heights
+    cloth : str
+        The default cloth of new experiments.
+    model : optional
+        The tactile classifier (``analysis.classifier.load_model``).
+    """
+
+    def __init__(self, steps: GraspSteps, control: RunControl, append: Callable[[dict], int],
+                 records: Callable[[], Sequence[dict]], emit: Callable[[EngineEvent], None],
+                 heights: Heights, cloth: str, model=None):
+        self.steps, self.control = steps, control
+        self._append, self._records, self._emit = append, records, emit
+        self.heights = heights
+        self.cloth = cloth
+        self.model = model
+        self._seed_source = random.Random()  # experiment seeds when none given
+        self._lock = threading.RLock()
+        self._experiments: list[_Experiment] = []
+        self._trial: _Trial | None = None          # the current (not yet judged) trial
+        self._last_judged: _Trial | None = None    # the trial whose outcome may be corrected
+        self._by_id: dict[str, _Trial] = {}        # every trial of the session, for replay
+        self.detach = control.on_emergency_stop(self._on_emergency_stop)
+
+    # ------------------------------------------------------------ views
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The methods this station can run now (a tactile method needs a classifier)."""
+        return tuple(m for m, policy in POLICIES.items()
+                     if self.model is not None or not policy.uses_feedback)
+
+    @property
+    def current(self) -> ExperimentView | None:
+        """The current (last) experiment, or ``None``."""
+        return self._experiments[-1].view() if self._experiments else None
+
+    @property
+    def current_trial(self) -> TrialView | None:
+        """The trial in progress or waiting for its outcome, or ``None``."""
+        trial = self._trial
+        return trial.view() if trial is not None else None
+
+    @property
+    def awaiting_outcome(self) -> bool:
+        trial = self._trial
+        return trial is not None and trial.state == "awaiting_outcome"
+
+    def trials(self) -> list[TrialView]:
+        """The current experiment's trials so far (methods shown only once judged)."""
+        if not self._experiments:
+            return []
+        return [t.view() for t in self._experiments[-1].trials]
+
+    def results(self):
+        """Live results of this session, computed by ``analysis.results`` from the log records.
+
+        The trial in progress is left out: its row (even as "not completed")
+        would name its method before the outcome is recorded.
+        """
+        from analysis import results
+
+        records = list(self._records())
+        trial = self._trial
+        if trial is not None:
+            records = [r for r in records if r.get("trial") != trial.trial_id]
+        return results.results_from_records(records)
+
+    # ------------------------------------------------------------ experiments
+
+    def start_experiment(self, target_k: int, cloth: str | None = None,
+                         methods: Sequence[str] = TACTILE_METHODS, trials_per_method: int = 10,
+                         seed: int | None = None, experiment_id: str | None = None
+                         ) -> ExperimentView:
+        """Begin an experiment: writes the ``experiment`` record.
+
+        The method order is a permuted-block schedule seeded by ``seed``
+        (drawn and logged when not given). ``experiment_id`` defaults to
+        ``exp<n>``; studies merging several logs pass unique ones.
+        """
+        if target_k not in (1, 2):
+            raise ValueError(f"target_k must be 1 or 2, got {target_k!r}")
+        policies = [make_policy(m, target_k, self.heights) for m in methods]  # unknown -> ValueError
+        if self.model is None and any(p.uses_feedback for p in policies):
+            raise EngineError("the tactile methods need a classifier: load a model "
+                              "(or bootstrap one) before starting the experiment")
+        if seed is None:
+            seed = self._seed_source.getrandbits(31)
+        with self._lock:
+            if self._trial is not None and self._trial.state in OPEN_STATES:
+                raise EngineError("finish or abort the current trial first")
+            exp_id = experiment_id or f"exp{len(self._experiments) + 1}"
+            if any(e.experiment_id == exp_id for e in self._experiments):
+                raise EngineError(f"experiment id {exp_id!r} is already used in this session")
+            cloth = cloth or self.cloth
+            exp = _Experiment(exp_id, int(target_k), cloth, tuple(methods),
+                              int(trials_per_method), int(seed), self.heights,
+                              TrialSchedule(methods, trials_per_method, seed))
+            self._append({"type": "experiment", "experiment": exp_id, "target_k": exp.target_k,
+                          "cloth": cloth, "methods": list(exp.methods),
+                          "trials_per_method": exp.trials_per_method, "seed": exp.seed,
+                          "heights": heights_record(self.heights)})
+            self._experiments.append(exp)
+            self._trial = None
+        self._emit(ExperimentStarted(exp.view()))
+        return exp.view()
+
+    # ------------------------------------------------------------ trials
+
+    def begin_trial(self) -> TrialView:
+        """The operator has set the cloth and confirmed: draw the method, write ``trial_start``.
+
+        In the simulator the stack is re-laid here. The returned view has no
+        method. Raises ``EngineError`` when the experiment is finished or a
+        trial still waits for its outcome.
+        """
+        with self.control.running("trial") as run:
+            with self._lock:
+                if not self._experiments:
+                    raise EngineError("start an experiment first")
+                exp = self._experiments[-1]
+                if self._trial is not None and self._trial.state in OPEN_STATES:
+                    raise EngineError(f"trial {self._trial.index + 1} is not finished: "
+                                      "record its outcome or abort it")
+                if exp.finished:
+                    raise EngineError(f"experiment {exp.experiment_id} is finished")
+            self.steps.rig.operator_set_cloth(exp.cloth, cancel=run.cancel)
+            with self._lock:
+                slot = exp.schedule[exp.next_index]
+                trial = _Trial(f"{exp.experiment_id}-t{slot.index + 1}", exp, slot.index,
+                               slot.method, slot.block, exp.schedule.trial_seed(slot.index))
+                self._append({"type": "trial_start", "trial": trial.trial_id,
+                              "experiment": exp.experiment_id, "index": slot.index,
+                              "target_k": exp.target_k, "cloth": exp.cloth, "method": slot.method,
+                              "block": slot.block, "seed": exp.seed,
+                              "policy_seed": trial.policy_seed})
+                exp.next_index = slot.index + 1
+                exp.trials.append(trial)
+                self._trial = trial
+        view = trial.view()
+        self._emit(TrialStarted(view))
+        return view
+
+    def run_trial(self) -> TrialView:
+        """Run the current trial's attempts until the policy stops (blocking).
+
+        Each attempt: start pose, down to the policy's height, slide, lift,
+        close, classify the decision window, then the final 4 cm lift (decision
+        == k, or open loop) or open and try the next height. Writes an
+        ``attempt`` record per attempt. Returns the view in state
+        ``"awaiting_outcome"`` (or ``"aborted"`` / ``"interrupted"`` when cut short).
+        """
+        with self._lock:
+            trial = self._trial
+            if trial is None or trial.state != "ready":
+                raise EngineError("begin_trial() first (the operator confirms the cloth)")
+        policy = make_policy(trial.method, trial.experiment.target_k,
+                             trial.experiment.heights, random.Random(trial.policy_seed))
+        if policy.uses_feedback and self.model is None:
+            # said without naming the method: any tactile method needs the model
+            raise EngineError("no classifier loaded: load a model (or bootstrap one) first")
+        with self.control.running("trial") as run:
+            trial.state = "running"
+            try:
+                self._attempts(run, trial, policy)
+            except RigInterrupted as exc:
+                self.steps.safe_open()
+                with self._lock:
+                    self._end(trial, run.reason or str(exc))
+                return trial.view()
+            except Exception as exc:  # refused by a safety limit, a bug: keep the log honest
+                self.steps.safe_open()
+                with self._lock:
+                    self._end(trial, f"error: {exc}")
+                raise
+            with self._lock:
+                trial.state = "awaiting_outcome"
+        view = trial.view()
+        self._emit(TrialFinished(view))
+        return view
+
+    def _attempts(self, run: Run, trial: _Trial, policy: Policy) -> None:
+        steps, control = self.steps, self.control
+        height = policy.next_height(None)
+        while height is not None:
+            n = len(trial.attempts) + 1
+            baseline, window, truth = control.with_pause(run, lambda: self._one_grasp(run, height))
+            self._emit(Step("decide"))
+            decision, preds, counts = window_decision(self.model, window, baseline)
+            next_h = policy.next_height(decision)
+            action = policy.last_action or "stop"
+            record = {"type": "attempt", "trial": trial.trial_id, "n": n, "height_m": height,
+                      "predictions": preds, "counts": list(counts),
+                      "decision": decision, "action": action, "n_readings": len(window),
+                      "gaps": window.gaps}
+            if truth is not None:
+                record["sim_truth"] = truth
+            final_truth = None
+            if action == "lift":
+                try:
+                    steps.final_lift(run)
+                except RigUnavailable as exc:
+                    # a relative move is never redone blindly (it may have run): pause, go on
+                    record["final_lift_interrupted"] = str(exc)
+                    control.pause(run, exc.daemon, exc.message)
+                final_truth = control.with_pause(run, steps.truth)
+                if final_truth is not None:
+                    record["sim_truth_after_lift"] = final_truth
+            else:
+                control.with_pause(run, lambda: steps.open(run))
+            self._append(record)
+            attempt = AttemptView(n, height, decision, counts, action, len(window))
+            with self._lock:
+                trial.attempts.append(attempt)
+                trial.truths.append(truth)
+                if action == "lift":
+                    trial.lifted, trial.final_truth = True, final_truth
+            self._emit(AttemptMade(trial.view(), attempt))
+            height = next_h
+        if not trial.lifted:
+            control.with_pause(run, lambda: steps.start_pose(run))
+
+    def _one_grasp(self, run: Run, height: float) -> tuple[Readings, Readings, dict | None]:
+        baseline = self.steps.approach_and_close(run, height)
+        window = self.steps.record(run, DECISION_S)
+        return baseline, window, self.steps.truth()
+
+    def release(self) -> None:
+        """Open the gripper and go back to the start pose (after the operator inspected the grasp)."""
+        with self.control.running("release") as run:
+            self.control.with_pause(run, lambda: self.steps.release(run))
+
+    # ------------------------------------------------------------ cut short
+
+    def abort_trial(self, reason: str = "operator") -> None:
+        """Abort the current trial (running or not); writes ``trial_aborted``. Any thread."""
+        with self._lock:
+            trial = self._trial
+            if trial is None:
+                raise EngineError("no trial to abort")
+            if trial.state in ("running", "paused"):
+                self.control.cancel(f"aborted: {reason}")  # the running loop writes the record
+                return
+            self._end(trial, reason)
+
+    def _on_emergency_stop(self, reason: str) -> None:
+        with self._lock:
+            trial = self._trial
+            if trial is not None and trial.state == "ready":
+                self._end(trial, f"emergency stop: {reason}")
+
+    def _end(self, trial: _Trial, reason: str) -> None:
+        """A trial cut short: ``trial_interrupted`` when the station is going away, else ``trial_aborted``."""
+        exiting = self.control.exiting
+        if exiting:
+            reason = f"{exiting}: {reason}" if exiting not in reason else reason
+            self._append({"type": "trial_interrupted", "trial": trial.trial_id, "reason": reason})
+            trial.state = "interrupted"
+            event: EngineEvent = TrialInterrupted(trial.view(), reason)
+        else:
+            self._append({"type": "trial_aborted", "trial": trial.trial_id, "reason": reason})
+            trial.state = "aborted"
+            event = TrialAborted(trial.view(), reason)
+        self._trial = None
+        self._emit(event)
+
+    # ------------------------------------------------------------ outcomes
+
+    def auto_judge(self, trial: TrialView | None = None) -> Judgement:
+        """Judge the current (or given) trial from the world's ground truth (simulator only).
+
+        See ``station.judge.judge`` for the rules.
+        """
+        if not self.steps.rig.simulated:
+            raise NotSimulated("auto-judging needs the simulator's ground truth; "
+                               "on a real robot the operator records the outcome")
+        t = self._find_trial(trial)
+        if t.state not in ("awaiting_outcome", "done"):
+            raise EngineError(f"trial {t.index + 1} has not finished its attempts")
+        pinched = [None if tr is None else tr.get("layers_pinched") for tr in t.truths]
+        held = slipped = None
+        if t.final_truth is not None:
+            held = t.final_truth.get("layers_held")
+            slipped = bool(t.final_truth.get("slipped", False))
+        policy = make_policy(t.method, t.experiment.target_k, t.experiment.heights)
+        return judge(t.experiment.target_k, policy.uses_feedback, t.lifted, pinched, held,
+                     bool(slipped))
+
+    def _find_trial(self, trial: TrialView | None) -> _Trial:
+        if trial is None:
+            if self._trial is None:
+                raise EngineError("no current trial")
+            return self._trial
+        for exp in self._experiments:
+            for t in exp.trials:
+                if t.trial_id == trial.trial_id:
+                    return t
+        raise EngineError(f"no trial {trial.trial_id!r} in this session")
+
+    def record_outcome(self, outcome: str, failure_type: str | None = None, note: str = "", *,
+                       judged_by: str = "operator") -> str:
+        """Record the current trial's outcome; returns the revealed method.
+
+        Parameters
+        ----------
+        outcome : {"success", "prediction_failure", "grasp_failure"}
+        failure_type : {None, "premature", "exhausted", "wrong_layers", "slipped"}
+            Must match ``outcome`` (None for success).
+        note : str
+        judged_by : str
+            ``"operator"`` or ``"auto"`` (the simulator's ground truth).
+        """
+        _check_outcome(outcome, failure_type)
+        with self._lock:
+            trial = self._trial
+            if trial is None or trial.state != "awaiting_outcome":
+                raise EngineError("no trial is waiting for an outcome")
+            self._append({"type": "outcome", "trial": trial.trial_id, "outcome": outcome,
+                          "failure_type": failure_type, "note": note,
+                          "attempts": len(trial.attempts), "method": trial.method,
+                          "judged_by": judged_by})
+            trial.outcome, trial.failure_type, trial.note = outcome, failure_type, note
+            trial.state = "done"
+            self._trial = None
+            self._last_judged = trial
+        self._emit(OutcomeRecorded(trial.view(), trial.method))
+        return trial.method
+
+    def correct_outcome(self, outcome: str, failure_type: str | None = None, note: str = ""
+                        ) -> TrialView:
+        """Correct the last recorded outcome (an ``outcome_correction`` record; the last wins)."""
+        _check_outcome(outcome, failure_type)
+        with self._lock:
+            trial = self._last_judged
+            if trial is None:
+                raise EngineError("no outcome to correct yet")
+            self._append({"type": "outcome_correction", "trial": trial.trial_id,
+                          "outcome": outcome, "failure_type": failure_type, "note": note})
+            trial.outcome, trial.failure_type, trial.note = outcome, failure_type, note
+        view = trial.view()
+        self._emit(OutcomeRecorded(view, trial.method, corrected=True))
+        return view
+
+    # ------------------------------------------------------------ resume
+
+    def replay(self, rec: dict) -> None:
+        """Fold one logged record of this part into the state (resume)."""
+        kind = rec.get("type")
+        if kind == "experiment":
+            methods = tuple(rec["methods"])
+            exp = _Experiment(rec["experiment"], int(rec["target_k"]), rec["cloth"], methods,
+                              int(rec["trials_per_method"]), int(rec["seed"]),
+                              heights_from_record(rec.get("heights"), self.heights),
+                              TrialSchedule(methods, int(rec["trials_per_method"]),
+                                            int(rec["seed"])))
+            self._experiments.append(exp)
+        elif kind == "trial_start":
+            exp = next((e for e in self._experiments if e.experiment_id == rec.get("experiment")),
+                       None)
+            if exp is None:
+                return
+            index = int(rec["index"])
+            trial = _Trial(rec["trial"], exp, index, rec["method"], int(rec.get("block", 0)),
+                           int(rec.get("policy_seed", exp.schedule.trial_seed(index))))
+            exp.trials.append(trial)
+            exp.next_index = max(exp.next_index, index + 1)
+            self._by_id[trial.trial_id] = trial
+            self._trial = trial
+        elif kind in ("attempt", "outcome", "outcome_correction", "trial_aborted",
+                      "trial_interrupted"):
+            t = self._by_id.get(rec.get("trial"))
+            if t is None:
+                return
+            if kind == "attempt":
+                counts = tuple(int(v) for v in (rec.get("counts") or ()))
+                t.attempts.append(AttemptView(int(rec["n"]), float(rec["height_m"]),
+                                              rec.get("decision"), counts, rec.get("action", ""),
+                                              int(rec.get("n_readings", 0))))
+                t.truths.append(rec.get("sim_truth"))
+                if rec.get("action") == "lift":
+                    t.lifted, t.final_truth = True, rec.get("sim_truth_after_lift")
+                t.state = "running"
+            elif kind in ("outcome", "outcome_correction"):
+                t.outcome, t.failure_type = rec.get("outcome"), rec.get("failure_type")
+                t.note = rec.get("note", "")
+                t.state = "done"
+                self._last_judged = t
+            else:
+                t.state = "aborted" if kind == "trial_aborted" else "interrupted"
+
+    def close_unfinished(self, reason: str) -> None:
+        """After replay: every trial started without an outcome gets ``trial_interrupted``."""
+        for exp in self._experiments:
+            for trial in exp.trials:
+                if trial.state in OPEN_STATES:
+                    self._append({"type": "trial_interrupted", "trial": trial.trial_id,
+                                  "reason": reason})
+                    trial.state = "interrupted"
+                    self._emit(TrialInterrupted(trial.view(), reason))
+        self._trial = None
+        if self._experiments:
+            self._emit(ExperimentStarted(self._experiments[-1].view(), resumed=True))
+
+
+# ---------------------------------------------------------------- the trial loop
+
+
+def run_experiment(experiments: Experiments, outcome_of: Callable[[TrialView], tuple],
+                   *, release: bool = True, keep_going: Callable[[], bool] = lambda: True,
+                   after: Callable[[TrialView, str, tuple], None] | None = None) -> bool:
+    """Run the current experiment's remaining trials: begin, attempts, outcome, release.
+
+    Parameters
+    ----------
+    outcome_of : callable
+        ``outcome_of(trial_view) -> (outcome, failure_type, note, judged_by)`` for
+        a trial waiting for its outcome (the operator's answer, or the auto judge).
+    release : bool
+        Open the gripper and go back to the start pose after each outcome (the
+        station and headless runs; a study's next attempt starts from there anyway).
+    keep_going : callable
+        Checked before each trial; False ends the loop (e.g. a daemon stayed gone).
+    after : callable, optional
+        ``after(view, method, (outcome, failure_type, note, judged_by))`` after
+        each outcome; ``after(view, None, None)`` after a trial cut short
+        (``view.state`` says how).
+
+    Returns True when the experiment finished, False when it stopped early
+    (``keep_going`` said so, or the emergency stop is engaged).
+    """
+    while not experiments.current.finished:
+        if not keep_going() or experiments.control.stopped:
+            return False
+        experiments.begin_trial()
+        done = experiments.run_trial()
+        if done.state != "awaiting_outcome":
+            if after:
+                after(done, None, None)
+            if not keep_going() or experiments.control.stopped:
+                return False
+            continue
+        answer = outcome_of(done)
+        outcome, failure_type, note, judged_by = answer
+        method = experiments.record_outcome(outcome, failure_type, note, judged_by=judged_by)
+        if after:
+            after(done, method, answer)
+        if release:
+            experiments.release()
+    return True
+
+
+# ---------------------------------------------------------------- records
+
+
+def _check_outcome(outcome: str, failure_type: str | None) -> None:
+    msg = check_outcome(outcome, failure_type)
+    if msg:
+        raise ValueError(msg)
+
+
+def heights_record(h: Heights) -> dict:
+    """The heights an experiment ran with, as written in its ``experiment`` record."""
+    return {"open_loop": {str(k): v for k, v in h.open_loop.items()}, "no_layer": h.no_layer,
+            "random_low": h.random_low, "random_high": h.random_high,
+            "feedback_start": h.feedback_start, "step": h.step,
+            "episode_jitter": h.episode_jitter, "d_slide": h.d_slide, "d_lift": h.d_lift,
+            "final_lift": h.final_lift, "max_attempts": h.max_attempts}
+
+
+def heights_from_record(rec: Mapping | None, default: Heights) -> Heights:
+    if not rec:
+        return default
+    return Heights.from_config({"heights": rec})
