@@ -1,11 +1,16 @@
 """ReSkin decoding speed: our bulk decoder vs. the public reskin-sensor 2.0.2 driver.
 
-Run:  python bench/bench_reskin_decode.py [--seconds 2] [--repeats 3]
+Run:  .venv/bin/python bench/bench_reskin_decode.py [--seconds 2] [--repeats 3] [--no-pty]
 
 1. In memory: ``FrameDecoder.feed`` on the real recordings (64,350 frames)
    in read-sized chunks (4 KiB, as a serial read returns them) and in one
    piece; ASCII too.
-2. From a pty, a writer process writing as fast as the reader takes: ``ReskinSerial.read()`` loop vs. ``reskin_sensor.ReSkinBase
+2. Worst cases, in memory, 4 KiB feeds, both decoders: streams built to make
+   the lock search or the line parser work hardest (``\r\n`` only, a lock lost
+   every 3 frames, lines that look right but do not parse, ...).  Prints MB/s
+   per CPU second (target >= 10 MB/s; the board sends 33 kB/s) and the
+   slowest single feed.
+3. From a pty, a writer process writing as fast as the reader takes: ``ReskinSerial.read()`` loop vs. ``reskin_sensor.ReSkinBase
    .get_sample()`` loop, same frames, same duration.  The writer blocks when
    the pty buffer is full, so the rate is the reader's.
 
@@ -184,11 +189,49 @@ class _PublicReader:
         self.sensor.close()
 
 
+def worst_case_streams(r: np.ndarray, n: int = 400_000) -> dict[str, bytes]:
+    """Byte streams that are hardest for the decoders, each about ``n`` bytes."""
+    def rep(b: bytes) -> bytes:
+        return (b * (n // len(b) + 1))[:n]
+    rng = np.random.default_rng(1)
+    r = r[: n // FRAME_BYTES]
+    shock = np.zeros((8, 20), np.float32)             # a static-shocked board: framed, invalid
+    return {
+        "\\r\\n only (a lock candidate every 2 bytes)": rep(b"\r\n"),
+        "\\n only": rep(b"\n"),
+        "zeros": bytes(n),
+        "random bytes": rng.integers(0, 256, n, dtype=np.uint8).tobytes(),
+        "real frames, a junk byte every 3 (relock churn)":
+            b"".join(encode_binary(r[k : k + 3]) + b"\x00" for k in range(0, len(r), 3)),
+        "real frames, every 4th without its \\r\\n":
+            b"".join(encode_binary(r[k : k + 4])[:-2] + b"xx" for k in range(0, len(r), 4)),
+        "invalid frames (structural lock), junk every 8": rep(encode_binary(shock) + b"\x07"),
+        "ASCII: '1\\t' x 20 lines (framed, invalid values)": rep(b"1\t" * 20 + b"\r\n"),
+        "ASCII: 'e\\t' x 20 lines (well formed, unparsable)": rep(b"e\t" * 20 + b"\r\n"),
+    }
+
+
+def bench_worst(data: bytes, decoder, repeats: int, chunk: int = 4096) -> tuple[float, float]:
+    """Median MB per CPU second over the repeats, and the slowest feed (ms CPU) of all."""
+    rates, worst = [], 0.0
+    chunks = [data[i : i + chunk] for i in range(0, len(data), chunk)]
+    for _ in range(repeats):
+        dec = decoder()
+        c0 = time.thread_time()
+        for c in chunks:
+            t = time.thread_time()
+            dec.feed(c)
+            worst = max(worst, time.thread_time() - t)
+        rates.append(len(data) / max(time.thread_time() - c0, 1e-9) / 1e6)
+    return statistics.median(rates), worst * 1e3
+
+
 def main(argv=None) -> int:
     faulthandler.register(signal.SIGUSR1)  # kill -USR1 <pid> shows where it is
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=2.0, help="duration of each pty run")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-pty", action="store_true", help="in-memory figures only")
     args = ap.parse_args(argv)
 
     r = frames()
@@ -205,6 +248,14 @@ def main(argv=None) -> int:
     show("binary, 30 junk bytes every 20 frames, 4 KiB", bench_memory(dirty, len(r), 4096, args.repeats))
     text = encode_ascii(r)
     show("ASCII, 4 KiB feeds", bench_memory(text, len(r), 4096, args.repeats, decoder=AsciiFrameDecoder))
+
+    print("worst cases, 4 KiB feeds (MB per CPU second, median; slowest feed):")
+    for name, stream in worst_case_streams(r).items():
+        b = bench_worst(stream, FrameDecoder, args.repeats)
+        a = bench_worst(stream, lambda: AsciiFrameDecoder(skip_first_line=False), args.repeats)
+        print(f"  {name:<52}: binary {b[0]:6.1f} MB/s ({b[1]:4.2f} ms)   ASCII {a[0]:6.1f} MB/s ({a[1]:4.2f} ms)")
+    if args.no_pty:
+        return 0
 
     free, ours, pub = [], [], []
     for _ in range(args.repeats):

@@ -276,3 +276,36 @@ def test_a_few_exact_zeros_per_frame_are_fine():
     frames[5, [1, 2, 3, 5, 6]] = 0.0  # five in one: still the limit
     out = FrameDecoder().feed(encode_binary(frames))
     assert out.frames == 40 and out.invalid_frames == 0 and out.problems == []
+
+
+# -- streams that once made the lock search slow (issue 9, item 8) ----------
+
+
+def test_lock_candidates_are_judged_in_bulk_not_one_python_call_each(monkeypatch):
+    # A \r\n-only stream has a lock candidate at every other byte; judging
+    # each with its own _plausible call made it decode at 67 kB/s.  The speed
+    # itself is measured in bench/bench_reskin_decode.py; here, the cause.
+    import hw_daemons.reskin.framing as framing
+
+    calls = []
+    real = framing._plausible
+    monkeypatch.setattr(framing, "_plausible", lambda v: calls.append(1) or real(v))
+    dec = FrameDecoder()
+    data = b"\r\n" * 32768
+    for i in range(0, len(data), 4096):
+        assert dec.feed(data[i : i + 4096]).frames == 0
+    assert len(calls) <= 16          # was ~900 per 2 KB searched
+    assert dec.pending_bytes <= 9 * FRAME_BYTES   # a structural lock needs 8 frames + 1 to judge
+    assert dec.totals["dropped_bytes"] + dec.pending_bytes == len(data)
+
+
+@pytest.mark.parametrize("every", [3, 4])
+def test_a_junk_byte_every_few_frames_loses_no_frame(every):
+    # the lock is lost and found again every few frames: every frame still comes out
+    frames = real_frames(600, start=2000)
+    data = b"".join(encode_binary(frames[k : k + every]) + b"\x00" for k in range(0, len(frames), every))
+    dec = FrameDecoder()
+    got = feed_chunks(dec, data, seed=every, max_chunk=4096)
+    assert np.array_equal(bits(got), bits(frames))
+    junk = -(-len(frames) // every)
+    assert dec.totals["dropped_bytes"] + dec.pending_bytes == junk   # the last junk byte waits

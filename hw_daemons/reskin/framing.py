@@ -22,6 +22,7 @@ frames whose values are finite with plausible temperatures.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,9 +54,12 @@ LOCK_FRAMES = 3
 #: enough that float bytes can't fake it by chance
 STRUCT_LOCK_FRAMES = 8
 
-#: bytes searched per lock attempt: a lock is usually found within a few
-#: frames, and searching a whole 4 KiB read after every glitch costs ~1 ms
-LOCK_SEARCH_BYTES = 24 * FRAME_BYTES
+#: bytes judged at once when looking for a lock: several 4 KiB reads (one
+#: window per feed), but not a whole large buffer when the lock comes early
+LOCK_WINDOW_BYTES = 16384
+
+#: a locked run is followed frame by frame up to this long, then decoded in bulk
+SHORT_RUN_FRAMES = 8
 
 #: the original lab's "broken frame" rules
 MAX_EXACT_ZEROS = 5
@@ -157,13 +161,45 @@ def frame_health(values: np.ndarray) -> dict[str, np.ndarray]:
 
 def _plausible(values: np.ndarray) -> bool:
     """Whether (k, 20) consecutive frames look like real readings (to accept a lock)."""
-    if not np.isfinite(values).all():
-        return False
-    if frame_health(values)["bad"].any():
-        return False
-    if len(values) > 1 and np.abs(np.diff(values[:, _T_COLS], axis=0)).max() > TEMP_STEP_MAX_C:
-        return False
-    return bool((np.abs(values[:, _B_COLS]) <= PLAUSIBLE_B_UT).all())
+    return bool(_plausible_runs(values[None])[0])
+
+
+def _plausible_runs(values: np.ndarray) -> np.ndarray:
+    """:func:`_plausible` for many candidates at once: (n, k, 20) -> (n,) bool.
+
+    One vectorized pass, so a stream with a lock candidate at every offset
+    (``\\r\\n`` only, say) costs the same per byte as any other.
+    """
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(values).all(axis=(1, 2))
+        ok &= (np.count_nonzero(values == 0.0, axis=2) <= MAX_EXACT_ZEROS).all(axis=1)
+        t = values[:, :, _T_COLS]
+        ok &= ((t >= TEMP_MIN_C) & (t <= TEMP_MAX_C)).all(axis=(1, 2))
+        if values.shape[1] > 1:
+            ok &= (np.abs(np.diff(t, axis=1)) <= TEMP_STEP_MAX_C).all(axis=(1, 2))
+        ok &= (np.abs(values[:, :, _B_COLS]) <= PLAUSIBLE_B_UT).all(axis=(1, 2))
+    return ok
+
+
+def _floats_at_every_offset(a: np.ndarray) -> np.ndarray:
+    """f[i] = the little-endian float32 in bytes a[i:i+4], for every i (len(a) - 3 of them)."""
+    if len(a) < 4:
+        return np.empty(0, np.float32)
+    u = a[:-3].astype(np.uint32)
+    u |= a[1:-2].astype(np.uint32) << 8
+    u |= a[2:-1].astype(np.uint32) << 16
+    u |= a[3:].astype(np.uint32) << 24
+    return u.view(np.float32)
+
+
+#: where the values of ``k`` consecutive frames starting at offset 0 lie, as byte
+#: offsets of their floats: (k, 20), for gathering from _floats_at_every_offset
+def _value_offsets(k: int) -> np.ndarray:
+    return np.arange(k)[:, None] * FRAME_BYTES + 4 * np.arange(N_VALUES)[None, :]
+
+
+_LOCK_OFFSETS = _value_offsets(LOCK_FRAMES)
+_LOCK_T_OFFSETS = _LOCK_OFFSETS[:, _T_COLS].ravel()
 
 
 class _HealthTracker:
@@ -287,37 +323,16 @@ class FrameDecoder:
         out = Decoded(readings=np.empty((0, N_VALUES), np.float32))
         chunks: list[np.ndarray] = []
         pos = 0
-        while True:
-            if self._locked:
-                values, n_ok, broke = self._decode_aligned(a, pos)
-                if n_ok:
-                    chunks.append(values)
-                    pos += n_ok * FRAME_BYTES
-                if not broke:
-                    break
-                # an expected \r\n is missing: lost the boundary
-                self._locked = False
-                out.parse_errors += 1
-                out.note(f"frame boundary lost at stream byte {self._offset + pos}: "
-                         f"no \\r\\n at the end of the 82-byte frame starting there")
-            else:
-                start = self._find_lock(a, pos)
-                if start is None:
-                    # nothing to lock onto in the searched window: drop what can
-                    # no longer start a lock, keep the rest for the next window
-                    # or for when more bytes arrive
-                    window_end = min(len(a), pos + LOCK_SEARCH_BYTES)
-                    drop_to = max(pos, window_end - STRUCT_LOCK_FRAMES * FRAME_BYTES)
-                    self._drop(out, pos, drop_to - pos)
-                    pos = drop_to
-                    if window_end < len(a):
-                        continue
-                    break
-                start = self._extend_back(a, pos, start)
-                self._drop(out, pos, start - pos)
-                self._in_drop_run = False
-                pos = start
-                self._locked = True
+        if self._locked:
+            # the common case: one vectorized pass over aligned frames
+            values, n_ok, broke = self._decode_aligned(a, pos)
+            if n_ok:
+                chunks.append(values)
+                pos += n_ok * FRAME_BYTES
+            if broke:
+                self._lose_boundary(out, pos)
+        if not self._locked:
+            pos = self._relock(buf, a, pos, out, chunks)
         self._pending = buf[pos:]
         self._offset += pos
         if chunks:
@@ -332,11 +347,69 @@ class FrameDecoder:
 
     # -- internals ---------------------------------------------------------
 
+    def _lose_boundary(self, out: Decoded, pos: int) -> None:
+        # an expected \r\n is missing: lost the boundary
+        self._locked = False
+        out.parse_errors += 1
+        if len(out.problems) < MAX_PROBLEMS:
+            out.note(f"frame boundary lost at stream byte {self._offset + pos}: "
+                     f"no \\r\\n at the end of the 82-byte frame starting there")
+
+    def _relock(self, buf: bytes, a: np.ndarray, pos: int, out: Decoded, chunks: list) -> int:
+        """Find frames from ``pos`` on, however often the boundary is lost and found again.
+
+        Appends the good frames' values to ``chunks``; returns where the
+        held-back bytes begin.  The lock candidates are judged once per window
+        of ``LOCK_WINDOW_BYTES`` (:class:`_LockSearch`), and a short locked run is
+        followed by comparing two bytes per frame, so relocking every few
+        frames costs little; a long run is decoded in one numpy pass.
+        """
+        search = None
+        starts: list[int] = []      # good frames of short runs, gathered at the end
+        n = len(buf)
+        while True:
+            if search is None or not search.judges(pos):
+                search = _LockSearch(a, pos)
+            start, keep_from = search.first_lock(pos)
+            if start is None:
+                # nothing to lock onto: drop what can no longer start a lock,
+                # keep the rest for the next window or for when more bytes arrive
+                self._drop(out, pos, keep_from - pos)
+                pos = keep_from
+                if search.complete:
+                    break
+                continue
+            start = self._extend_back(a, pos, start)
+            self._drop(out, pos, start - pos)
+            self._in_drop_run = False
+            pos = start
+            self._locked = True
+            for _ in range(SHORT_RUN_FRAMES):
+                if pos + FRAME_BYTES > n or buf[pos + PAYLOAD_BYTES : pos + FRAME_BYTES] != b"\r\n":
+                    break
+                starts.append(pos)
+                pos += FRAME_BYTES
+            else:
+                if starts:
+                    chunks.append(_gather(a, starts))
+                    starts = []
+                values, k, _ = self._decode_aligned(a, pos)
+                if k:
+                    chunks.append(values)
+                    pos += k * FRAME_BYTES
+            if pos + FRAME_BYTES > n:
+                break                   # locked; the rest of this frame comes with the next feed
+            self._lose_boundary(out, pos)
+        if starts:
+            chunks.append(_gather(a, starts))
+        return pos
+
     def _drop(self, out: Decoded, pos: int, n: int):
         if n <= 0:
             return
-        a = self._offset + pos
-        out.note(f"dropped {n} bytes at stream bytes {a}-{a + n - 1}: no frame boundary there")
+        if len(out.problems) < MAX_PROBLEMS:
+            a = self._offset + pos
+            out.note(f"dropped {n} bytes at stream bytes {a}-{a + n - 1}: no frame boundary there")
         out.dropped_bytes += n
         if not self._in_drop_run:
             out.dropped_runs += 1
@@ -363,59 +436,6 @@ class FrameDecoder:
         values = np.ascontiguousarray(fr[:k, :PAYLOAD_BYTES]).view("<f4")
         return values.astype(np.float32, copy=False), k, broke
 
-    @staticmethod
-    def _crlf_at(a: np.ndarray) -> np.ndarray:
-        """Boolean (len(a),): a[i:i+2] == b'\\r\\n' (last entry False)."""
-        m = np.zeros(len(a), dtype=bool)
-        if len(a) >= 2:
-            m[:-1] = (a[:-1] == 13) & (a[1:] == 10)
-        return m
-
-    @staticmethod
-    def _frames_at(a: np.ndarray, s: int, k: int) -> np.ndarray:
-        raw = a[s : s + k * FRAME_BYTES].reshape(k, FRAME_BYTES)[:, :PAYLOAD_BYTES]
-        return np.ascontiguousarray(raw).view("<f4")
-
-    def _find_lock(self, a: np.ndarray, pos: int) -> int | None:
-        """Earliest frame start in the window after pos that passes the lock test, or None."""
-        tail = a[pos : pos + LOCK_SEARCH_BYTES]
-        crlf = self._crlf_at(tail)
-        L = len(tail)
-
-        def runs(k):
-            # cand[s] = frames starting at s, s+82, ... (k of them) all end in \r\n
-            m = L - k * FRAME_BYTES + 1
-            if m <= 0:
-                return np.zeros(0, dtype=bool)
-            ok = np.ones(m, dtype=bool)
-            for j in range(k):
-                off = PAYLOAD_BYTES + j * FRAME_BYTES
-                ok &= crlf[off : off + m]
-            return ok
-
-        best = None
-        ok3 = runs(LOCK_FRAMES)
-        for s in np.flatnonzero(ok3):
-            if _plausible(self._frames_at(tail, int(s), LOCK_FRAMES)):
-                best = int(s)
-                break
-        # a board streaming invalid values still frames correctly: accept a
-        # long \r\n run if its offset is the only one with such a run
-        ok8 = runs(STRUCT_LOCK_FRAMES)
-        cands = np.flatnonzero(ok8[: best if best is not None else None])
-        if len(cands):
-            s = int(cands[0])
-            # the offset must be the only one with such a run (a stuck stream
-            # with 0d0a inside its floats has several), and a first frame that
-            # would pass as a reading must pass the lock test itself: it may be
-            # the intact tail of a frame with garbage inserted in its head
-            unique = not ok8[s + 1 : s + FRAME_BYTES].any()
-            first = self._frames_at(tail, s, 2)
-            bad = frame_health(first)["bad"]
-            if unique and (bad[0] or (_plausible(first[:1]) and (bad[1] or _plausible(first)))):
-                best = s
-        return None if best is None else pos + best
-
     def _extend_back(self, a: np.ndarray, pos: int, start: int) -> int:
         """Step back over valid frames just before a lock found after garbage.
 
@@ -426,10 +446,131 @@ class FrameDecoder:
             s = start - FRAME_BYTES
             if not (a[start - 2] == 13 and a[start - 1] == 10):
                 break
-            if not _plausible(self._frames_at(a, s, 2)):
+            if not _plausible(_frames_at(a, s, 2)):
                 break
             start = s
         return start
+
+
+def _gather(a: np.ndarray, starts: list[int]) -> np.ndarray:
+    """The (len(starts), 20) values of the frames starting at those bytes of ``a``."""
+    idx = np.asarray(starts)[:, None] + np.arange(PAYLOAD_BYTES)[None, :]
+    return a[idx].view("<f4")
+
+
+def _frames_at(a: np.ndarray, s: int, k: int) -> np.ndarray:
+    """The (k, 20) values of ``k`` frames starting at byte ``s`` of ``a``."""
+    raw = a[s : s + k * FRAME_BYTES].reshape(k, FRAME_BYTES)[:, :PAYLOAD_BYTES]
+    return np.ascontiguousarray(raw).view("<f4")
+
+
+class _LockSearch:
+    """Where frames may start in a window of one feed's bytes, worked out for the window at once.
+
+    Two ways to lock at byte ``s``:
+
+    * ``LOCK_FRAMES`` frames from ``s`` end in ``\\r\\n`` and their values are
+      plausible (:func:`_plausible`);
+    * ``STRUCT_LOCK_FRAMES`` frames from ``s`` end in ``\\r\\n``, no other
+      offset within a frame has such a run (a stuck stream with ``0d 0a``
+      inside its floats has several), and a first frame that would pass as a
+      reading passes the lock test itself (it may be the intact tail of a
+      frame with garbage inserted in its head).  A board streaming invalid
+      values still frames correctly; this finds it.
+
+    Every candidate offset is judged in a few numpy passes over the window, so the
+    cost per byte does not depend on how many candidates a stream has (a
+    ``\\r\\n``-only stream has one at every other byte) nor on how often the
+    lock is lost and found again within a feed.
+    """
+
+    def __init__(self, a: np.ndarray, lo: int = 0):
+        w = a[lo : lo + LOCK_WINDOW_BYTES]
+        self.lo, self.end = lo, lo + len(w)
+        self.complete = self.end == len(a)   # the window reaches the end of the bytes held
+        crlf = np.zeros(len(w), dtype=bool)
+        if len(w) >= 2:
+            crlf[:-1] = (w[:-1] == 13) & (w[1:] == 10)
+        f = _floats_at_every_offset(w)
+        # sorted lists of offsets in a (bisect on a list is cheaper than numpy here)
+        self.plausible = (self._plausible_starts(self._runs(crlf, LOCK_FRAMES), f) + lo).tolist()
+        self._f, self._ok8 = f, self._runs(crlf, STRUCT_LOCK_FRAMES)
+        self.runs8 = (np.flatnonzero(self._ok8) + lo).tolist()
+        self._structural: tuple[list, list] | None = None   # judged when first needed
+
+    def structural(self) -> tuple[list[int], list[int]]:
+        """(offsets passing the structural lock, candidates that need more bytes to be judged)."""
+        if self._structural is None:
+            ok, undecided = self._structural_starts(self._ok8, self._f)
+            self._structural = (ok + self.lo).tolist(), (undecided + self.lo).tolist()
+        return self._structural
+
+    def judges(self, pos: int) -> bool:
+        """Whether every lock that could start at ``pos`` can be judged in this window."""
+        return self.lo <= pos and (self.complete or pos + (STRUCT_LOCK_FRAMES + 1) * FRAME_BYTES <= self.end)
+
+    @staticmethod
+    def _runs(crlf: np.ndarray, k: int) -> np.ndarray:
+        """ok[s]: the k frames starting at s all end in \\r\\n (for every s they fit)."""
+        m = len(crlf) - k * FRAME_BYTES + 1
+        if m <= 0:
+            return np.zeros(0, dtype=bool)
+        ok = crlf[PAYLOAD_BYTES : PAYLOAD_BYTES + m].copy()
+        for j in range(1, k):
+            off = PAYLOAD_BYTES + j * FRAME_BYTES
+            ok &= crlf[off : off + m]
+        return ok
+
+    @staticmethod
+    def _plausible_starts(ok3: np.ndarray, f: np.ndarray) -> np.ndarray:
+        cands = np.flatnonzero(ok3)
+        if not len(cands):
+            return cands
+        # Cheap first: the 15 temperatures must be in range, each test only on
+        # the survivors of the last; then every rule at once.
+        t_ok = (f >= TEMP_MIN_C) & (f <= TEMP_MAX_C)
+        for off in _LOCK_T_OFFSETS:
+            cands = cands[t_ok[cands + off]]
+            if not len(cands):
+                return cands
+        return cands[_plausible_runs(f[cands[:, None, None] + _LOCK_OFFSETS[None]])]
+
+    @staticmethod
+    def _structural_starts(ok8: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(offsets passing the structural lock, candidates that need more bytes to be judged)."""
+        cands = np.flatnonzero(ok8)
+        # unique: no other run within the next frame's length; judged only
+        # where all of those offsets could already hold a run
+        decided = cands + FRAME_BYTES <= len(ok8)
+        undecided = cands[~decided]
+        cands = cands[decided]
+        counts = np.concatenate([[0], np.cumsum(ok8)])
+        cands = cands[counts[cands + FRAME_BYTES] - counts[cands + 1] == 0]
+        if not len(cands):
+            return cands, undecided
+        first = f[cands[:, None, None] + _value_offsets(2)[None]]          # (n, 2, 20)
+        bad = frame_health(first.reshape(-1, N_VALUES))["bad"].reshape(-1, 2)
+        head_ok = bad[:, 0] | (_plausible_runs(first[:, :1]) & (bad[:, 1] | _plausible_runs(first)))
+        return cands[head_ok], undecided
+
+    def first_lock(self, pos: int) -> tuple[int | None, int]:
+        """(the earliest lock at or after ``pos`` or None, where to keep bytes from if None)."""
+        i = bisect.bisect_left(self.plausible, pos)
+        best = self.plausible[i] if i < len(self.plausible) else None
+        i = bisect.bisect_left(self.runs8, pos)
+        if i < len(self.runs8) and (best is None or self.runs8[i] < best):
+            # a long \r\n run starts before the first plausible lock: judge it
+            structural, undecided = self.structural()
+            i = bisect.bisect_left(structural, pos)
+            if i < len(structural) and (best is None or structural[i] < best):
+                best = structural[i]
+            i = bisect.bisect_left(undecided, pos)
+            if i < len(undecided) and (best is None or undecided[i] < best):
+                return None, undecided[i]    # an earlier structural lock may be there: wait for more bytes
+        if best is not None:
+            return best, best
+        # a lock needs STRUCT_LOCK_FRAMES frames at most: bytes before that tail can't start one
+        return None, max(pos, self.end - STRUCT_LOCK_FRAMES * FRAME_BYTES)
 
 
 # -- ASCII ------------------------------------------------------------------
@@ -579,7 +720,7 @@ class AsciiFrameDecoder:
         rows, good = [], np.zeros(len(lines), bool)
         for i, ln in enumerate(lines):
             try:
-                rows.append(np.array(ln.split(), dtype=np.float64))
+                rows.append(list(map(float, ln.split())))   # stops at the first bad number
                 good[i] = True
             except ValueError:
                 continue
