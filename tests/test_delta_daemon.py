@@ -158,3 +158,21 @@ def test_build_from_config_sim_and_serial():
     assert isinstance(d.backend, DeltaSerial)
     assert d.backend.baudrate == 57600 and d.backend.ack_timeout_s == 0.5
     assert d.backend.port == cfg["daemons.delta.port"]
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite_strokes_are_refused_by_the_sim_and_the_kinematics(bad):
+    from hw_daemons.delta.kinematics import KinematicsError, forward, inverse, open_fingertips
+    from hw_daemons.delta.protocol import DeltaProtocolError
+    from hw_daemons.delta.sim import SimDelta
+
+    strokes = inverse(open_fingertips())
+    strokes[4] = bad
+    sim = SimDelta()
+    sim.connect()
+    before = list(sim.strokes)
+    with pytest.raises(DeltaProtocolError, match="stroke 4 .* not finite"):
+        sim.send_strokes(strokes)
+    assert sim.strokes == before and sim.acks == 0
+    with pytest.raises(KinematicsError, match="not 3 finite"):
+        forward(strokes)

@@ -116,3 +116,59 @@ def test_firmware_without_ack_gets_a_blind_wait_not_an_error(fake):
     while not fake.commands and time.monotonic() < deadline:
         time.sleep(0.01)
     assert len(fake.commands) == 1 and d.acks == 0
+
+
+# -- acks matched to their move (issue 9, item 5) ----------------------------
+
+
+def test_a_late_ack_never_confirms_the_next_move(fake):
+    # ack_timeout 0.4 s, a firmware that answers after 0.6 s: move 1 times out;
+    # its late ack used to confirm move 2 after 0.2 s, long before move 2's own.
+    fake.mode, fake.late_ack_s = "late_once", 0.6
+    d = _driver(fake, timeout=0.4)
+    with pytest.raises(GripperTimeout):
+        d.send_strokes(STROKES)
+    d.send_strokes(STROKES)
+    done = time.monotonic()
+    assert len(fake.acked_at) == 2
+    assert done >= fake.acked_at[1]             # confirmed by its own ack
+    assert fake.received_at[1] >= fake.acked_at[0]   # sent once the late ack was in
+    assert d.acks == 1 and d.late_acks == 1
+
+
+def test_a_gripper_that_is_always_late_never_confirms_a_move(fake):
+    fake.mode, fake.move_time_s = "ok", 0.6
+    d = _driver(fake, timeout=0.4)
+    for _ in range(3):
+        with pytest.raises(GripperTimeout):
+            d.send_strokes(STROKES)
+    assert d.acks == 0
+
+
+def test_only_the_exact_ack_line_counts(fake):
+    fake.mode = "fake_ack"           # "MC dbg\r\n~oops\r\n~ \r\nx~\r\n~~\r\n"
+    d = _driver(fake, timeout=0.5)
+    with pytest.raises(GripperTimeout, match="other bytes instead"):
+        d.send_strokes(STROKES)
+    assert d.acks == 0 and d.garbage_bytes > 0
+
+
+def test_no_answer_at_all_resets_the_board_before_the_next_move(fake):
+    fake.mode = "silent"
+    d = _driver(fake, timeout=0.2)
+    with pytest.raises(GripperTimeout):
+        d.send_strokes(STROKES)
+    fake.mode = "ok"
+    d.send_strokes(STROKES)          # no late ack came: resynchronised by a reset, then sent
+    assert d.acks == 1 and d.resyncs == 1
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_strokes_never_reach_the_wire(fake, bad):
+    d = _driver(fake)
+    strokes = list(STROKES)
+    strokes[2] = bad
+    with pytest.raises(ValueError, match="not finite"):
+        d.send_strokes(strokes)
+    time.sleep(0.05)
+    assert fake.commands == [] and fake.parser.skipped_bytes == 0

@@ -17,6 +17,7 @@ import time
 from ..daemon import CommandError, Daemon, DeviceError, command
 from .. import protocol as P
 from .driver import DeltaSerial, GripperError, GripperGone, GripperTimeout
+from .protocol import DeltaProtocolError, encode_command
 from .kinematics import DEFAULT_GEOMETRY, KinematicsError, close_fingertips, forward, inverse, open_fingertips
 
 GRIPPER_STATES = ("open", "closing", "closed", "opening", "error")
@@ -99,8 +100,10 @@ class DeltaDaemon(Daemon):
                 "fingertips": list(self.fingertips), "last_error": self.gripper_error}
 
     def status(self) -> dict:
-        self.health = {"connected": self.backend.is_connected, "acks": self.backend.acks,
-                       "garbage_bytes": self.backend.garbage_bytes, "timeouts": self.timeouts}
+        b = self.backend
+        self.health = {"connected": b.is_connected, "acks": b.acks, "late_acks": b.late_acks,
+                       "stray_acks": b.stray_acks, "resyncs": b.resyncs,
+                       "garbage_bytes": b.garbage_bytes, "timeouts": self.timeouts}
         return {"gripper": self.gripper_fields(), "health": self.health}
 
     # -- the one way the fingers move
@@ -111,7 +114,8 @@ class DeltaDaemon(Daemon):
     def _move(self, fingertips: list[float], pinch: bool) -> dict:
         try:
             strokes = inverse(fingertips, self.geometry)
-        except KinematicsError as exc:
+            encode_command(strokes)          # the same checks the wire applies, before any state changes
+        except (KinematicsError, DeltaProtocolError) as exc:
             raise CommandError(P.BAD_ARGUMENT, f"move: argument 'fingertips': {exc}") from exc
         self._set_state("closing" if pinch else "opening")
         try:
@@ -156,7 +160,9 @@ class DeltaDaemon(Daemon):
         if len(fingertips) != 6:
             raise CommandError(P.BAD_ARGUMENT,
                                f"move: argument 'fingertips' needs 6 numbers (cm), got {len(fingertips)}")
-        tips = [float(v) for v in fingertips]
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in fingertips):
+            raise CommandError(P.BAD_ARGUMENT, "move: argument 'fingertips' needs 6 numbers (cm)")
+        tips = [float(v) for v in fingertips]    # NaN / inf: refused by the kinematics, naming the finger
         return self._move(tips, pinch=tips[0] > tips[3])
 
 

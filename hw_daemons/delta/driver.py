@@ -4,6 +4,12 @@ Unlike the original host code, this driver waits for the firmware's ``~``
 acknowledgement (with a timeout) instead of sleeping a fixed time, waits for
 the board's reset after opening the port, and turns every failure into a
 :class:`GripperError` whose message says what happened on which port.
+
+An ack carries no command id, so it is matched to its move by order: after a
+move timed out, its ack is still owed. Before the next move the driver waits
+(up to ``ack_timeout_s`` from the timeout) for that late ack; if none comes
+the board is reset, which ends whatever it was doing. Only then is the next
+move sent, so a late ack can never confirm a later move.
 """
 
 from __future__ import annotations
@@ -13,7 +19,7 @@ from collections.abc import Callable, Sequence
 
 import serial
 
-from .protocol import ACK, encode_command
+from .protocol import AckParser, encode_command
 
 BAUDRATE = 57600
 
@@ -61,6 +67,13 @@ class DeltaSerial:
         their own.
     acks : int
         Acknowledged moves.
+    late_acks : int
+        Acks that came after their move had timed out (consumed, never
+        taken for the next move's).
+    resyncs : int
+        Board resets because a timed-out move's ack never came.
+    stray_acks : int
+        Ack lines that came when no move was waiting for one (ignored).
     """
 
     def __init__(self, port: str, baudrate: int = BAUDRATE, ack_timeout_s: float = 3.0,
@@ -74,8 +87,16 @@ class DeltaSerial:
         self.no_ack_wait_s = no_ack_wait_s
         self._factory = serial_factory
         self._ser: serial.SerialBase | None = None
-        self.garbage_bytes = 0
+        self._replies = AckParser()
+        self._owed_until: float | None = None   # a timed-out move's ack may come until then
         self.acks = 0
+        self.late_acks = 0
+        self.resyncs = 0
+        self.stray_acks = 0
+
+    @property
+    def garbage_bytes(self) -> int:
+        return self._replies.garbage_bytes
 
     @property
     def description(self) -> str:
@@ -107,6 +128,7 @@ class DeltaSerial:
             pass  # ptys and loop:// have no modem lines
         time.sleep(self.reset_wait_s)
         self._discard_input()
+        self._owed_until = None   # a reset board owes nothing
 
     def disconnect(self) -> None:
         """Close the port (idempotent)."""
@@ -117,15 +139,21 @@ class DeltaSerial:
             except (serial.SerialException, OSError):
                 pass
 
-    def _discard_input(self) -> int:
-        """Drop what is waiting (boot noise, a late ack); count it as garbage."""
+    def _read_waiting(self) -> bytes:
         try:
-            n = self._ser.in_waiting
-            dropped = len(self._ser.read(n)) if n else 0
+            return self._ser.read(max(1, self._ser.in_waiting))
         except (serial.SerialException, OSError) as exc:
             self._lost(exc)
-        self.garbage_bytes += dropped
-        return dropped
+
+    def _discard_input(self) -> None:
+        """Drop what is waiting (boot noise, a stray ack); it counts as garbage."""
+        try:
+            n = self._ser.in_waiting
+            data = self._ser.read(n) if n else b""
+        except (serial.SerialException, OSError) as exc:
+            self._lost(exc)
+        self.stray_acks += self._replies.feed(data)   # an ack nobody was owed: noise
+        self._replies.reset()           # the next byte starts a line
 
     def _lost(self, exc: BaseException) -> None:
         port = self.port
@@ -140,6 +168,8 @@ class DeltaSerial:
 
         Raises
         ------
+        DeltaProtocolError
+            A stroke that is NaN or infinite (nothing is sent).
         GripperTimeout
             No ``~`` within ``ack_timeout_s`` (includes what was received instead).
         GripperGone
@@ -147,41 +177,48 @@ class DeltaSerial:
         """
         if not self.is_connected:
             raise GripperGone(f"the gripper on {self.port} is not connected")
-        # A stale ack from an earlier timed-out move must not confirm this one.
+        payload = encode_command(strokes)   # refuses NaN / inf before anything is sent
+        if self._owed_until is not None:
+            self._settle_owed_ack()
+        # Noise, or a stray ack nobody was owed, must not confirm this move.
         self._discard_input()
         try:
-            self._ser.write(encode_command(strokes))
+            self._ser.write(payload)
             self._ser.flush()
         except serial.SerialTimeoutException as exc:
             raise GripperTimeout(f"writing to the gripper on {self.port} timed out: {exc}") from exc
         except (serial.SerialException, OSError) as exc:
             self._lost(exc)
-        if self.expect_ack:
-            self._wait_for_ack()
-        else:
+        if not self.expect_ack:
             time.sleep(self.no_ack_wait_s)
-
-    def _wait_for_ack(self) -> None:
-        # The ack is a '~' at the start of a line (the original host code read
-        # lines until one began with '~'); other bytes are noise.
-        deadline = time.monotonic() + self.ack_timeout_s
-        received = bytearray()
-        line_start = True
-        while time.monotonic() < deadline:
-            try:
-                chunk = self._ser.read(max(1, self._ser.in_waiting))
-            except (serial.SerialException, OSError) as exc:
-                self._lost(exc)
-            for i, byte in enumerate(chunk):
-                if line_start and byte == ACK[0]:
-                    self.garbage_bytes += len(received)
-                    self.acks += 1
-                    return
-                received.append(byte)
-                line_start = byte == 0x0A
-        self.garbage_bytes += len(received)
-        detail = (f"; received {len(received)} other bytes instead: {bytes(received[:32])!r}"
-                  if received else "; nothing received (no power, wrong port, or the board reset)")
+            return
+        if self._wait_for_ack(time.monotonic() + self.ack_timeout_s):
+            self.acks += 1
+            return
+        self._owed_until = time.monotonic() + self.ack_timeout_s
+        self._replies.reset()            # a half line at the timeout is garbage too
+        got = bytes(self._replies.recent_garbage)
+        detail = (f"; received other bytes instead: {got!r}"
+                  if got else "; nothing received (no power, wrong port, or the board reset)")
         raise GripperTimeout(
             f"no '~' acknowledgement from the gripper on {self.port} "
             f"within {self.ack_timeout_s:g} s{detail}")
+
+    def _settle_owed_ack(self) -> None:
+        """Consume the late ack of the move that timed out, or reset the board if it never comes."""
+        if self._wait_for_ack(self._owed_until):
+            self.late_acks += 1
+            self._owed_until = None
+            return
+        # The board may still be busy with that move (its loop has no timeout)
+        # or never took it: a reset ends both, and nothing is owed after it.
+        self.resyncs += 1
+        self._reset_board()
+
+    def _wait_for_ack(self, deadline: float) -> bool:
+        """Read answers until an ack line or ``deadline``; other lines are garbage."""
+        self._replies.clear_recent()
+        while time.monotonic() < deadline:
+            if self._replies.feed(self._read_waiting()):
+                return True
+        return False

@@ -97,8 +97,11 @@ def finger_tip(strokes_m: Sequence[float], finger: int,
     Solves the three link-sphere equations; of the two intersections the one
     above the carriages is the real fingertip.
     """
+    s = np.asarray(strokes_m, dtype=float)
+    if s.shape != (3,) or not np.isfinite(s).all():
+        raise KinematicsError(f"finger {finger}: strokes {list(strokes_m)} m are not 3 finite numbers")
     xy = geometry.actuators(finger)
-    centres = np.column_stack([xy, np.asarray(strokes_m, dtype=float) * 100.0])
+    centres = np.column_stack([xy, s * 100.0])
     p1, p2, p3 = centres
     # Standard trilateration in a frame with p1 at the origin.
     ex = p2 - p1

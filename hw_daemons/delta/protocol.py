@@ -5,7 +5,8 @@ The firmware (nanopb 0.4.5, proto3) reads::
     message lin_actuator { int32 id = 1; repeated float joint_pos = 2; }
 
 framed on the wire as ``0xA6 '~' '~'`` + payload + ``0xA7 '~' '~'`` and answers
-``~`` once all six actuators have converged. The message is small enough to
+the line ``~`` (``~\\r\\n``, Arduino's ``println``) once all six actuators have
+converged; :class:`AckParser` reads those answers. The message is small enough to
 encode by hand: field 1 is a varint (tag 0x08), field 2 is packed (proto3
 default) so it is tag 0x12, a length, then float32 little-endian values.
 
@@ -15,6 +16,7 @@ gripper and padded with 0.03 as the original host code did.
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -29,6 +31,8 @@ STROKE_MAX_M = 0.0998
 START_MARKER = b"\xa6~~"
 END_MARKER = b"\xa7~~"
 ACK = b"~"
+#: longest answer line kept while waiting for its end (the ack line is 3 bytes)
+MAX_REPLY_LINE = 256
 # The firmware's receive buffer is 128 bytes; no valid payload comes close.
 MAX_PAYLOAD = 128
 
@@ -41,8 +45,21 @@ class DeltaProtocolError(ValueError):
 
 
 def clip_strokes(strokes: Sequence[float]) -> list[float]:
-    """Clip actuator strokes (m) to the actuators' travel, 0.0002-0.0998 m."""
-    return [min(max(float(s), STROKE_MIN_M), STROKE_MAX_M) for s in strokes]
+    """Clip actuator strokes (m) to the actuators' travel, 0.0002-0.0998 m.
+
+    Raises
+    ------
+    DeltaProtocolError
+        A stroke that is not a finite number (NaN would pass ``min``/``max``
+        unclipped, an infinity would be clipped into a full stroke).
+    """
+    out = []
+    for i, s in enumerate(strokes):
+        v = float(s)
+        if not math.isfinite(v):
+            raise DeltaProtocolError(f"stroke {i} = {v!r} m is not finite")
+        out.append(min(max(v, STROKE_MIN_M), STROKE_MAX_M))
+    return out
 
 
 def _varint(value: int) -> bytes:
@@ -226,3 +243,61 @@ class FrameParser:
                 self.bad_frames += 1
                 continue
             payloads.append(payload)
+
+
+class AckParser:
+    """The firmware's answers on the serial line, read line by line.
+
+    An acknowledgement is exactly the line ``~`` (ended by ``\\r\\n`` as the
+    firmware's ``println`` sends it; a bare ``\\n`` is taken too). Any other
+    line -- boot noise, debug text, ``~oops`` -- is garbage, counted in
+    ``garbage_bytes``. A line longer than ``MAX_REPLY_LINE`` is garbage
+    whatever ends it, so memory stays bounded on an endless stream.
+    """
+
+    def __init__(self) -> None:
+        self._line = bytearray()
+        self._overlong = False
+        self.garbage_bytes = 0
+        self.recent_garbage = bytearray()   # the first bytes of garbage since clear_recent()
+
+    def feed(self, data: bytes) -> int:
+        """Add received bytes; return how many ack lines they completed."""
+        acks = 0
+        start = 0
+        while True:
+            nl = data.find(b"\n", start)
+            if nl < 0:
+                self._extend(data[start:])
+                return acks
+            self._extend(data[start:nl])
+            line, overlong = bytes(self._line), self._overlong
+            self._line.clear()
+            self._overlong = False
+            if not overlong and line.removesuffix(b"\r") == ACK:
+                acks += 1
+            else:
+                self._garbage(line + b"\n")
+            start = nl + 1
+
+    def reset(self) -> None:
+        """Forget a partial line (the next byte starts a new one); it counts as garbage."""
+        self._garbage(bytes(self._line))
+        self._line.clear()
+        self._overlong = False
+
+    def clear_recent(self) -> None:
+        self.recent_garbage.clear()
+
+    def _extend(self, part: bytes) -> None:
+        self._line += part
+        if len(self._line) > MAX_REPLY_LINE:
+            self._garbage(bytes(self._line))
+            self._line.clear()
+            self._overlong = True
+
+    def _garbage(self, data: bytes) -> None:
+        self.garbage_bytes += len(data)
+        room = 32 - len(self.recent_garbage)
+        if room > 0:
+            self.recent_garbage += data[:room]

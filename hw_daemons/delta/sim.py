@@ -45,6 +45,7 @@ class SimDelta:
         self.strokes = inverse(open_fingertips())
         self.acks = 0
         self.garbage_bytes = 0
+        self.late_acks = self.resyncs = self.stray_acks = 0   # as DeltaSerial's; always 0 here
         self._connected = False
         self._lock = threading.Lock()
 
@@ -68,7 +69,10 @@ class SimDelta:
         return travel / self.actuator_speed_m_s + self.settle_s
 
     def send_strokes(self, strokes: Sequence[float], pinch: bool | None = None) -> None:
-        """Move to ``strokes`` (m), taking the gripper's time; ``pinch`` tells the world."""
+        """Move to ``strokes`` (m), taking the gripper's time; ``pinch`` tells the world.
+
+        A NaN or infinite stroke raises ``DeltaProtocolError``, as on the real gripper.
+        """
         if not self._connected:
             raise GripperGone("the simulated gripper is not connected")
         target = clip_strokes(strokes)

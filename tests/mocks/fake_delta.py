@@ -5,7 +5,11 @@ slave path (``fake.port``) as if it were ``/dev/ttyACM0``. It parses the
 firmware's frames, decodes the ``lin_actuator`` messages into ``commands`` and
 answers according to ``mode``:
 
-- ``"ok"``: ``~`` after ``move_time_s`` (like the firmware once its PI loops converge);
+- ``"ok"``: ``~\\r\\n`` after ``move_time_s`` (like the firmware once its PI loops converge);
+- ``"late_once"``: the next command is answered only after ``late_ack_s`` (a
+  finger that was slow to converge), later ones as ``"ok"``; the board stays
+  deaf meanwhile, as the firmware's blocking move loop does;
+- ``"fake_ack"``: debug text with lines that merely start with ``~``, never an ack;
 - ``"silent"``: never answers (no power, wrong board);
 - ``"garbage"``: answers with noise that holds no acknowledgement;
 - ``"noisy_ok"``: noise first, then a proper ``~`` line;
@@ -29,11 +33,15 @@ NOISE = b"\x00\xffMC init \x13\x37garbage\x01\x02"
 
 
 class FakeDeltaFirmware:
-    def __init__(self, mode: str = "ok", move_time_s: float = 0.01, reset_time_s: float = 0.2) -> None:
+    def __init__(self, mode: str = "ok", move_time_s: float = 0.01, reset_time_s: float = 0.2,
+                 late_ack_s: float = 0.6) -> None:
         self.mode = mode
         self.move_time_s = move_time_s
         self.reset_time_s = reset_time_s
+        self.late_ack_s = late_ack_s
         self.commands: list[list[float]] = []
+        self.received_at: list[float] = []   # monotonic time each command was read
+        self.acked_at: list[float] = []      # ... and its ack written
         self.ids: list[int] = []
         self.bad_payloads = 0
         self.parser = FrameParser()
@@ -71,17 +79,24 @@ class FakeDeltaFirmware:
                     with self._lock:
                         self.commands.append(msg.joint_pos)
                         self.ids.append(msg.id)
+                        self.received_at.append(time.monotonic())
                 deaf_until = self._answer()
 
     def _answer(self) -> float:
         mode = self.mode
         if mode == "ok":
             time.sleep(self.move_time_s)
-            self._write(b"~\r\n")
+            self._ack()
+        elif mode == "late_once":
+            self.mode = "ok"
+            time.sleep(self.late_ack_s)
+            self._ack()
         elif mode == "noisy_ok":
             self._write(NOISE + b"\r\n")
             time.sleep(self.move_time_s)
-            self._write(b"~ Moved to New Position\r\n")
+            self._ack()
+        elif mode == "fake_ack":
+            self._write(b"MC dbg\r\n~oops\r\n~ \r\nx~\r\n~~\r\n")
         elif mode == "garbage":
             self._write(NOISE * 3)
         elif mode == "reset":
@@ -90,6 +105,10 @@ class FakeDeltaFirmware:
             threading.Timer(self.reset_time_s, self._write, args=(NOISE + b"\r\n",)).start()
             return time.monotonic() + self.reset_time_s
         return 0.0
+
+    def _ack(self) -> None:
+        self.acked_at.append(time.monotonic())
+        self._write(b"~\r\n")
 
     def _write(self, data: bytes) -> None:
         try:
