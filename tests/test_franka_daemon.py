@@ -1,5 +1,6 @@
 """The arm daemon over ZeroMQ: limits refuse and nothing moves, bad arguments are named, stop, stream."""
 
+import math
 import threading
 import time
 
@@ -215,3 +216,104 @@ def test_build_from_config_sim_and_missing_franky():
         from hw_daemons.daemon import DeviceError
         with pytest.raises(DeviceError, match="franky-control"):
             build(real)
+
+
+# ---- limits sane before anything moves (issue 9, item 4)
+
+@pytest.mark.parametrize("kw, needle", [
+    ({"z_min": -math.inf}, "limits.z_min = -inf must be a finite number"),
+    ({"x_max": math.nan}, "limits.x_max = nan must be a finite number"),
+    ({"max_step": math.inf}, "limits.max_step = inf"),
+    ({"y_min": 0.3, "y_max": 0.3}, "limits.y_min = 0.3 must be below limits.y_max"),
+    ({"min_speed_factor": 0.0}, "limits.min_speed_factor"),
+    ({"min_speed_factor": 0.3}, "limits.min_speed_factor = 0.3"),
+    ({"max_move_s": 0.0}, "limits.max_move_s"),
+])
+def test_degenerate_limits_are_refused_with_the_key(kw, needle):
+    with pytest.raises(ValueError) as err:
+        SafetyLimits(**kw)
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_an_unknown_pose_refuses_every_move():
+    lim = SafetyLimits()
+    for pose in ([math.nan, 0.0, 0.26], [0.45, 0.0, math.inf]):
+        with pytest.raises(LimitViolation, match="is unknown"):
+            lim.check_move(pose, [0.0, 0.0, -0.01])
+    d, client, world, _ = _start()
+    try:
+        d.backend._pose = [0.45, math.nan, 0.26]          # a pose reading gone bad
+        for cmd, args in (("move", {"dz": -0.01}), ("start_pose", {})):
+            with pytest.raises(CommandFailed) as err:
+                client.call(cmd, **args)
+            assert err.value.code == "refused" and "unknown" in err.value.message
+    finally:
+        client.close()
+        d.stop()
+
+
+def test_a_speed_below_the_minimum_is_refused_at_once(arm_daemon):
+    d, client, world, _ = arm_daemon
+    before = d.backend.pose()
+    t0 = time.monotonic()
+    with pytest.raises(CommandFailed) as err:
+        client.call("move", dz=-0.01, speed=1e-300)
+    assert err.value.code == "refused" and "limits.min_speed_factor = 0.02" in err.value.message
+    assert time.monotonic() - t0 < 2.5 and d.backend.pose() == before
+    assert client.call("move", dz=-0.01)["completed"] is True       # the arm was never busy
+
+
+def test_a_move_longer_than_max_move_s_is_stopped_and_reported():
+    # 0.1 m at the slowest factor takes ~6.7 s of simulated time; the limit is 1 s
+    d, client, world, _ = _start(SafetyLimits(max_move_s=1.0), clock=SimClock(speed=10.0))
+    try:
+        z0 = d.backend.pose()[2]
+        with pytest.raises(CommandFailed) as err:
+            client.call("move", dz=-0.1, speed=0.02, timeout=10)
+        assert err.value.code == "device_error" and "longer than limits.max_move_s = 1 s" in err.value.message
+        z = d.backend.pose()[2]
+        assert z0 - 0.1 < z < z0 and not d.backend.moving
+        st = client.call("status")["arm"]
+        assert st["state"] == "error" and "max_move_s" in st["last_error"]
+        with pytest.raises(CommandFailed) as err:
+            client.call("move", dz=0.01)
+        assert err.value.code == "refused" and "recover" in err.value.message
+        client.call("recover")
+        assert client.call("move", dz=0.01, speed=0.2)["completed"] is True
+    finally:
+        client.close()
+        d.stop()
+
+
+def test_a_start_pose_outside_the_box_is_refused_before_anything_moves():
+    arm = SimArm(start=(0.45, 0.0, 0.05))                  # below the table floor
+    with pytest.raises(ValueError, match=r"start pose \(sim.start\) z = 0.0500 m is below the table floor"):
+        FrankaDaemon("franka", "tcp://127.0.0.1:1", "tcp://127.0.0.1:2", arm)
+
+
+def test_a_real_start_pose_outside_the_box_puts_the_arm_in_error():
+    # franky's start is a joint target: where it puts the end effector is checked on arrival
+    from hw_daemons.franka.backend import ArmBackend, ArmError
+    from hw_daemons.franka.safe_arm import SafeArm
+
+    class Arm(ArmBackend):
+        description, is_connected, moving = "test arm", True, False
+        _p = [0.45, 0.0, 0.26]
+
+        def connect(self): ...
+        def disconnect(self): ...
+        def stop(self): ...
+        def recover(self): ...
+        def pose(self): return list(self._p)
+        def move_relative(self, dx, dy, dz, speed, halt=None): return True
+
+        def move_to_start(self, speed, halt=None):
+            self._p = [0.45, 0.0, 0.07]
+            return True
+
+    safe = SafeArm(Arm(), SafetyLimits())
+    with pytest.raises(ArmError, match="start joints .* below the table floor"):
+        safe.move_to_start()
+    assert safe.state == "error"
+    with pytest.raises(LimitViolation, match="in error"):
+        safe.move_relative(0, 0, 0.01)

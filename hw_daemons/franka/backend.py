@@ -1,9 +1,11 @@
 """What every arm backend offers, and the safety limits the daemon enforces on them.
 
-The daemon checks every move against :class:`SafetyLimits` *before* it reaches
-a backend, whatever the client asked: a move that would leave the workspace
-box, a step longer than ``max_step``, or a speed above ``max_speed_factor``
-is refused and the arm does not move.
+Every motion is checked against :class:`SafetyLimits` *before* it reaches a
+backend, whatever the client asked (by :class:`~hw_daemons.franka.safe_arm.SafeArm`):
+a move from an unknown pose, one that would leave the workspace box, a step
+longer than ``max_step``, or a speed outside ``[min_speed_factor,
+max_speed_factor]`` is refused and the arm does not move; a motion running
+longer than ``max_move_s`` is stopped.
 """
 
 from __future__ import annotations
@@ -28,7 +30,11 @@ class LimitViolation(ValueError):
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """The box the end effector must stay in, the longest step, the fastest speed.
+    """The box the end effector must stay in, the longest step, the speed range, the longest move.
+
+    This is the config's ``[limits]`` table; both arm backends (the simulation
+    and franky) move only through :class:`~hw_daemons.franka.safe_arm.SafeArm`,
+    which checks every motion against it.
 
     Parameters
     ----------
@@ -38,8 +44,12 @@ class SafetyLimits:
     max_step : float
         Longest single relative move (m, Euclidean). The original aborted
         moves above 0.3 m; a lab would set ~0.1.
-    max_speed_factor : float
-        Cap on the relative dynamics factor (0, 1].
+    min_speed_factor, max_speed_factor : float
+        Range of the relative dynamics factor, within (0, 1]. The minimum keeps
+        a move from taking forever (``speed = 1e-300``).
+    max_move_s : float
+        Longest a motion may run (s, in the arm's time); then it is stopped
+        and reported as an arm error.
     """
 
     x_min: float = 0.25
@@ -49,30 +59,44 @@ class SafetyLimits:
     z_min: float = 0.108
     z_max: float = 0.60
     max_step: float = 0.3
+    min_speed_factor: float = 0.02
     max_speed_factor: float = 0.2
+    max_move_s: float = 30.0
 
     def __post_init__(self) -> None:
+        for name in self.__dataclass_fields__:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"limits.{name} = {v!r} must be a finite number")
         for axis in "xyz":
             lo, hi = getattr(self, f"{axis}_min"), getattr(self, f"{axis}_max")
             if not lo < hi:
-                raise ValueError(f"limits: {axis}_min = {lo} must be below {axis}_max = {hi}")
+                raise ValueError(f"limits.{axis}_min = {lo} must be below limits.{axis}_max = {hi}")
         if not self.max_step > 0:
-            raise ValueError(f"limits: max_step = {self.max_step} must be > 0")
+            raise ValueError(f"limits.max_step = {self.max_step} must be > 0")
         if not 0 < self.max_speed_factor <= 1:
-            raise ValueError(f"limits: max_speed_factor = {self.max_speed_factor} must be in (0, 1]")
+            raise ValueError(f"limits.max_speed_factor = {self.max_speed_factor} must be in (0, 1]")
+        if not 0 < self.min_speed_factor <= self.max_speed_factor:
+            raise ValueError(f"limits.min_speed_factor = {self.min_speed_factor} must be in "
+                             f"(0, limits.max_speed_factor = {self.max_speed_factor}]")
+        if not self.max_move_s > 0:
+            raise ValueError(f"limits.max_move_s = {self.max_move_s} must be > 0")
 
     @classmethod
     def from_config(cls, section: dict) -> "SafetyLimits":
         """From the ``[limits]`` table (keys as the fields)."""
-        return cls(**{k: float(section[k]) for k in cls.__dataclass_fields__ if k in section})
+        return cls(**{k: section[k] for k in cls.__dataclass_fields__ if k in section})
 
     def check_speed(self, speed: float) -> None:
-        """Refuse a dynamics factor outside (0, max_speed_factor]."""
+        """Refuse a dynamics factor outside [min_speed_factor, max_speed_factor]."""
         if not (math.isfinite(speed) and speed > 0):
             raise LimitViolation(f"speed = {speed} must be a positive dynamics factor")
         if speed > self.max_speed_factor:
             raise LimitViolation(
                 f"speed = {speed:g} is above limits.max_speed_factor = {self.max_speed_factor:g}")
+        if speed < self.min_speed_factor:
+            raise LimitViolation(
+                f"speed = {speed:g} is below limits.min_speed_factor = {self.min_speed_factor:g}")
 
     def check_move(self, pose: Sequence[float], delta: Sequence[float]) -> list[float]:
         """Check a relative move from ``pose``; return the target pose.
@@ -80,9 +104,11 @@ class SafetyLimits:
         Raises
         ------
         LimitViolation
-            Naming the limit and the value: a non-finite step, a step longer
-            than ``max_step``, or a target outside the workspace box.
+            Naming the limit and the value: an unknown (NaN) current pose, a
+            non-finite step, a step longer than ``max_step``, or a target
+            outside the workspace box.
         """
+        self.check_pose(pose, what="current pose")
         if not all(math.isfinite(v) for v in delta):
             raise LimitViolation(f"move ({', '.join(map(str, delta))}) is not finite")
         step = math.sqrt(sum(v * v for v in delta))
@@ -93,7 +119,10 @@ class SafetyLimits:
         return target
 
     def check_pose(self, pose: Sequence[float], what: str = "pose") -> None:
-        """Refuse a pose outside the workspace box, naming the axis, the value and the bound."""
+        """Refuse an unknown pose, or one outside the workspace box, naming the axis, the value and the bound."""
+        if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+            raise LimitViolation(f"the arm's {what} ({', '.join(map(str, pose))}) is unknown: "
+                                 f"no motion without a known pose")
         for axis, value in zip("xyz", pose):
             lo, hi = getattr(self, f"{axis}_min"), getattr(self, f"{axis}_max")
             if value < lo:

@@ -5,9 +5,12 @@ Commands: ``start_pose(speed=None)``, ``move(dx=0, dy=0, dz=0, speed=None)``
 ``[daemons.franka] speed``), ``stop`` (immediate, also while a move runs),
 ``recover``, ``status``.
 
-Every move is checked against :class:`~hw_daemons.franka.backend.SafetyLimits`
-before the arm is commanded; outside them the reply is ``refused`` naming the
-limit and the value, and the arm does not move.
+Every motion goes through :class:`~hw_daemons.franka.safe_arm.SafeArm`, which
+checks it against :class:`~hw_daemons.franka.backend.SafetyLimits` before the
+arm is commanded; outside them the reply is ``refused`` naming the limit and
+the value, and the arm does not move. A motion running longer than
+``limits.max_move_s`` is stopped: ``device_error``, and the arm is in error
+until ``recover``.
 
 ``stop`` works like the lab's stop button: the running motion halts (its
 reply says ``completed: false, stopped: true``) and the arm refuses further
@@ -21,14 +24,12 @@ real time): fields ``pose`` [x, y, z] (m), ``moving`` (bool), ``state`` ("idle" 
 from __future__ import annotations
 
 import math
-import threading
 import time
 
 from .. import protocol as P
 from ..daemon import CommandError, Daemon, DeviceError, command
 from .backend import ArmBackend, ArmError, LimitViolation, SafetyLimits
-
-ARM_STATES = ("idle", "moving", "stopped", "error")
+from .safe_arm import ARM_STATES, SafeArm  # noqa: F401  (ARM_STATES: the stream's states)
 
 
 class FrankaDaemon(Daemon):
@@ -39,7 +40,7 @@ class FrankaDaemon(Daemon):
     name, pub_endpoint, cmd_endpoint : str
         As for every daemon.
     backend : ArmBackend
-        ``SimArm`` or ``FrankyArm``.
+        ``SimArm`` or ``FrankyArm``; moved only through a :class:`SafeArm`.
     limits : SafetyLimits
         Enforced on every command, whatever the client asks.
     clock : optional
@@ -56,24 +57,20 @@ class FrankaDaemon(Daemon):
                  limits: SafetyLimits | None = None, clock=None, default_speed: float = 0.1,
                  publish_hz: float = 100.0) -> None:
         super().__init__(name, pub_endpoint, cmd_endpoint, clock=clock, device=backend.description)
+        if not (math.isfinite(publish_hz) and publish_hz >= 50):
+            raise ValueError(f"daemons.franka.publish_hz = {publish_hz} must be >= 50")
         self.backend = backend
-        self.limits = limits or SafetyLimits()
-        try:
-            self.limits.check_speed(default_speed)
-        except LimitViolation as exc:
-            raise ValueError(f"[daemons.franka] speed: {exc}") from None
-        if publish_hz < 50:
-            raise ValueError(f"[daemons.franka] publish_hz = {publish_hz} must be >= 50")
+        self.arm = SafeArm(backend, limits or SafetyLimits(), clock=clock, default_speed=default_speed)
+        self.limits = self.arm.limits
         self.default_speed = default_speed
         self.publish_period = 1.0 / publish_hz
-        self.arm_state = "idle"
-        self.arm_error: str | None = None
-        self.refusals = 0
         self._pose = [math.nan] * 3
         self._due: float | None = None
         self._sim_speed = getattr(self.clock, "speed", None)
-        self._state_lock = threading.Lock()
-        self._halt = threading.Event()   # the stop latch: set by stop, cleared by recover
+
+    @property
+    def arm_state(self) -> str:
+        return self.arm.state
 
     # -- device lifecycle
     def open(self) -> None:
@@ -112,61 +109,38 @@ class FrankaDaemon(Daemon):
         return True
 
     def arm_fields(self) -> dict:
-        return {"pose": list(self._pose), "moving": self.backend.moving, "state": self.arm_state,
-                "last_error": self.arm_error}
+        return {"pose": list(self._pose), "moving": self.backend.moving, "state": self.arm.state,
+                "last_error": self.arm.error}
 
     def status(self) -> dict:
-        self.health = {"connected": self.backend.is_connected, "refusals": self.refusals}
+        self.health = {"connected": self.backend.is_connected, "refusals": self.arm.refusals}
         lim = self.limits
         return {"arm": self.arm_fields(), "pose": list(self._pose), "health": self.health,
                 "limits": {k: getattr(lim, k) for k in lim.__dataclass_fields__},
                 "default_speed": self.default_speed}
 
-    # -- checks shared by the motion commands
-    def _read_pose(self) -> list[float]:
-        try:
-            self._pose = self.backend.pose()
-        except ArmError as exc:
-            raise CommandError(P.DEVICE_ERROR, f"reading the arm's pose: {exc}") from exc
-        return list(self._pose)
-
-    def _refuse(self, message: str) -> CommandError:
-        self.refusals += 1
-        self.log.warning("refused: %s", message)
-        return CommandError(P.REFUSED, message)
-
-    def _ready_speed(self, cmd: str, speed: float | None) -> float:
-        if self.arm_state == "stopped":
-            raise self._refuse(f"{cmd}: the arm was stopped; send recover before moving it again")
-        if self.arm_state == "error":
-            raise self._refuse(f"{cmd}: the arm is in error ({self.arm_error}); send recover first")
-        speed = self.default_speed if speed is None else float(speed)
-        if not (math.isfinite(speed) and speed > 0):
-            raise CommandError(P.BAD_ARGUMENT, f"{cmd}: argument 'speed' = {speed!r} must be a positive number")
-        try:
-            self.limits.check_speed(speed)
-        except LimitViolation as exc:
-            raise self._refuse(f"{cmd}: {exc}") from None
-        return speed
-
+    # -- the motion commands: SafeArm checks, this maps its verdicts to replies
     def _motion(self, cmd: str, run) -> dict:
-        with self._state_lock:   # a stop that lands before the motion starts still wins
-            if self.arm_state == "stopped":
-                raise self._refuse(f"{cmd}: the arm was stopped; send recover before moving it again")
-            self.arm_state = "moving"
         try:
-            completed = run()
+            motion = run()
+        except LimitViolation as exc:
+            self.log.warning("refused: %s", exc)
+            raise CommandError(P.REFUSED, str(exc)) from None
         except ArmError as exc:
-            self.arm_state = "error"
-            self.arm_error = str(exc)
             self.error(f"arm: {exc}")
-            raise CommandError(P.DEVICE_ERROR, str(exc)) from exc
-        finally:
-            with self._state_lock:
-                if self.arm_state == "moving":
-                    self.arm_state = "idle"
-        return {"pose": self._read_pose(), "completed": bool(completed), "stopped": not completed,
-                "t_mono": self.clock.now()}
+            raise CommandError(P.DEVICE_ERROR, f"{cmd}: {exc}") from exc
+        self._pose = motion.pose
+        out = {"pose": list(motion.pose), "completed": motion.completed, "stopped": not motion.completed,
+               "t_mono": self.clock.now()}
+        if motion.target is not None:
+            out["target"] = motion.target
+        return out
+
+    @staticmethod
+    def _speed_argument(cmd: str, speed: float | None) -> float | None:
+        if speed is not None and not (math.isfinite(speed) and speed > 0):
+            raise CommandError(P.BAD_ARGUMENT, f"{cmd}: argument 'speed' = {speed!r} must be a positive number")
+        return speed
 
     # -- commands
     @command
@@ -175,70 +149,68 @@ class FrankaDaemon(Daemon):
         for name, v in (("dx", dx), ("dy", dy), ("dz", dz)):
             if not math.isfinite(v):
                 raise CommandError(P.BAD_ARGUMENT, f"move: argument '{name}' = {v!r} must be finite")
-        speed = self._ready_speed("move", speed)
-        try:
-            target = self.limits.check_move(self._read_pose(), (dx, dy, dz))
-        except LimitViolation as exc:
-            raise self._refuse(f"move ({dx:+.4f}, {dy:+.4f}, {dz:+.4f}) m: {exc}") from None
-        result = self._motion("move", lambda: self.backend.move_relative(
-            float(dx), float(dy), float(dz), speed, halt=self._halt))
-        result["target"] = target
-        return result
+        speed = self._speed_argument("move", speed)
+        return self._motion("move", lambda: self.arm.move_relative(dx, dy, dz, speed))
 
     @command
     def cmd_start_pose(self, speed: float | None = None) -> dict:
         """Joint motion to the start pose (the 30 degree tilt)."""
-        speed = self._ready_speed("start_pose", speed)
-        return self._motion("start_pose", lambda: self.backend.move_to_start(speed, halt=self._halt))
+        speed = self._speed_argument("start_pose", speed)
+        return self._motion("start_pose", lambda: self.arm.move_to_start(speed))
 
     @command(immediate=True)
     def cmd_stop(self) -> dict:
         """Halt now (also mid-motion); further motion is refused until ``recover``."""
-        with self._state_lock:
-            self.arm_state = "stopped"
-            self._halt.set()
         try:
-            self.backend.stop()
+            self.arm.stop()
         except ArmError as exc:
-            self.arm_error = str(exc)
+            self.arm.error = str(exc)
             raise CommandError(P.DEVICE_ERROR, str(exc)) from exc
-        return {"state": self.arm_state, "pose": list(self._pose)}
+        return {"state": self.arm.state, "pose": list(self._pose)}
 
     @command
     def cmd_recover(self) -> dict:
         """Clear a stop or an arm error, so the arm accepts motions again."""
         try:
-            self.backend.recover()
+            self.arm.recover()
+            self._pose = self.backend.pose()
         except ArmError as exc:
-            self.arm_error = str(exc)
+            self.arm.error = str(exc)
             raise CommandError(P.DEVICE_ERROR, str(exc)) from exc
-        with self._state_lock:
-            self.arm_state = "idle"
-            self.arm_error = None
-            self._halt.clear()
-        return {"state": self.arm_state, "pose": self._read_pose()}
+        return {"state": self.arm.state, "pose": list(self._pose)}
+
+
+def build_backend(config, world=None) -> ArmBackend:
+    """The arm backend ``[daemons.franka] backend`` names: the simulation or franky."""
+    sect = config.section("daemons.franka")
+    backend_name = sect["backend"]
+    if backend_name == "sim":
+        from .sim import SimArm
+
+        return SimArm(world=world, start=config["sim.start"], max_velocity=sect["sim_max_velocity"],
+                      max_acceleration=sect["sim_max_acceleration"], rate_hz=sect["sim_rate_hz"])
+    if backend_name == "franky":
+        from .franky_backend import FrankyArm
+
+        try:
+            return FrankyArm(sect["host"], start_joints=sect["start_joints"])
+        except ArmError as exc:
+            raise DeviceError(str(exc)) from exc
+    raise ValueError(f"daemons.franka.backend = {backend_name!r}: use 'franky' or 'sim'")
+
+
+def build_arm(config, world=None) -> SafeArm:
+    """The arm behind ``[limits]``, as the daemon drives it (for in-process use, e.g. a simulated rig)."""
+    backend = build_backend(config, world)
+    return SafeArm(backend, SafetyLimits.from_config(config.section("limits")),
+                   clock=getattr(backend, "clock", None), default_speed=config["daemons.franka.speed"])
 
 
 def build(config, world=None) -> FrankaDaemon:
     """The arm daemon from ``[daemons.franka]`` and ``[limits]``: franky or the simulation."""
     sect = config.section("daemons.franka")
-    limits = SafetyLimits.from_config(config.section("limits"))
-    backend_name = sect["backend"]
-    clock = None
-    if backend_name == "sim":
-        from .sim import SimArm
-
-        backend = SimArm(world=world, start=config["sim.start"], max_velocity=sect["sim_max_velocity"],
-                         max_acceleration=sect["sim_max_acceleration"], rate_hz=sect["sim_rate_hz"])
-        clock = backend.clock
-    elif backend_name == "franky":
-        from .franky_backend import FrankyArm
-
-        try:
-            backend = FrankyArm(sect["host"], start_joints=sect["start_joints"])
-        except ArmError as exc:
-            raise DeviceError(str(exc)) from exc
-    else:
-        raise ValueError(f"[daemons.franka] backend = {backend_name!r}: use 'franky' or 'sim'")
-    return FrankaDaemon("franka", sect["pub"], sect["cmd"], backend, limits=limits, clock=clock,
-                        default_speed=sect["speed"], publish_hz=sect["publish_hz"])
+    backend = build_backend(config, world)
+    return FrankaDaemon("franka", sect["pub"], sect["cmd"], backend,
+                        limits=SafetyLimits.from_config(config.section("limits")),
+                        clock=getattr(backend, "clock", None), default_speed=sect["speed"],
+                        publish_hz=sect["publish_hz"])

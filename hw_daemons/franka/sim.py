@@ -64,8 +64,11 @@ class SimArm(ArmBackend):
 
     def __init__(self, world=None, clock=None, start: Sequence[float] = (0.45, 0.0, 0.26),
                  max_velocity: float = 0.75, max_acceleration: float = 3.0, rate_hz: float = 100.0) -> None:
-        if rate_hz < 50:
-            raise ValueError(f"rate_hz = {rate_hz} must be >= 50 (the arm stream's rate)")
+        if not (math.isfinite(rate_hz) and rate_hz >= 50):
+            raise ValueError(f"daemons.franka.sim_rate_hz = {rate_hz} must be >= 50 (the arm stream's rate)")
+        for name, v in (("sim_max_velocity", max_velocity), ("sim_max_acceleration", max_acceleration)):
+            if not (math.isfinite(v) and v > 0):   # NaN would make every motion endless
+                raise ValueError(f"daemons.franka.{name} = {v} must be a finite number > 0")
         self.world = world
         self.clock = clock or (world.clock if world is not None else RealClock())
         self.start = [float(v) for v in start]
