@@ -16,20 +16,20 @@ log = logging.getLogger("singulate.daemons")
 
 def setup_logging(config: Config) -> None:
     handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
-    if config["logging.file"]:
-        handlers.append(logging.FileHandler(config["logging.file"]))
-    logging.basicConfig(level=config["logging.level"].upper(), handlers=handlers, force=True,
+    if config.logging.file:
+        handlers.append(logging.FileHandler(config.logging.file))
+    logging.basicConfig(level=config.logging.level.upper(), handlers=handlers, force=True,
                         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s")
 
 
 def make_world(config: Config):
     """The one simulated world all simulated backends share, or None on an all-real rig."""
-    if not any(config[f"daemons.{n}.backend"] == "sim" for n in DEVICE_DAEMONS if n in config.daemons):
+    if not any(config.daemon(n).backend == "sim" for n in DEVICE_DAEMONS if n in config.daemons):
         return None
     from .world import SimClock, World
 
-    return World(seed=config["sim.seed"], cloth=config["sim.cloth"], clock=SimClock(speed=config["sim.speed"]),
-                 start=tuple(config["sim.start"]))
+    sim = config.sim
+    return World(seed=sim.seed, cloth=sim.cloth, clock=SimClock(speed=sim.speed), start=sim.start)
 
 
 def build_daemons(config: Config, world=None) -> list:

@@ -37,11 +37,20 @@ def write_demo_config(path: Path, base_config: str | None, speed: float | None,
     """Write the config the demo's daemons and station share: the user's file plus overrides.
 
     Only ``[network] base_port`` and ``[sim] speed`` are overridden; every other
-    key comes from ``base_config`` (or the defaults).
+    key comes from ``base_config`` (or the defaults). A bad value is a
+    ``ConfigError`` naming the user's file or the command line, not the demo's copy.
     """
     import tomllib
 
+    import tomli_w
+
+    from hw_daemons.config import load_config
+
     data: dict = {}
+    checked = load_config(base_config, sim=True)
+    for key, value in (("network.base_port", base_port), ("sim.speed", speed)):
+        if value is not None:
+            checked.set(key, value)
     if base_config:
         with open(base_config, "rb") as f:
             data = tomllib.load(f)
@@ -49,34 +58,8 @@ def write_demo_config(path: Path, base_config: str | None, speed: float | None,
         data.setdefault("network", {})["base_port"] = int(base_port)
     if speed is not None:
         data.setdefault("sim", {})["speed"] = float(speed)
-    path.write_text(_to_toml(data))
+    path.write_text(tomli_w.dumps(data))
     return path
-
-
-def _to_toml(data: dict, prefix: str = "") -> str:
-    """A minimal TOML writer for config tables (str, bool, int, float, lists of them)."""
-    def value(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-    scalars = [f"{k} = {value(v)}" for k, v in data.items() if not isinstance(v, dict)]
-    out = []
-    if scalars:
-        if prefix:
-            out.append(f"[{prefix}]")
-        out.extend(scalars)
-        out.append("")
-    for k, v in data.items():
-        if isinstance(v, dict):
-            out.append(_to_toml(v, f"{prefix}.{k}" if prefix else k))
-    return "\n".join(out)
 
 
 class DaemonProcess:

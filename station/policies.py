@@ -14,93 +14,17 @@ original lab's configs (see docs/architecture.md, "The simulated world").
 from __future__ import annotations
 
 import random
-from dataclasses import dataclass, field
-from typing import Mapping
+
+from hw_daemons import config as _config
 
 # The method names, the station's default methods (no camera) and the actions written in
 # ``attempt`` records are the lab's vocabulary (analysis.vocabulary); re-exported here.
 from analysis.vocabulary import ACTIONS, FEEDBACK_TACTILE, FIXED_OPEN_LOOP, RANDOM_TACTILE, TACTILE_METHODS
 
 
-@dataclass(frozen=True)
-class Heights:
-    """The protocol's geometry and heights (metres), from config ``[heights]``.
-
-    Parameters
-    ----------
-    open_loop : dict
-        Hand-tuned grasp height per layer count (1, 2, 3); also the nominal
-        approach height of training episodes for that label.
-    no_layer : float
-        Nominal height of a training episode with label 0 (a pinch above the stack).
-    random_low, random_high : float
-        Range of Random-* heights.
-    feedback_start : float
-        First height of Feedback-* methods.
-    step : float
-        Height change per feedback step.
-    episode_jitter : float
-        Training episodes draw the height uniformly within ± this of the nominal.
-    d_slide, d_lift, final_lift : float
-        Slide towards the stack (+x), lift before closing, and the final lift.
-    max_attempts : int
-        At most this many attempts per trial (T).
-    """
-
-    open_loop: Mapping[int, float] = field(
-        default_factory=lambda: {1: 0.237, 2: 0.235, 3: 0.228})
-    no_layer: float = 0.245
-    random_low: float = 0.233
-    random_high: float = 0.239
-    feedback_start: float = 0.239
-    step: float = 0.002
-    episode_jitter: float = 0.002
-    d_slide: float = 0.04
-    d_lift: float = 0.02
-    final_lift: float = 0.04
-    max_attempts: int = 10
-
-    @classmethod
-    def from_config(cls, config: Mapping | None) -> "Heights":
-        """Read ``config["heights"]`` (missing keys keep their defaults).
-
-        Accepts ``open_loop = [h1, h2, h3]`` (a list in layer order) or a table
-        ``{"1": h1, ...}``; other keys are named as in this class.
-        """
-        if not config:
-            return cls()
-        section = config.get("heights", None) if hasattr(config, "get") else None
-        if not section:
-            return cls()
-        section = dict(section)
-        kwargs: dict = {}
-        if "open_loop" in section:
-            ol = section.pop("open_loop")
-            if isinstance(ol, Mapping):
-                kwargs["open_loop"] = {int(k): float(v) for k, v in ol.items()}
-            else:
-                kwargs["open_loop"] = {i + 1: float(v) for i, v in enumerate(ol)}
-        if "random_range" in section:
-            lo, hi = section.pop("random_range")
-            kwargs["random_low"], kwargs["random_high"] = float(lo), float(hi)
-        names = {f for f in cls.__dataclass_fields__ if f != "open_loop"}
-        aliases = {"increment": "step", "closed_loop_start": "feedback_start",
-                   "jitter": "episode_jitter", "T": "max_attempts",
-                   "no_layers": "no_layer", "zero_layers": "no_layer"}
-        for key, value in section.items():
-            key = aliases.get(key, key)
-            if key in names:
-                kwargs[key] = int(value) if key == "max_attempts" else float(value)
-        return cls(**kwargs)
-
-    def nominal(self, layers: int) -> float:
-        """Nominal approach height of a training episode for ``layers`` (0–3)."""
-        if layers == 0:
-            return self.no_layer
-        try:
-            return float(self.open_loop[layers])
-        except KeyError:
-            raise ValueError(f"intended_layers must be 0-3, got {layers!r}") from None
+# The protocol's heights and geometry are the config's [heights] section: its
+# defaults and checks live there, in one place.
+Heights = _config.Heights
 
 
 class Policy:

@@ -174,8 +174,7 @@ class DaemonRig(Rig):
             except RigRefused:
                 self._start_z = None
         if self._start_z is None:
-            start = self.config.get("sim.start") or [0.0, 0.0, 0.26]
-            self._start_z = float(start[2])
+            self._start_z = float(self.config.sim.start[2])
         return self._start_z
 
     def record(self, duration_s: float, cancel: threading.Event | None = None) -> Readings:

@@ -13,21 +13,12 @@ import threading
 
 import numpy as np
 
+from hw_daemons.config import as_config
 from station.rig import DaemonState, Readings, Rig, RigInterrupted
 
 # where the readings' wall time starts (an arbitrary fixed epoch keeps runs reproducible)
 _T_WALL0 = 1.7e9
 _CHUNK_S = 0.05  # the skin reads the world's contact this often while recording
-
-
-def _cfg(config, key, default):
-    if config is None:
-        return default
-    try:
-        value = config.get(key, None)
-    except Exception:
-        value = None
-    return default if value is None else value
 
 
 class SimRig(Rig):
@@ -39,7 +30,7 @@ class SimRig(Rig):
         Seeds the world (stack, grasps, tactile patterns) and the skin's noise.
     cloth : str
         The first stack's cloth.
-    config : hw_daemons.config.Config, optional
+    config : hw_daemons.config.Config or a dict of its sections, optional (default: the defaults)
         ``[sim] start``, the arm's speed (``daemons.franka.speed``,
         ``sim_max_velocity``, ``sim_max_acceleration``, ``sim_rate_hz``) and the
         gripper's (``daemons.delta.sim_actuator_speed_m_s``, ``sim_settle_s``).
@@ -61,20 +52,18 @@ class SimRig(Rig):
         from hw_daemons.reskin.sim import SimulatedSkin
         from hw_daemons.world import ManualClock, World
 
+        cfg = as_config(config)      # the defaults live there, once
+        arm_cfg, grip_cfg = cfg.daemon("franka"), cfg.daemon("delta")
         self.seed = int(seed)
         self.clock = ManualClock()
-        start = tuple(float(v) for v in _cfg(config, "sim.start", (0.45, 0.0, 0.26)))
+        start = cfg.sim.start
         self.world = World(seed=self.seed, cloth=cloth, clock=self.clock, start=start)
-        self.arm = SimArm(self.world, start=start,
-                          max_velocity=float(_cfg(config, "daemons.franka.sim_max_velocity", 0.75)),
-                          max_acceleration=float(_cfg(config, "daemons.franka.sim_max_acceleration", 3.0)),
-                          rate_hz=float(arm_rate_hz))
-        self.speed = float(_cfg(config, "daemons.franka.speed", 0.1))
-        self.gripper = SimDelta(self.world,
-                                actuator_speed_m_s=float(_cfg(config, "daemons.delta.sim_actuator_speed_m_s", 0.015)),
-                                settle_s=float(_cfg(config, "daemons.delta.sim_settle_s", 0.05)))
-        push = float(_cfg(config, "daemons.delta.push_cm", 1.7))
-        tip_z = float(_cfg(config, "daemons.delta.fingertip_z_cm", 3.0))
+        self.arm = SimArm(self.world, start=start, max_velocity=arm_cfg.sim_max_velocity,
+                          max_acceleration=arm_cfg.sim_max_acceleration, rate_hz=float(arm_rate_hz))
+        self.speed = arm_cfg.speed
+        self.gripper = SimDelta(self.world, actuator_speed_m_s=grip_cfg.sim_actuator_speed_m_s,
+                                settle_s=grip_cfg.sim_settle_s)
+        push, tip_z = grip_cfg.push_cm, grip_cfg.fingertip_z_cm
         self._open_strokes = inverse(open_fingertips(push, tip_z))
         self._close_strokes = inverse(close_fingertips(push, tip_z))
         self.skin = SimulatedSkin(seed=self.seed, board=board, contact=self.world.tactile_delta,

@@ -168,22 +168,20 @@ class DeltaDaemon(Daemon):
 
 def build(config, world=None) -> DeltaDaemon:
     """The gripper daemon from ``[daemons.delta]``: the serial driver or the simulation."""
-    sect = config.section("daemons.delta")
-    backend_name = sect["backend"]
+    sect = config.daemon("delta")
     clock = None
-    if backend_name == "sim":
+    if sect.backend == "sim":
         from .sim import SimDelta
 
-        backend = SimDelta(world=world, actuator_speed_m_s=sect["sim_actuator_speed_m_s"],
-                           settle_s=sect["sim_settle_s"])
+        backend = SimDelta(world=world, actuator_speed_m_s=sect.sim_actuator_speed_m_s,
+                           settle_s=sect.sim_settle_s)
         clock = backend.clock
-    elif backend_name == "serial":
-        backend = DeltaSerial(sect["port"], baudrate=sect["baudrate"],
-                              ack_timeout_s=sect["ack_timeout_s"],
-                              reset_wait_s=sect["reset_wait_s"], expect_ack=sect["expect_ack"],
-                              no_ack_wait_s=sect["no_ack_wait_s"])
+    elif sect.backend == "serial":
+        backend = DeltaSerial(sect.port, baudrate=sect.baudrate, ack_timeout_s=sect.ack_timeout_s,
+                              reset_wait_s=sect.reset_wait_s, expect_ack=sect.expect_ack,
+                              no_ack_wait_s=sect.no_ack_wait_s)
     else:
-        raise ValueError(f"[daemons.delta] backend = {backend_name!r}: use 'serial' or 'sim'")
-    return DeltaDaemon("delta", sect["pub"], sect["cmd"], backend, clock=clock,
-                       push_cm=sect["push_cm"], fingertip_z_cm=sect["fingertip_z_cm"],
-                       publish_hz=sect["publish_hz"])
+        raise ValueError(f"daemons.delta.backend = {sect.backend!r}: use 'serial' or 'sim'")
+    return DeltaDaemon("delta", config.bind_endpoint("delta", "pub"), config.bind_endpoint("delta", "cmd"),
+                       backend, clock=clock, push_cm=sect.push_cm, fingertip_z_cm=sect.fingertip_z_cm,
+                       publish_hz=sect.publish_hz)

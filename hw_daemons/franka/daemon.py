@@ -182,35 +182,33 @@ class FrankaDaemon(Daemon):
 
 def build_backend(config, world=None) -> ArmBackend:
     """The arm backend ``[daemons.franka] backend`` names: the simulation or franky."""
-    sect = config.section("daemons.franka")
-    backend_name = sect["backend"]
-    if backend_name == "sim":
+    sect = config.daemon("franka")
+    if sect.backend == "sim":
         from .sim import SimArm
 
-        return SimArm(world=world, start=config["sim.start"], max_velocity=sect["sim_max_velocity"],
-                      max_acceleration=sect["sim_max_acceleration"], rate_hz=sect["sim_rate_hz"])
-    if backend_name == "franky":
+        return SimArm(world=world, start=config.sim.start, max_velocity=sect.sim_max_velocity,
+                      max_acceleration=sect.sim_max_acceleration, rate_hz=sect.sim_rate_hz)
+    if sect.backend == "franky":
         from .franky_backend import FrankyArm
 
         try:
-            return FrankyArm(sect["host"], start_joints=sect["start_joints"])
+            return FrankyArm(sect.host, start_joints=sect.start_joints)
         except ArmError as exc:
             raise DeviceError(str(exc)) from exc
-    raise ValueError(f"daemons.franka.backend = {backend_name!r}: use 'franky' or 'sim'")
+    raise ValueError(f"daemons.franka.backend = {sect.backend!r}: use 'franky' or 'sim'")
 
 
 def build_arm(config, world=None) -> SafeArm:
     """The arm behind ``[limits]``, as the daemon drives it (for in-process use, e.g. a simulated rig)."""
     backend = build_backend(config, world)
-    return SafeArm(backend, SafetyLimits.from_config(config.section("limits")),
-                   clock=getattr(backend, "clock", None), default_speed=config["daemons.franka.speed"])
+    return SafeArm(backend, config.limits, clock=getattr(backend, "clock", None),
+                   default_speed=config.daemon("franka").speed)
 
 
 def build(config, world=None) -> FrankaDaemon:
     """The arm daemon from ``[daemons.franka]`` and ``[limits]``: franky or the simulation."""
-    sect = config.section("daemons.franka")
+    sect = config.daemon("franka")
     backend = build_backend(config, world)
-    return FrankaDaemon("franka", sect["pub"], sect["cmd"], backend,
-                        limits=SafetyLimits.from_config(config.section("limits")),
-                        clock=getattr(backend, "clock", None), default_speed=sect["speed"],
-                        publish_hz=sect["publish_hz"])
+    return FrankaDaemon("franka", config.bind_endpoint("franka", "pub"), config.bind_endpoint("franka", "cmd"),
+                        backend, limits=config.limits, clock=getattr(backend, "clock", None),
+                        default_speed=sect.speed, publish_hz=sect.publish_hz)

@@ -261,25 +261,15 @@ def build(config, world=None) -> ReskinDaemon:
     """The ReSkin daemon as ``[daemons.reskin]`` configures it.
 
     ``backend = "sim"`` uses the shared simulated ``world`` (its clock and
-    ``tactile_delta``) when given; ``"serial"`` opens ``port`` in ``format``.
-    Optional key ``board`` (1-3) picks which real board the simulator copies.
+    ``tactile_delta``) when given, copying real board ``board`` (1-3);
+    ``"serial"`` opens ``port`` in ``format``.
     """
-    sect = config.section("daemons.reskin")
-    backend = sect.get("backend", "sim")
-    fmt = sect.get("format", "binary")
-    if fmt not in ("binary", "ascii"):
-        raise ValueError(f"config daemons.reskin.format must be 'binary' or 'ascii', got {fmt!r}")
-    pub, cmd = config["daemons.reskin.pub"], config["daemons.reskin.cmd"]
-    if backend == "sim":
-        skin = SimulatedSkin(
-            seed=int(config.get("sim.seed", 0) or 0),
-            board=int(sect.get("board", 1)),
-            contact=getattr(world, "tactile_delta", None),
-            clock=getattr(world, "clock", None),
-        )
+    sect = config.daemon("reskin")
+    pub, cmd = config.bind_endpoint("reskin", "pub"), config.bind_endpoint("reskin", "cmd")
+    if sect.backend == "sim":
+        skin = SimulatedSkin(seed=config.sim.seed, board=sect.board,
+                             contact=getattr(world, "tactile_delta", None), clock=getattr(world, "clock", None))
         return ReskinDaemon(skin, pub, cmd)
-    if backend == "serial":
-        if not sect.get("port"):
-            raise ValueError("config daemons.reskin.port is empty: set the board's /dev/serial/by-id/... path")
-        return ReskinDaemon(ReskinSerial(sect["port"], fmt=fmt), pub, cmd)
-    raise ValueError(f"config daemons.reskin.backend must be 'sim' or 'serial', got {backend!r}")
+    if sect.backend == "serial":
+        return ReskinDaemon(ReskinSerial(sect.port, fmt=sect.format), pub, cmd)
+    raise ValueError(f"daemons.reskin.backend = {sect.backend!r}: use 'sim' or 'serial'")
