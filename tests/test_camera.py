@@ -123,15 +123,13 @@ def test_build_refuses_bad_camera_settings_with_the_key():
     cfg = load_config(sim=True)
     world = World(seed=0, clock=ManualClock())
     assert build(cfg, world=world).source.fps == 50.0
-    cfg.set("daemons.camera.width", 8)
-    with pytest.raises(ValueError, match="daemons.camera.width"):
-        build(cfg, world=world)
+    with pytest.raises(ValueError, match="daemons.camera.width"):   # checked when set (config.py)
+        cfg.set("daemons.camera.width", 8)
     cfg = load_config(sim=True)
     with pytest.raises(ValueError, match="simulated world"):
         build(cfg, world=None)
-    cfg.set("daemons.camera.backend", "gopro")
     with pytest.raises(ValueError, match="daemons.camera.backend"):
-        build(cfg, world=world)
+        cfg.set("daemons.camera.backend", "gopro")
 
 
 def test_sim_config_puts_the_camera_on_the_simulated_world():
