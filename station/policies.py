@@ -15,16 +15,11 @@ from __future__ import annotations
 
 import random
 
-from hw_daemons import config as _config
+from hw_daemons.config import Heights  # noqa: F401  (the config's [heights]: defaults and checks there)
 
 # The method names, the station's default methods (no camera) and the actions written in
 # ``attempt`` records are the lab's vocabulary (analysis.vocabulary); re-exported here.
 from analysis.vocabulary import ACTIONS, FEEDBACK_TACTILE, FIXED_OPEN_LOOP, RANDOM_TACTILE, TACTILE_METHODS
-
-
-# The protocol's heights and geometry are the config's [heights] section: its
-# defaults and checks live there, in one place.
-Heights = _config.Heights
 
 
 class Policy:
