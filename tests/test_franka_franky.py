@@ -1,7 +1,8 @@
 """The franky backend's calls, against a stand-in ``franky`` module (no robot here).
 
-This checks what the backend asks franky to do (the API of franky-control
-as documented), not the robot's behaviour.
+This checks what the backend asks franky to do and how it handles what franky
+does (timing, stops, errors); tests/test_franka_franky_real.py checks the same
+calls against the real franky-control package.
 """
 
 import sys
@@ -22,8 +23,8 @@ def _fake_franky(motion_s=0.0, fail=None):
         pass
 
     class Affine:
-        def __init__(self, translation):
-            self.translation = list(translation)
+        def __init__(self, translation, quaternion=(0.0, 0.0, 0.0, 1.0)):
+            self.translation, self.quaternion = list(translation), list(quaternion)
 
     class ReferenceType:
         Relative, Absolute = "Relative", "Absolute"
@@ -48,7 +49,7 @@ def _fake_franky(motion_s=0.0, fail=None):
             self.relative_dynamics_factor = 1.0
             self._until = 0.0
             self._pending = None
-            pose = types.SimpleNamespace(translation=[0.45, 0.0, 0.26])
+            pose = Affine([0.45, 0.0, 0.26], [0.0, 0.2588190, 0.0, 0.9659258])
             self.current_cartesian_state = types.SimpleNamespace(
                 pose=types.SimpleNamespace(end_effector_pose=pose))
 
@@ -100,8 +101,10 @@ def test_relative_move_and_start_joints(franky):
     assert f.log[:2] == [("Robot", "172.16.0.2"), ("recover",)]
     assert arm.move_relative(0.0, 0.0, -0.02, speed=0.1) is True
     _, motion, factor, asynchronous = f.log[-1]
-    assert isinstance(motion, f.CartesianMotion) and motion.reference_type == f.ReferenceType.Relative
-    assert motion.target.translation == [0.0, 0.0, -0.02] and factor == 0.1 and asynchronous
+    # an absolute target in the base frame: a relative franky motion would move in the tilted ee frame
+    assert isinstance(motion, f.CartesianMotion) and motion.reference_type == f.ReferenceType.Absolute
+    assert motion.target.translation == pytest.approx([0.45, 0.0, 0.24]) and factor == 0.1 and asynchronous
+    assert motion.target.quaternion == [0.0, 0.2588190, 0.0, 0.9659258]
     assert arm.move_to_start(0.05) is True
     _, motion, factor, _ = f.log[-1]
     assert isinstance(motion, f.JointMotion) and motion.target == list(START_JOINTS) and factor == 0.05

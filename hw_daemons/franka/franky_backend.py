@@ -1,10 +1,18 @@
 """The real Franka Panda through ``franky-control`` (imports as ``franky``).
 
-Untested here: there is no robot (and no real-time kernel) on the build
-machines. It is kept to the few franky calls the lab's protocol needs:
-relative Cartesian translations, one joint motion to the start joints,
-stop, recover, and the end-effector position. ``franky`` is imported only
-when this backend is built, so the rest of Singulate runs without it.
+Built against franky-control 2.0 (the suite checks every call below against the
+installed package: tests/test_franka_franky_real.py). There is no robot (and no
+real-time kernel) on the build machines, so what runs on the robot itself is
+not tested here. It is kept to the few franky calls the lab's protocol needs:
+Cartesian translations, one joint motion to the start joints, stop, recover,
+and the end-effector pose. ``franky`` is imported only when this backend is
+built, so the rest of Singulate runs without it.
+
+A franky motion with ``ReferenceType.Relative`` is relative to the current
+*end-effector* frame, which the 30 degree tilt rotates against the base frame
+the safety limits are written in. So a translation is sent as an absolute
+target: the current position plus the (base frame) step, the current
+orientation kept -- exactly the target ``SafeArm`` checked.
 """
 
 from __future__ import annotations
@@ -77,9 +85,15 @@ class FrankyArm(ArmBackend):
     def moving(self) -> bool:
         return self._moving
 
-    def pose(self) -> list[float]:
+    def _end_effector(self):
         robot = self._need_robot()
-        return [float(v) for v in robot.current_cartesian_state.pose.end_effector_pose.translation]
+        try:
+            return robot.current_cartesian_state.pose.end_effector_pose
+        except Exception as exc:
+            raise ArmError(f"reading the Franka's pose at {self.host} failed: {exc}") from exc
+
+    def pose(self) -> list[float]:
+        return [float(v) for v in self._end_effector().translation]
 
     def _need_robot(self):
         if self._robot is None:
@@ -104,16 +118,23 @@ class FrankyArm(ArmBackend):
                     robot.join_motion(2.0)
                     return False
             return not self._stop.is_set()
-        except self._franky.ControlException as exc:
+        except ArmError:
+            raise
+        except Exception as exc:   # ControlException (a reflex), NetworkException, CommandException, ...
             raise ArmError(f"the Franka aborted the motion: {exc}") from exc
         finally:
             self._moving = False
 
+    def cartesian_motion(self, dx: float, dy: float, dz: float):
+        """The franky motion for a translation by (dx, dy, dz) m in the base frame."""
+        f = self._franky
+        ee = self._end_effector()
+        target = [float(p) + float(d) for p, d in zip(ee.translation, (dx, dy, dz))]
+        return f.CartesianMotion(f.Affine(target, ee.quaternion), f.ReferenceType.Absolute)
+
     def move_relative(self, dx: float, dy: float, dz: float, speed: float,
                       halt: threading.Event | None = None) -> bool:
-        f = self._franky
-        motion = f.CartesianMotion(f.Affine([float(dx), float(dy), float(dz)]), f.ReferenceType.Relative)
-        return self._run(motion, speed, "Cartesian", halt)
+        return self._run(self.cartesian_motion(dx, dy, dz), speed, "Cartesian", halt)
 
     def move_to_start(self, speed: float, halt: threading.Event | None = None) -> bool:
         return self._run(self._franky.JointMotion(self.start_joints), speed, "Joint", halt)
@@ -125,8 +146,9 @@ class FrankyArm(ArmBackend):
             return
         f = self._franky
         try:
-            # Preempting with a stop motion of the same kind brakes along the
-            # path; older franky versions only have Robot.stop().
+            # Preempting with a stop motion of the same kind (the same control
+            # signal, as franky requires) brakes along the path; older franky
+            # versions only have Robot.stop().
             stop_motion = getattr(f, f"{self._kind}StopMotion", None)
             if stop_motion is not None:
                 robot.move(stop_motion(), asynchronous=True)
