@@ -280,6 +280,11 @@ class AckParser:
                 self._garbage(line + b"\n")
             start = nl + 1
 
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of a line not yet ended."""
+        return len(self._line)
+
     def reset(self) -> None:
         """Forget a partial line (the next byte starts a new one); it counts as garbage."""
         self._garbage(bytes(self._line))
