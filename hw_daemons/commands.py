@@ -18,7 +18,7 @@ from collections import OrderedDict
 import zmq
 
 from .protocol import (
-    BAD_REQUEST, ProtocolError, decode_reply, decode_request, encode_reply, encode_request,
+    BAD_REQUEST, INTERNAL, ProtocolError, clip, decode_reply, decode_request, encode_reply, encode_request,
 )
 from .streams import context
 
@@ -38,31 +38,55 @@ class DaemonUnavailable(Exception):
 class CommandServer:
     """The daemon's side: a ROUTER socket read from one thread.
 
-    ``recv()`` returns ``(peer, request)`` for a decodable request; a malformed
-    one is answered with ``bad_request`` (or dropped and counted when it can't
-    even be routed back). Replies may be sent later, from the same thread.
+    ``recv()`` returns ``(envelope, request)`` for a request that passed
+    :func:`~hw_daemons.protocol.decode_request`'s checks; any other is answered
+    with ``bad_request`` at once (or dropped and counted when it can't even be
+    routed back). Replies may be sent later, from the same thread.
+
+    Replies are remembered per client and request id -- the client is its
+    routing id, which :class:`CommandClient` keeps across the sockets of its
+    retries -- so a retry is answered from memory and never run twice, and
+    another client that happens to send the same id is never handed that
+    reply. The memory is bounded in bytes (``remember_bytes``) and in count.
     """
 
-    def __init__(self, endpoint: str, ctx: zmq.Context | None = None, remember: int = 256):
+    #: a frame above this is refused by ZeroMQ itself (the connection drops); between
+    #: protocol.MAX_REQUEST_BYTES and this, the request gets a ``bad_request`` reply
+    TRANSPORT_MAX_BYTES = 64 * 1024 * 1024
+
+    def __init__(self, endpoint: str, ctx: zmq.Context | None = None, remember: int = 256,
+                 remember_bytes: int = 1024 * 1024):
         self.endpoint = endpoint
         self._sock = (ctx or context()).socket(zmq.ROUTER)
         self._sock.setsockopt(zmq.LINGER, 0)
+        self._sock.setsockopt(zmq.ROUTER_HANDOVER, 1)   # a client's retry socket takes over its routing id
+        self._sock.setsockopt(zmq.MAXMSGSIZE, self.TRANSPORT_MAX_BYTES)
         try:
             self._sock.bind(endpoint)
         except zmq.ZMQError as exc:
             self._sock.close()
             raise OSError(f"cannot bind command endpoint {endpoint}: {exc}") from None
-        self._replies: OrderedDict[str, bytes] = OrderedDict()
-        self._in_flight: dict[str, list[bytes]] = {}
-        self._remember = remember
+        self._replies: OrderedDict[tuple, bytes] = OrderedDict()
+        self._in_flight: dict[tuple, list[bytes]] = {}
+        self._remember, self._remember_bytes = remember, remember_bytes
+        self.remembered_bytes = 0
         self.malformed = 0
         self.dropped = 0
         self.last_error: str | None = None
 
+    @property
+    def socket(self) -> zmq.Socket:
+        """The ROUTER socket, for the daemon's poller."""
+        return self._sock
+
     def recv(self, timeout: float = 0.0) -> tuple[list[bytes], dict] | None:
-        if not self._sock.poll(int(timeout * 1000)):
+        """One request if one is waiting (or arrives within ``timeout`` s), else None."""
+        if timeout and not self._sock.poll(int(timeout * 1000)):
             return None
-        frames = self._sock.recv_multipart()
+        try:
+            frames = self._sock.recv_multipart(zmq.NOBLOCK)
+        except zmq.Again:
+            return None
         # A REQ peer's envelope is [identity, b"", body]; anything else is not ours.
         if len(frames) < 3 or frames[-2] != b"":
             self.dropped += 1
@@ -74,31 +98,50 @@ class CommandServer:
         except ProtocolError as exc:
             self.malformed += 1
             self.last_error = str(exc)
-            self._sock.send_multipart([*envelope, encode_reply("", error=(exc.code, str(exc)))])
+            self._send(envelope, encode_reply("", error=(exc.code, str(exc))))
             return None
-        rid = req["id"]
-        if rid and rid in self._replies:  # a retry of something already answered
-            self._sock.send_multipart([*envelope, self._replies[rid]])
+        key = self._key(envelope, req["id"])
+        if key is not None and key in self._replies:  # a retry of something already answered
+            self._send(envelope, self._replies[key])
             return None
-        if rid and rid in self._in_flight:  # a retry of something still running: answer when done
-            self._in_flight[rid] = envelope
+        if key is not None and key in self._in_flight:  # a retry of something still running: answer when done
+            self._in_flight[key] = envelope
             return None
-        if rid:
-            self._in_flight[rid] = envelope
+        if key is not None:
+            self._in_flight[key] = envelope
         return envelope, req
 
+    @staticmethod
+    def _key(envelope: list[bytes], req_id: str) -> tuple | None:
+        return (tuple(envelope), req_id) if req_id else None
+
     def reply(self, envelope: list[bytes], req_id: str, result=None, error: tuple[str, str] | None = None) -> None:
-        body = encode_reply(req_id, result, error)
-        if req_id:
-            envelope = self._in_flight.pop(req_id, envelope)
-            self._replies[req_id] = body
-            while len(self._replies) > self._remember:
-                self._replies.popitem(last=False)
         try:
-            self._sock.send_multipart([*envelope, body])
-        except zmq.ZMQError as exc:  # the peer went away; nothing to do but count it
+            body = encode_reply(req_id, result, error)
+        except Exception as exc:  # a handler returned something msgpack can't carry
+            body = encode_reply(req_id, error=(INTERNAL, f"reply not encodable: {exc.__class__.__name__}: "
+                                                         f"{clip(str(exc))}"))
+        key = self._key(envelope, req_id)
+        if key is not None:
+            envelope = self._in_flight.pop(key, envelope)
+            self._remember_reply(key, body)
+        self._send(envelope, body)
+
+    def _remember_reply(self, key: tuple, body: bytes) -> None:
+        if len(body) > self._remember_bytes:
+            return  # only an immediate command (status, help) answers this much; they are safe to rerun
+        self._replies[key] = body
+        self.remembered_bytes += len(body)
+        while len(self._replies) > self._remember or self.remembered_bytes > self._remember_bytes:
+            _, old = self._replies.popitem(last=False)
+            self.remembered_bytes -= len(old)
+
+    def _send(self, envelope: list[bytes], body: bytes) -> None:
+        try:
+            self._sock.send_multipart([*envelope, body], zmq.NOBLOCK)
+        except zmq.ZMQError as exc:  # the peer went away, or its queue is full: count it
             self.dropped += 1
-            self.last_error = f"reply to {req_id!r} not sent: {exc}"
+            self.last_error = f"reply not sent: {exc}"
 
     def close(self) -> None:
         self._sock.close(0)
@@ -122,11 +165,15 @@ class CommandClient:
         self._ctx = ctx or context()
         self._sock: zmq.Socket | None = None
         self._lock = threading.Lock()
+        # The client's identity at the server: one per client, kept by every socket of its
+        # retries, so the server's reply memory answers a retry and nobody else.
+        self._routing_id = b"c" + os.urandom(15)
 
     def _socket(self) -> zmq.Socket:
         if self._sock is None:
             self._sock = self._ctx.socket(zmq.REQ)
             self._sock.setsockopt(zmq.LINGER, 0)
+            self._sock.setsockopt(zmq.ROUTING_ID, self._routing_id)
             self._sock.connect(self.endpoint)
         return self._sock
 

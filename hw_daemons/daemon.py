@@ -3,19 +3,26 @@
 A daemon runs three threads:
 
 - the **device thread** calls ``poll()`` in a loop (read the device, publish);
-- the **I/O thread** owns the command socket: it validates requests, answers
-  ``immediate`` commands at once (status, stop), hands the others to the
-  worker, sends the worker's replies, and publishes the heartbeat;
+- the **I/O thread** owns the command socket. It sleeps in a ``zmq.Poller``
+  over the command socket and an inproc socket on which the worker posts its
+  replies, with the time to the next heartbeat as the timeout: it validates
+  requests, answers ``immediate`` commands at once (status, stop), hands the
+  others to the worker, sends the worker's replies, and publishes the heartbeat;
 - the **worker thread** runs ordinary commands one at a time, so a slow
   motion never blocks heartbeats or an emergency stop.
 
 Nothing a client sends can crash it: a malformed request gets an error reply,
 an exception in a handler becomes an ``internal`` error reply and is logged.
+A thread that dies anyway (a bug) is the watchdog's: the daemon's ``failure``
+says which thread and why, the heartbeat says ``state: failed``, ``failed`` is
+set, and ``singulate daemons`` exits non-zero with the reason so a supervisor
+restarts it, instead of living on half-dead.
 """
 
 from __future__ import annotations
 
 import inspect
+import itertools
 import logging
 import queue
 import threading
@@ -24,10 +31,14 @@ import types
 import typing
 from typing import Any, Callable
 
+import zmq
+
 from . import protocol as P
 from .commands import CommandServer
 from .heartbeat import PERIOD_S, topic_for
-from .streams import Publisher
+from .streams import Publisher, context
+
+_instances = itertools.count()
 
 
 class DeviceError(Exception):
@@ -108,7 +119,8 @@ class _Command:
         extra = sorted(set(args) - set(params))
         if extra:
             allowed = ", ".join(params) or "none"
-            raise CommandError(P.BAD_ARGUMENT, f"{self.name}: unknown argument '{extra[0]}' (takes: {allowed})")
+            raise CommandError(P.BAD_ARGUMENT,
+                               f"{self.name}: unknown argument {P.brief(extra[0])} (takes: {allowed})")
         for pname, param in params.items():
             if pname not in args:
                 if param.default is inspect.Parameter.empty:
@@ -118,7 +130,7 @@ class _Command:
             if not _type_ok(args[pname], tp):
                 raise CommandError(
                     P.BAD_ARGUMENT,
-                    f"{self.name}: argument '{pname}' = {args[pname]!r} should be {_type_name(tp)}",
+                    f"{self.name}: argument '{pname}' = {P.brief(args[pname])} should be {_type_name(tp)}",
                 )
         return args
 
@@ -140,6 +152,7 @@ class Daemon:
 
     topic = ""                 # the data stream's topic; subclasses set it
     poll_idle_s = 0.005        # sleep between polls when poll() says there was nothing to do
+    requests_per_round = 64    # requests handled between two looks at the heartbeat and the replies
 
     def __init__(self, name: str, pub_endpoint: str, cmd_endpoint: str, clock=None,
                  device: str = "", heartbeat_period: float = PERIOD_S):
@@ -158,6 +171,10 @@ class Daemon:
         self._jobs: queue.Queue = queue.Queue()
         self._done: queue.Queue = queue.Queue()
         self._busy = threading.Event()
+        self._replies_endpoint = f"inproc://singulate-{name}-replies-{next(_instances)}"
+        self._replies_in: zmq.Socket | None = None
+        self.failed = threading.Event()   # set by the watchdog when a thread died
+        self.failure: str | None = None   # which thread, and why
         self._rate = (0.0, 0, 0.0)  # (clock time, frames, rate_hz) for the heartbeat's rate
         self.pub: Publisher | None = None
         self.server: CommandServer | None = None
@@ -229,6 +246,9 @@ class Daemon:
             fields["status_error"] = repr(exc)
         return fields
 
+    def publish_heartbeat(self) -> None:
+        self.pub.publish(topic_for(self.name), fields=self.heartbeat_fields(), t_mono=self.clock.now())
+
     # -- lifecycle
     def start(self) -> None:
         """Bind, open the device and start the threads. Raises OSError / DeviceError."""
@@ -246,8 +266,11 @@ class Daemon:
             raise
         if self.state == "starting":
             self.state = "running"
+        self._replies_in = context().socket(zmq.PULL)
+        self._replies_in.bind(self._replies_endpoint)
         for target, tname in ((self._device_loop, "device"), (self._io_loop, "io"), (self._work_loop, "worker")):
-            t = threading.Thread(target=target, name=f"{self.name}-{tname}", daemon=True)
+            t = threading.Thread(target=self._watched(target, f"{self.name}-{tname}"),
+                                 name=f"{self.name}-{tname}", daemon=True)
             t.start()
             self._threads.append(t)
         self.log.info("%s up: stream %s, commands %s%s", self.name, self.pub_endpoint, self.cmd_endpoint,
@@ -256,21 +279,70 @@ class Daemon:
     def stop(self) -> None:
         self._stop.set()
         self._jobs.put(None)
+        self._post_wakeup()
         for t in self._threads:
             t.join(timeout=3.0)
         try:
             self.close()
         except Exception as exc:
             self.log.warning("closing %s: %s", self.name, exc)
-        self.state = "stopped"
+        if self.failure is None:
+            self.state = "stopped"
         if self.pub:
             try:
-                self.pub.publish(topic_for(self.name), fields=self.heartbeat_fields(), t_mono=self.clock.now())
+                self.publish_heartbeat()
             except Exception:
-                pass
+                self._publish_failure_heartbeat()
             self.pub.close()
         if self.server:
             self.server.close()
+
+    # -- watchdog
+    def _watched(self, target: Callable[[], None], thread: str) -> Callable[[], None]:
+        def run():
+            try:
+                target()
+            except BaseException as exc:  # noqa: BLE001 -- whatever killed it, say so
+                self._thread_died(thread, f"{exc.__class__.__name__}: {P.clip(str(exc))}", exc)
+                return
+            if not self._stop.is_set():
+                self._thread_died(thread, "returned while the daemon runs", None)
+        return run
+
+    def _thread_died(self, thread: str, why: str, exc: BaseException | None) -> None:
+        self.failure = f"thread {thread} died: {why}"
+        self.state = "failed"
+        self.last_error = self.failure
+        self.log.critical("%s", self.failure, exc_info=exc)
+        self._publish_failure_heartbeat()
+        self.failed.set()
+
+    def _publish_failure_heartbeat(self) -> None:
+        if self.pub is None:
+            return
+        try:
+            self.publish_heartbeat()
+        except Exception:  # the heartbeat's own fields may be what broke: say the least that is true
+            try:
+                self.pub.publish(topic_for(self.name), t_mono=time.monotonic(), fields={
+                    "daemon": self.name, "state": self.state, "last_error": self.last_error,
+                    "period_s": self.heartbeat_period, "device": self.device})
+            except Exception:
+                self.log.exception("%s: no heartbeat could be published", self.name)
+
+    def _post_wakeup(self) -> None:
+        """Wake the I/O thread from any thread (a socket of the caller's own, as ZeroMQ wants)."""
+        if self._replies_in is None:
+            return
+        s = context().socket(zmq.PUSH)
+        s.setsockopt(zmq.LINGER, 200)
+        try:
+            s.connect(self._replies_endpoint)
+            s.send(b"", zmq.NOBLOCK)
+        except zmq.ZMQError:
+            pass
+        finally:
+            s.close()
 
     def __enter__(self):
         self.start()
@@ -293,13 +365,20 @@ class Daemon:
                 self._stop.wait(self.poll_idle_s)
 
     def _work_loop(self) -> None:
-        while True:
-            job = self._jobs.get()
-            if job is None:
-                return
-            envelope, req_id, cmd, args = job
-            self._done.put((envelope, req_id, *self._run(cmd, args)))
-            self._busy.clear()
+        done = context().socket(zmq.PUSH)   # tells the I/O thread a reply waits in self._done
+        done.setsockopt(zmq.LINGER, 0)
+        done.connect(self._replies_endpoint)
+        try:
+            while True:
+                job = self._jobs.get()
+                if job is None:
+                    return
+                envelope, req_id, cmd, args = job
+                self._done.put((envelope, req_id, *self._run(cmd, args)))
+                self._busy.clear()
+                done.send(b"")
+        finally:
+            done.close()
 
     def _run(self, cmd: _Command, args: dict) -> tuple[Any, tuple[str, str] | None]:
         try:
@@ -311,26 +390,53 @@ class Daemon:
             return None, (P.DEVICE_ERROR, str(exc))
         except Exception as exc:
             self.log.exception("command %s failed", cmd.name)
-            return None, (P.INTERNAL, f"{cmd.name}: {exc.__class__.__name__}: {exc}")
+            return None, (P.INTERNAL, f"{cmd.name}: {exc.__class__.__name__}: {P.clip(str(exc))}")
 
     def _io_loop(self) -> None:
-        next_hb = 0.0
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now >= next_hb:
-                self.pub.publish(topic_for(self.name), fields=self.heartbeat_fields(), t_mono=self.clock.now())
-                next_hb = now + self.heartbeat_period
-            while True:  # replies of finished commands
-                try:
-                    envelope, req_id, result, err = self._done.get_nowait()
-                except queue.Empty:
-                    break
-                self.server.reply(envelope, req_id, result, err)
-            got = self.server.recv(timeout=0.005)
-            if got is None:
-                continue
-            envelope, req = got
+        server, replies_in = self.server, self._replies_in
+        poller = zmq.Poller()
+        poller.register(server.socket, zmq.POLLIN)
+        poller.register(replies_in, zmq.POLLIN)
+        next_hb = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if now >= next_hb:
+                    self.publish_heartbeat()
+                    next_hb = now + self.heartbeat_period
+                ready = dict(poller.poll(max(0.0, next_hb - time.monotonic()) * 1000))
+                if replies_in in ready:
+                    self._send_replies()
+                if server.socket in ready:
+                    for _ in range(self.requests_per_round):
+                        if not server.socket.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                            break
+                        got = server.recv()
+                        if got is not None:
+                            self._dispatch_safely(*got)
+        finally:
+            replies_in.close(0)
+
+    def _send_replies(self) -> None:
+        while True:  # the wake-up tokens, then the replies they announce
+            try:
+                self._replies_in.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+        while True:
+            try:
+                envelope, req_id, result, err = self._done.get_nowait()
+            except queue.Empty:
+                return
+            self.server.reply(envelope, req_id, result, err)
+
+    def _dispatch_safely(self, envelope, req: dict) -> None:
+        try:
             self._dispatch(envelope, req)
+        except Exception as exc:  # a bug in dispatch is this request's error, never the thread's death
+            self.log.exception("dispatching %s", P.brief(req.get("cmd")))
+            self.server.reply(envelope, req["id"], error=(
+                P.INTERNAL, f"{self.name}: {exc.__class__.__name__}: {P.clip(str(exc))}"))
 
     def _dispatch(self, envelope, req: dict) -> None:
         req_id, name = req["id"], req["cmd"]
@@ -338,7 +444,7 @@ class Daemon:
         if cmd is None:
             known = ", ".join(sorted(self.commands))
             self.server.reply(envelope, req_id, error=(P.UNKNOWN_COMMAND,
-                                                       f"{self.name} has no command '{name}' (has: {known})"))
+                                                       f"{self.name} has no command {P.brief(name)} (has: {known})"))
             return
         try:
             args = cmd.bind(req["args"])

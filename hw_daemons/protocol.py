@@ -9,6 +9,7 @@ Commands and replies are single msgpack frames. Every message carries
 
 from __future__ import annotations
 
+import reprlib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,6 +29,11 @@ DEVICE_ERROR = "device_error"
 TIMEOUT = "timeout"
 INTERNAL = "internal"
 
+# Limits of a command request, checked before anything uses it (docs/architecture.md).
+MAX_REQUEST_BYTES = 64 * 1024   # a move is ~60 bytes; a delta move with 6 floats ~100
+MAX_DEPTH = 8                   # nesting of lists/maps inside a request
+MAX_NAME_CHARS = 128            # a command name, a request id, an argument name
+
 # dtypes allowed on the wire: plain numbers only, so a header can't make us build objects.
 _WIRE_DTYPES = {"|b1", "|i1", "|u1", "<i2", "<u2", "<i4", "<u4", "<i8", "<u8", "<f4", "<f8"}
 
@@ -38,6 +44,24 @@ class ProtocolError(Exception):
     def __init__(self, message: str, code: str = BAD_REQUEST):
         super().__init__(message)
         self.code = code
+
+
+_brief = reprlib.Repr()
+_brief.maxlevel, _brief.maxstring, _brief.maxother = 3, 40, 40
+_brief.maxlist = _brief.maxtuple = _brief.maxdict = 6
+
+
+def brief(value: Any) -> str:
+    """A short repr for error messages: never echoes unbounded input (size or depth)."""
+    try:
+        return _brief.repr(value)
+    except Exception:  # a repr that fails is a value we can't show, not a reason to fail
+        return f"<{type(value).__name__}>"
+
+
+def clip(text: str, limit: int = 200) -> str:
+    """``text`` cut to ``limit`` characters, for messages that may carry someone else's words."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _pack(obj: Any) -> bytes:
@@ -142,22 +166,57 @@ def encode_request(req_id: str, cmd: str, args: dict) -> bytes:
     return _pack({"v": PROTOCOL_VERSION, "id": req_id, "cmd": cmd, "args": args})
 
 
+_PLAIN = (type(None), bool, int, float, str, bytes)
+
+
+def check_plain(value: Any, what: str) -> None:
+    """Raise ProtocolError unless ``value`` is plain data: numbers, strings, bytes, None,
+    and lists / str-keyed maps of them at most ``MAX_DEPTH`` deep. Iterative: no depth kills it."""
+    stack = [(value, 0, what)]
+    while stack:
+        v, depth, where = stack.pop()
+        if isinstance(v, _PLAIN):
+            continue
+        if depth >= MAX_DEPTH:
+            raise ProtocolError(f"{where}: nested deeper than {MAX_DEPTH} levels")
+        if isinstance(v, (list, tuple)):
+            stack.extend((item, depth + 1, f"{where}[{i}]") for i, item in enumerate(v))
+        elif isinstance(v, dict):
+            for k, item in v.items():
+                if not isinstance(k, str):
+                    raise ProtocolError(f"{where}: key {brief(k)} is a {type(k).__name__}, keys must be strings")
+                stack.append((item, depth + 1, f"{where}[{brief(k)}]"))
+        else:
+            raise ProtocolError(f"{where}: a {type(v).__name__} is not a plain value")
+
+
 def decode_request(data: bytes) -> dict:
-    """Decode a command request; raise ProtocolError (with the id if we got one)."""
+    """Decode and check a command request: ``{"v", "id": str, "cmd": str, "args": {str: plain}}``.
+
+    Untrusted bytes: the size is capped before decoding, the shape, key types
+    and depth are checked before anything uses them; every failure is a
+    ``ProtocolError`` whose message is bounded.
+    """
+    if len(data) > MAX_REQUEST_BYTES:
+        raise ProtocolError(f"command request of {len(data):,} bytes is over the {MAX_REQUEST_BYTES:,}-byte cap")
     req = _unpack(data, "command request")
     if not isinstance(req, dict):
         raise ProtocolError("command request is not a map")
     check_version(req, "command request")
-    if not isinstance(req.get("cmd"), str):
-        raise ProtocolError("command request has no 'cmd' string")
+    cmd, req_id = req.get("cmd"), req.get("id", "")
+    if not isinstance(cmd, str) or not 0 < len(cmd) <= MAX_NAME_CHARS:
+        raise ProtocolError(f"command request has no 'cmd' string (got {brief(cmd)})")
+    if not isinstance(req_id, (str, int)) or isinstance(req_id, bool) or len(str(req_id)) > MAX_NAME_CHARS:
+        raise ProtocolError(f"command request 'id' must be a string of at most {MAX_NAME_CHARS} characters")
     args = req.get("args", {})
     if args is None:
         args = {}
     if not isinstance(args, dict):
         raise ProtocolError("command request 'args' is not a map")
-    req["args"] = args
-    req["id"] = str(req.get("id", ""))
-    return req
+    check_plain(args, f"{cmd}: args")
+    if any(len(k) > MAX_NAME_CHARS for k in args):
+        raise ProtocolError(f"{cmd}: an argument name is longer than {MAX_NAME_CHARS} characters")
+    return {"v": req["v"], "id": str(req_id), "cmd": cmd, "args": args}
 
 
 def encode_reply(req_id: str, result: Any = None, error: tuple[str, str] | None = None) -> bytes:

@@ -45,8 +45,17 @@ def build_daemons(config: Config, world=None) -> list:
     return daemons
 
 
+#: exit code when a daemon's thread died (the watchdog): a supervisor should restart us
+EXIT_THREAD_DIED = 3
+
+
 def run(config: Config, stop: threading.Event | None = None) -> int:
-    """Start every daemon, wait for SIGINT/SIGTERM (or ``stop``), stop them all. Returns the exit code."""
+    """Start every daemon, wait for SIGINT/SIGTERM (or ``stop``), stop them all. Returns the exit code.
+
+    A daemon whose thread died (its ``failed`` event, set by the watchdog in
+    ``hw_daemons.daemon``) ends the run with ``EXIT_THREAD_DIED`` and the reason
+    on stderr, rather than leaving a process up that no longer answers.
+    """
     stop = stop or threading.Event()
     world = make_world(config)
     try:
@@ -69,11 +78,15 @@ def run(config: Config, stop: threading.Event | None = None) -> int:
             signal.signal(sig, lambda *_: stop.set())
     log.info("running %s (%s); Ctrl-C stops", ", ".join(d.name for d in started),
              "simulated world" if world is not None else "real devices")
+    failed = []
     try:
-        while not stop.wait(0.5):
-            pass
+        while not stop.wait(0.1) and not failed:
+            failed = [d for d in started if d.failed.is_set()]
     finally:
         for d in reversed(started):
             d.stop()
         log.info("all daemons stopped")
-    return 0
+    for d in failed:
+        print(f"singulate daemons: {d.name}: {d.failure}; exiting so a supervisor can restart the daemons",
+              file=sys.stderr)
+    return EXIT_THREAD_DIED if failed else 0

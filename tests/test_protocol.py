@@ -191,6 +191,7 @@ def test_client_times_out_and_retries_against_a_silent_endpoint():
     endpoint = ep()
     ctx = zmq.Context.instance()
     silent = ctx.socket(zmq.ROUTER)
+    silent.setsockopt(zmq.ROUTER_HANDOVER, 1)   # as a CommandServer: each retry's socket takes over
     silent.bind(endpoint)
     c = CommandClient(endpoint, timeout=0.2, retries=3, name="franka")
     with pytest.raises(DaemonUnavailable, match="franka.*3 tries"):
@@ -209,9 +210,10 @@ def test_a_retried_request_is_answered_from_memory_not_executed_twice():
     ctx = zmq.Context.instance()
     body = P.encode_request("req-1", "move", {"dz": -0.02})
     executed = 0
-    for _ in range(2):  # the client resends the same id on a fresh socket (Lazy Pirate)
-        s = ctx.socket(zmq.REQ)
+    for _ in range(2):  # the client resends the same id on a fresh socket (Lazy Pirate),
+        s = ctx.socket(zmq.REQ)  # which keeps the client's routing id, as CommandClient's do
         s.setsockopt(zmq.LINGER, 0)
+        s.setsockopt(zmq.ROUTING_ID, b"client-1")
         s.connect(endpoint)
         s.send(body)
         got = None
