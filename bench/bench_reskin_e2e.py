@@ -19,6 +19,7 @@ backend on the pty's slave, publishing on 127.0.0.1) and this process as the
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing
 import os
 import signal
@@ -52,7 +53,8 @@ def serve_daemon(path: str, pub: str, cmd: str) -> None:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     d = ReskinDaemon(ReskinSerial(path, timeout=0.005), pub, cmd)
     d.start()
-    print("ready", flush=True)
+    threads = {t.name: t.native_id for t in d._threads}
+    print("ready", json.dumps(threads), flush=True)
     stop.wait()
     d.stop()
 
@@ -79,10 +81,23 @@ def write_frames(master: int, data: bytes, rate: float, seconds: float, per_writ
     np.save(out, times)
 
 
-def cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
+def cpu_seconds(pid: int, tid: int | None = None) -> float:
+    path = f"/proc/{pid}/stat" if tid is None else f"/proc/{pid}/task/{tid}/stat"
+    with open(path) as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
+
+
+def thread_cpu(pid: int, named: dict[str, int]) -> dict[str, float]:
+    """CPU seconds per thread of the daemon: its own (by name) and ZeroMQ's (by the OS name)."""
+    out = {}
+    by_tid = {tid: name for name, tid in named.items()}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{tid}/comm") as f:
+            comm = f.read().strip()
+        name = by_tid.get(int(tid), comm if comm.startswith("ZMQ") else "main+other")
+        out[name] = out.get(name, 0.0) + cpu_seconds(pid, int(tid))
+    return out
 
 
 def run_phase(data: bytes, rate: float, seconds: float, per_write: int) -> dict:
@@ -99,12 +114,15 @@ def run_phase(data: bytes, rate: float, seconds: float, per_write: int) -> dict:
     tmp = tempfile.mkdtemp(prefix="reskin_e2e_")
     times_file = os.path.join(tmp, "write_times.npy")
     try:
-        assert daemon.stdout.readline().strip() == "ready"
+        word, _, names = daemon.stdout.readline().strip().partition(" ")
+        assert word == "ready"
+        named = json.loads(names)
         while (m := sub.recv(timeout=5.0)) is None or m.topic != "hb.reskin":  # subscription is live
             pass
         writer = multiprocessing.get_context("fork").Process(
             target=write_frames, args=(master, data, rate, seconds, per_write, times_file))
         cpu0, wall0 = cpu_seconds(daemon.pid), time.monotonic()
+        threads0 = thread_cpu(daemon.pid, named)
         writer.start()
         n_expected = (int(rate * seconds) // per_write) * per_write
         got, recv_t, first_idx, counts, t_mono_last, hb = 0, [], [], [], [], None
@@ -125,6 +143,7 @@ def run_phase(data: bytes, rate: float, seconds: float, per_write: int) -> dict:
             t_mono_last.append(m.arrays["t_mono"])
         wall = time.monotonic() - wall0
         cpu = cpu_seconds(daemon.pid) - cpu0
+        threads = {k: (v - threads0.get(k, 0.0)) / wall for k, v in thread_cpu(daemon.pid, named).items()}
         writer.join(timeout=10)
         write_times = np.load(times_file)
         # final heartbeat with the daemon's counters
@@ -150,7 +169,7 @@ def run_phase(data: bytes, rate: float, seconds: float, per_write: int) -> dict:
     lat_daemon = recv - arrival
     return {
         "written": n_expected, "received": got, "missed_messages": sub_missed, "messages": len(counts),
-        "wall_s": wall, "cpu_share": cpu / wall, "heartbeat": hb,
+        "wall_s": wall, "cpu_share": cpu / wall, "threads": threads, "heartbeat": hb,
         "lat_writer": lat_writer, "lat_daemon": lat_daemon,
     }
 
@@ -185,6 +204,7 @@ def main(argv=None) -> int:
     print(f"  daemon arrival (t_mono) -> subscriber p50 {pct(ld, 50):.2f} ms, p99 {pct(ld, 99):.2f} ms; "
           f"daemon CPU {100 * r['cpu_share']:.0f} % of a core; received {r['received']:,}/{r['written']:,}, "
           f"missed {r['missed_messages']}")
+    print("  daemon CPU by thread: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in sorted(r["threads"].items())))
     ok = ok and r["received"] == r["written"] and r["missed_messages"] == 0
     print("PASS: no frame lost" if ok else "FAIL: frames lost")
     return 0 if ok else 1

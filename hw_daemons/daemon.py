@@ -64,6 +64,17 @@ class RealClock:
             time.sleep(dt)
 
 
+def _name_os_thread(name: str) -> None:
+    """Give the OS thread the daemon thread's name (``top -H``, /proc/PID/task/*/comm); Linux only."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(15, name.encode()[:15], 0, 0, 0)  # 15 = PR_SET_NAME
+    except Exception:  # not Linux, or no libc: the name is a convenience
+        pass
+
+
 # ---------------------------------------------------------------- commands
 
 def command(fn: Callable | None = None, *, immediate: bool = False, name: str | None = None):
@@ -300,6 +311,7 @@ class Daemon:
     # -- watchdog
     def _watched(self, target: Callable[[], None], thread: str) -> Callable[[], None]:
         def run():
+            _name_os_thread(thread)
             try:
                 target()
             except BaseException as exc:  # noqa: BLE001 -- whatever killed it, say so

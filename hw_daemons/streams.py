@@ -11,6 +11,7 @@ import zmq
 from .protocol import ProtocolError, StreamMessage
 
 HEARTBEAT_PREFIX = "hb."
+_SNDMORE = int(zmq.SNDMORE)
 
 
 def context() -> zmq.Context:
@@ -48,7 +49,11 @@ class Publisher:
                 time.time() if t_wall is None else t_wall,
                 arrays or {}, fields or {},
             )
-            self._sock.send_multipart(msg.encode(), copy=False)
+            frames = msg.encode()
+            send = self._sock.send
+            for frame in frames[:-1]:  # send_multipart's flag enums cost more than the send at 400 Hz
+                send(frame, _SNDMORE)
+            send(frames[-1])
         return seq
 
     def close(self) -> None:
