@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
+from analysis.logs import MemoryLog
 from station.engine import Engine, config_dict
 from station.experiments import run_experiment
 from station.options import experiment_options, normalize, session_options
@@ -26,31 +27,6 @@ from station.policies import TACTILE_METHODS
 from station.rig_sim import SimRig
 
 CLOTHS = ("gray_towel", "white_towel", "patterned_cloth")
-
-
-class MemoryLog:
-    """An in-memory stand-in for ``SessionLog`` (same ``append``/``records``), for fast studies.
-
-    Studies of thousands of trials need not fsync every record; pass
-    ``logs_dir`` to ``run_study`` to keep a real session instead.
-    """
-
-    def __init__(self, cloth: str = "gray_towel", operator: str = "study", config=None):
-        self.records: list[dict] = []
-        self.path = None
-        self.session_id = "study"
-        self.append({"type": "session", "session_id": self.session_id, "cloth": cloth,
-                     "operator": operator, "config": config_dict(config)})
-
-    def append(self, record: dict) -> int:
-        rec = {"type": record["type"], "id": len(self.records),
-               "t_wall": record.get("t_wall", time.time())}
-        rec.update((k, v) for k, v in record.items() if k not in ("type", "t_wall"))
-        self.records.append(rec)
-        return rec["id"]
-
-    def close(self) -> None:
-        pass
 
 
 @dataclass
@@ -115,10 +91,11 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
         parts = [run_condition(*a, tick=tick) for a in args]
     elapsed = time.perf_counter() - t0
     cpu = time.process_time() - c0 + sum(p[2] for p in parts if workers > 1)
-    records = MemoryLog(cloths[0], config=config).records
+    merged = _memory_log(cloths[0], config)
     for part, _, _ in parts:
         for rec in part:
-            records.append({**rec, "id": len(records)})
+            merged.append({k: v for k, v in rec.items() if k != "id"})
+    records = merged.records
     session_dir = _save(records, logs_dir, cloths[0]) if logs_dir is not None else None
     n = sum(_n_outcomes(p[0]) for p in parts)
     return StudyResult(records, results_from_records(records), n, elapsed,
@@ -132,7 +109,7 @@ def run_condition(model, cloth: str, k: int, methods: Sequence[str], trials_per_
     the simulated seconds it took and the CPU seconds spent."""
     c0 = time.process_time()
     rig = SimRig(seed=seed, cloth=cloth, config=config)
-    engine = Engine(rig, MemoryLog(cloth, config=config), config=config, model=model, seed=seed)
+    engine = Engine(rig, _memory_log(cloth, config), config=config, model=model, seed=seed)
     trials = engine.experiments
     trials.start_experiment(k, cloth, methods, trials_per_method, seed=seed,
                             experiment_id=f"{cloth}-k{k}-s{seed}")
@@ -144,6 +121,12 @@ def run_condition(model, cloth: str, k: int, methods: Sequence[str], trials_per_
                    after=lambda view, method, answer: tick and tick(f"{cloth} k={k}"))
     records = [r for r in engine.log.records if r["type"] != "session"]
     return records, rig.clock.now(), time.process_time() - c0
+
+
+def _memory_log(cloth: str, config) -> MemoryLog:
+    """A study's session in memory (the writer's id and schema rules, no fsync per record);
+    pass ``logs_dir`` to ``run_study`` to keep it as a real session afterwards."""
+    return MemoryLog.create(cloth=cloth, operator="study", config=config_dict(config), session_id="study")
 
 
 _FORKED_MODEL = None
