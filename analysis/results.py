@@ -3,8 +3,8 @@
 One row per cloth x target k x method: success n/N, prediction and grasp
 failures, attempts mean ± std, a Wilson 95 % interval on the success rate and
 a two-sided Fisher exact test against the reference method (Feedback-Tactile)
-on the same cloth and k. Only completed trials (with an outcome) count; the
-others are listed apart.
+on the same cloth and k. Only trials with an outcome (status ``done``) count;
+the others are listed apart.
 
 The station calls :func:`results_table` on the trials of its live log
 (:func:`trials_from_records`) to show the same numbers as the
@@ -14,10 +14,9 @@ The station calls :func:`results_table` on the trials of its live log
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Iterable
 
-from analysis.logs import LogSet, Session, Trial
+from analysis.session_state import Trial, fold_session
 from analysis.stats import fisher_exact, mean_std, wilson_interval
 from analysis.vocabulary import FEEDBACK_TACTILE, FIXED_OPEN_LOOP, METHODS
 
@@ -117,7 +116,7 @@ def results_table(
     not_completed: list[dict] = []
     for t in trials:
         key = (t.cloth or "?", t.target_k, t.method or "?")
-        if t.status == "completed":
+        if t.status == "done":
             groups.setdefault(key, []).append(t)
             continue
         pending.setdefault(key, {}).setdefault(t.status, 0)
@@ -182,14 +181,11 @@ def results_table(
 
 
 def trials_from_records(records: list[dict], session_id: str = "live") -> list[Trial]:
-    """Resolve trials from in-memory records (e.g. ``SessionLog.records``).
+    """Fold trials from in-memory records (e.g. ``SessionLog.records``).
 
     Lets the station show the live results table without re-reading its log.
     """
-    session = Session(session_id=session_id, path=Path(session_id), records=list(records),
-                      offsets=[None] * len(records))
-    logset = LogSet(root=Path(session_id), sessions=[session])
-    return logset.trials()
+    return fold_session(records, session_id).trials
 
 
 def results_from_records(

@@ -76,7 +76,7 @@ def test_sigkill_mid_trial_then_resume(tmp_path):
     eng.close()
     # the analysis reader sees the interrupted trial as not completed, the others as judged
     statuses = sorted(t.status for t in read_logs(tmp_path).trials())
-    assert statuses.count("completed") == 3 and len(statuses) == 4
+    assert statuses.count("done") == 3 and len(statuses) == 4
 
 
 def test_resume_restores_undo_history_and_last_outcome(tmp_path):

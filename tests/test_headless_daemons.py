@@ -41,7 +41,7 @@ def test_headless_auto_judged_run_over_the_wire(daemons, model_dir, tmp_path):
     assert table is not None and sum(r.n for r in table.rows) == 2
     logs = read_logs(tmp_path / "logs")
     trials = logs.trials()
-    assert len(trials) == 2 and all(t.status == "completed" for t in trials)
+    assert len(trials) == 2 and all(t.status == "done" for t in trials)
     attempts = [a for t in trials for a in t.attempts]
     # decision windows cut by the skin daemon's timestamps: ~0.45 s at 400 Hz
     assert all(150 <= a["n_readings"] <= 200 for a in attempts)

@@ -259,6 +259,7 @@ def test_failed_write_is_taken_back_so_the_next_record_is_clean(tmp_path, monkey
     import errno
 
     import analysis.logs as logs_mod
+    from analysis.logs import LogDiskFull
 
     log = SessionLog.create(tmp_path, cloth="c", operator="o")
     real = logs_mod._write_all
@@ -268,15 +269,18 @@ def test_failed_write_is_taken_back_so_the_next_record_is_clean(tmp_path, monkey
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(logs_mod, "_write_all", half_then_disk_full)
-    with pytest.raises(OSError, match="space"):
+    with pytest.raises(LogDiskFull, match="disk is full") as caught:
         log.append({"type": "label", "episode": 0, "label": 1})
+    assert caught.value.record_id == 1 and [r["id"] for r in log.held] == [1]
+    assert not read_session(log.path).problems      # the half line was taken back
     monkeypatch.setattr(logs_mod, "_write_all", real)
-    rid = log.append({"type": "label", "episode": 0, "label": 2})
+    rid = log.append({"type": "label", "episode": 0, "label": 2})   # the held record goes first
     log.close()
     s = read_session(log.path)
-    assert not s.problems
-    assert [(r["type"], r["id"]) for r in s.records] == [("session", 0), ("label", rid)]
-    assert len(log.records) == 2
+    assert not s.problems and not log.held
+    assert [(r["type"], r["id"], r.get("label")) for r in s.records] == [
+        ("session", 0, None), ("label", 1, 1), ("label", rid, 2)]
+    assert len(log.records) == 3
 
 
 @pytest.mark.parametrize("record, message", [

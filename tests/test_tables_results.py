@@ -61,6 +61,9 @@ def _records():
             add({"type": "outcome", "trial": tid, "outcome": outcome, "failure_type": failure_type,
                  "note": "", "attempts": attempts})
 
+    add({"type": "experiment", "experiment": "e1", "target_k": 1, "cloth": "gray_towel",
+         "methods": ["Fixed-Open-Loop", "Random-Tactile", "Feedback-Tactile"], "trials_per_method": 10,
+         "seed": 0})
     for i, a in enumerate(FT_ATTEMPTS):
         trial(f"ft{i}", "Feedback-Tactile", "success", attempts=a)
     for i in range(10):

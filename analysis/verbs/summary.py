@@ -43,7 +43,7 @@ def summarize(logs: LogSet) -> dict:
     trials: dict[str, dict[str, int]] = {}
     corrected = 0
     for t in logs.trials():
-        key = t.outcome if t.status == "completed" else t.status
+        key = t.outcome if t.status == "done" else t.status
         row = trials.setdefault(t.method or "?", {})
         row[key] = row.get(key, 0) + 1
         corrected += t.corrected
@@ -92,7 +92,7 @@ def render(summary: dict, max_problems: int = 50) -> str:
     tr = summary["trials"]
     lines.append("")
     lines.append(f"Trials: {tr['total']} ({tr['corrected']} with a corrected outcome)")
-    cols = ["success", "prediction_failure", "grasp_failure", "interrupted", "aborted", "open"]
+    cols = ["success", "prediction_failure", "grasp_failure", "interrupted", "aborted", "awaiting", "open"]
     present = [c for c in cols if any(c in row for row in tr["by_method_and_outcome"].values())]
     if tr["total"]:
         lines += ["  " + line for line in _grid("method", tr["by_method_and_outcome"], present)]
