@@ -135,32 +135,33 @@ def test_the_reducer_agrees_with_the_engine_on_a_real_session(tmp_path):
 
     eng = Engine.create(tmp_path, FakeRig(), cloth="gray_towel", operator="t", model=FakeModel(wrong={1: 2}),
                         seed=4, session_id="s")
-    views = [eng.collect_episode(k) for k in (0, 1, 2, 3)]
-    eng.label_episode(views[0].episode_id, 0)
-    eng.label_episode(views[1].episode_id, 1)
-    eng.label_episode(views[1].episode_id, 2)
-    eng.undo()
-    eng.discard_episode(views[2].episode_id, "slipped")
-    eng.start_experiment(1, "gray_towel", TACTILE_METHODS, 2, seed=11)
+    col, trials = eng.collection, eng.experiments
+    views = [col.collect_episode(k) for k in (0, 1, 2, 3)]
+    col.label_episode(views[0].episode_id, 0)
+    col.label_episode(views[1].episode_id, 1)
+    col.label_episode(views[1].episode_id, 2)
+    col.undo()
+    col.discard_episode(views[2].episode_id, "slipped")
+    trials.start_experiment(1, "gray_towel", TACTILE_METHODS, 2, seed=11)
     for _ in range(4):
-        eng.begin_trial()
-        eng.run_trial()
-        j = eng.auto_judge()
-        eng.record_outcome(j.outcome, j.failure_type)
-    eng.correct_outcome("grasp_failure", "slipped", "looked again")
-    eng.begin_trial()
+        trials.begin_trial()
+        trials.run_trial()
+        j = trials.auto_judge()
+        trials.record_outcome(j.outcome, j.failure_type)
+    trials.correct_outcome("grasp_failure", "slipped", "looked again")
+    trials.begin_trial()
     state = fold_session(eng.log.records, "s")
     assert [(e.id, e.number, e.label, e.discarded) for e in state.episodes] == [
-        (v.episode_id, v.number, v.label, v.discarded) for v in eng.episodes()]
+        (v.episode_id, v.number, v.label, v.discarded) for v in col.episodes()]
     assert [(u.episode.id, u.kind, u.previous) for u in state.undo] == [
         (views[0].episode_id, "label", None), (views[1].episode_id, "label", None),
         (views[2].episode_id, "discard", False)]
     exp = state.experiments[0]
-    assert (exp.seed, exp.next_index, len(exp.trials)) == (11, eng.experiment.n_started, 5)
-    for t, view in zip(exp.trials, eng.trials()):
+    assert (exp.seed, exp.next_index, len(exp.trials)) == (11, trials.current.n_started, 5)
+    for t, view in zip(exp.trials, trials.trials()):
         assert (t.trial, len(t.attempts), t.outcome, t.failure_type) == (
             view.trial_id, len(view.attempts), view.outcome, view.failure_type)
-    assert state.last_judged.trial == eng.trials()[3].trial_id
-    assert [t.trial for t in state.unfinished()] == [eng.current_trial.trial_id]
+    assert state.last_judged.trial == trials.trials()[3].trial_id
+    assert [t.trial for t in state.unfinished()] == [trials.current_trial.trial_id]
     eng.close()
     assert [e.label for e in read_logs(tmp_path).episodes(include_discarded=True)] == [0, 1, None, None]
