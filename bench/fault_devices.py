@@ -45,7 +45,7 @@ def reskin_binary(rng, n: int, frames: np.ndarray) -> dict:
     """Streams of real frame runs, cut frames, junk and CR LF runs; the inner frames of every
     run of >= 3 intact frames must come out. Each stream ends with 12 good frames: a decoder
     holds back bytes it cannot judge yet, which a live stream's next bytes decide."""
-    c = Counter()
+    c = Counter({"uncaught exception (must be 0)": 0, "bytes unaccounted for (must be 0)": 0})
     for _ in range(n):
         parts, expect = [], []
         for _ in range(int(rng.integers(1, 12))):
@@ -67,7 +67,7 @@ def reskin_binary(rng, n: int, frames: np.ndarray) -> dict:
         try:
             got = [dec.feed(x).readings for x in _chunked(rng, data)]
         except Exception:
-            c["uncaught exception"] += 1
+            c["uncaught exception (must be 0)"] += 1
             continue
         got = np.concatenate(got) if got else np.empty((0, 20), np.float32)
         c["streams"] += 1
@@ -85,7 +85,7 @@ def reskin_binary(rng, n: int, frames: np.ndarray) -> dict:
 
 
 def reskin_ascii(rng, n: int, frames: np.ndarray) -> dict:
-    c = Counter()
+    c = Counter({"uncaught exception (must be 0)": 0})
     for _ in range(n):
         parts, expect = [], []
         for _ in range(int(rng.integers(1, 12))):
@@ -105,7 +105,7 @@ def reskin_ascii(rng, n: int, frames: np.ndarray) -> dict:
         try:
             got = sum(len(dec.feed(x).readings) for x in _chunked(rng, data))
         except Exception:
-            c["uncaught exception"] += 1
+            c["uncaught exception (must be 0)"] += 1
             continue
         c["streams"] += 1
         c["whole lines of real frames sent"] += sum(expect)
@@ -117,7 +117,7 @@ def reskin_ascii(rng, n: int, frames: np.ndarray) -> dict:
 
 def gripper_replies(rng, n: int) -> dict:
     words = [b"~\r\n", b"~\n", b"~", b"\r\n", b"\n", b"~oops\r\n", b"MC dbg\r\n", b"~ \r\n", b"~~\r\n", b"x" * 300]
-    c = Counter()
+    c = Counter({"uncaught exception (must be 0)": 0, "miscounted (must be 0)": 0})
     for _ in range(n):
         data = b"".join(words[int(i)] if i < len(words) else rng.integers(0, 256, 20, dtype=np.uint8).tobytes()
                         for i in rng.integers(0, len(words) + 3, int(rng.integers(1, 40))))
@@ -126,7 +126,7 @@ def gripper_replies(rng, n: int) -> dict:
         try:
             got = sum(p.feed(x) for x in _chunked(rng, data))
         except Exception:
-            c["uncaught exception"] += 1
+            c["uncaught exception (must be 0)"] += 1
             continue
         c["streams"] += 1
         c["ack lines"] += want
@@ -150,7 +150,7 @@ def gripper_firmware(moves: int) -> dict:
     from tests.mocks.fake_delta import FakeDeltaFirmware
 
     strokes = inverse(close_fingertips())
-    c = Counter()
+    c = Counter({"any mode: confirmed by another move's ack (must be 0)": 0})
     for mode in ("late_once", "fake_ack", "silent", "garbage", "reset", "noisy_ok", "always_late"):
         with FakeDeltaFirmware(mode="ok" if mode == "always_late" else mode, late_ack_s=0.3,
                                move_time_s=0.3 if mode == "always_late" else 0.01) as fake:
@@ -167,7 +167,7 @@ def gripper_firmware(moves: int) -> dict:
                     # confirmed only by an ack the firmware wrote for this move, after it was received
                     own = [t for t in fake.acked_at[n_acks:] if t <= done]
                     if not own or (fake.received_at and fake.received_at[-1] > own[-1]):
-                        c[f"{mode}: confirmed by another move's ack (must be 0)"] += 1
+                        c["any mode: confirmed by another move's ack (must be 0)"] += 1
                 except GripperError:
                     c[f"{mode}: device_error"] += 1
             d.disconnect()
@@ -179,7 +179,8 @@ def arm_limits(rng, n: int) -> dict:
     from hw_daemons.franka.sim import SimArm
     from hw_daemons.world import ManualClock
 
-    c = Counter()
+    c = Counter({"accepted but degenerate (must be 0)": 0, "uncaught exception (must be 0)": 0,
+                 "pose outside the box after a move (must be 0)": 0})
     odd = [math.nan, math.inf, -math.inf, 0.0, -0.3, 1e300, -1e300]
     for _ in range(n):
         kw = {k: float(rng.choice(odd)) if rng.random() < 0.2 else v
@@ -209,7 +210,7 @@ def arm_limits(rng, n: int) -> dict:
         except LimitViolation:
             c["moves refused"] += 1
         except Exception:
-            c["uncaught exception"] += 1
+            c["uncaught exception (must be 0)"] += 1
         p = arm.backend.pose()
         if all(map(math.isfinite, p)):
             try:
@@ -240,7 +241,8 @@ def config_values(rng, n: int) -> dict:
     keys = [(s, f.name) for s, cls in SECTIONS.items() for f in dataclasses.fields(cls)]
     keys += [("daemons", d, f.name) for d, cls in DAEMON_SECTIONS.items() for f in dataclasses.fields(cls)]
     keys += [("sim", "sped"), ("heights", "increment"), ("daemons", "camra", "x")]
-    c = Counter()
+    c = Counter({"uncaught exception (must be 0)": 0, "error not naming the file, or not one line (must be 0)": 0,
+                 "random bytes: uncaught exception (must be 0)": 0})
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "lab.toml"
         for _ in range(n):
@@ -295,7 +297,7 @@ def main(argv=None) -> int:
         print(f"{name} ({time.perf_counter() - t0:.1f} s):")
         for k, v in result.items():
             print(f"  {k:<58} {v:>10,}")
-            bad += v if ("must be 0" in k or "uncaught" in k) else 0
+            bad += v if "must be 0" in k else 0
     print("problems:", bad)
     return 1 if bad else 0
 
