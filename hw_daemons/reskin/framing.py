@@ -695,7 +695,9 @@ class AsciiFrameDecoder:
         if len(values):
             # ASCII per chip is x, y, z, t; binary order is t, x, y, z
             values = values.reshape(-1, N_CHIPS, 4)[:, :, [3, 0, 1, 2]].reshape(-1, N_VALUES)
-            out.readings = self._health.check(values.astype(np.float32), out)
+            with np.errstate(over="ignore"):    # a number past float32 becomes inf: a nonfinite frame
+                values = values.astype(np.float32)
+            out.readings = self._health.check(values, out)
         return self._finish(out)
 
     def _finish(self, out: Decoded) -> Decoded:
