@@ -45,6 +45,9 @@ def add_daemons_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="override sim.seed")
     p.add_argument("--speed", type=float, help="override sim.speed (simulated s per real s)")
     p.add_argument("--cloth", help="override sim.cloth")
+    p.add_argument("--parent-pid", type=int, default=None, metavar="PID",
+                   help="stop (halting the arm) when process PID, which started the daemons, is gone "
+                        "(how `singulate demo` runs them)")
 
 
 def run_daemons(args) -> int:
@@ -60,7 +63,7 @@ def run_daemons(args) -> int:
     except ConfigError as exc:
         return _fail("daemons", str(exc), 2)
     setup_logging(cfg)
-    return run(cfg)
+    return run(cfg, parent_pid=args.parent_pid)
 
 
 # ---------------------------------------------------------------- status

@@ -34,6 +34,7 @@ from station.messages import message_for
 from station.rig import RigError
 from station.run_control import EngineBusy, EngineError, EngineStopped, Run, RunControl
 from station.screens.collect import CollectPane
+from station.screens.quit import QuitScreen
 from station.screens.results import ResultsPane
 from station.screens.trials import TrialsPane
 from station.widgets.reskin_plot import ReskinPlot, recent_readings
@@ -85,6 +86,8 @@ class StationApp(App):
         # takes priority over any widget; abort is a plain key so it never
         # steals a letter typed into the note field.
         Binding("escape", "emergency_stop", "E-STOP", priority=True),
+        # Ctrl-C (a key in the terminal's raw mode, not a signal) stops too, then asks.
+        Binding("ctrl+c", "interrupt", "E-STOP and quit?", show=False, priority=True),
         Binding("a", "abort", "Abort"),
         Binding("r", "resume", "Resume"),
         # The tab titles name F1-F3; the footer keeps room for the safety keys.
@@ -113,6 +116,7 @@ class StationApp(App):
         self.plot_frames = 0            # plot refreshes done (the benchmark reads it)
         self._pending_engine = engine
         self._stop_message: str | None = None
+        self._exit_asked: int | None = None   # a signal's exit code, asked for from another thread
 
     # ------------------------------------------------------------ layout
 
@@ -150,6 +154,9 @@ class StationApp(App):
         if self._pending_engine is not None:
             self.attach_engine(self._pending_engine)
             self._pending_engine = None
+        if self._exit_asked is not None:        # a signal arrived while the app was starting
+            self.exit(return_code=self._exit_asked)
+            return
         if self._on_start is not None:
             self._on_start(self)
 
@@ -397,7 +404,21 @@ class StationApp(App):
             return
         self.notify("Nothing to resume.", severity="information")
 
+    def action_interrupt(self) -> None:
+        """Ctrl-C: the emergency stop, then the question whether to quit."""
+        self.action_emergency_stop()
+        if not isinstance(self.screen, QuitScreen):
+            self.push_screen(QuitScreen(), lambda quit: quit and self.exit(return_code=130))
+
     # ------------------------------------------------------------ shutdown
+
+    def request_exit(self, return_code: int) -> None:
+        """Exit with ``return_code`` from any thread (a signal's E-STOP path has run)."""
+        self._exit_asked = return_code
+        try:
+            self.call_from_thread(self.exit, return_code=return_code)
+        except RuntimeError:   # not running yet (on_mount exits) or no longer
+            pass
 
     async def action_quit(self) -> None:
         if self.robot_busy:

@@ -383,9 +383,12 @@ class Experiments:
             self._end(trial, reason)
 
     def _on_emergency_stop(self, reason: str) -> None:
+        # a running trial ends in its own loop; one not running yet ends here, and so does
+        # one waiting for its outcome when the station is going away (no one will judge it)
         with self._lock:
             trial = self._trial
-            if trial is not None and trial.state == "ready":
+            if trial is not None and (trial.state == "ready" or (
+                    self.control.exiting and trial.state == "awaiting_outcome")):
                 self._end(trial, f"emergency stop: {reason}")
 
     def _end(self, trial: _Trial, reason: str) -> None:

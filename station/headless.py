@@ -6,8 +6,11 @@ the world's ground truth; without it the outcome is asked on the terminal.
 ``singulate station --study`` (the same options) runs in-process on
 ``SimRig`` instead: see ``station.study``.
 
-Nothing is lost on Ctrl-C or a crash: every record is in the session log as
+Nothing is lost on a signal or a crash: every record is in the session log as
 it happens, and ``--session NAME`` of an existing session resumes it.
+SIGINT, SIGTERM and SIGHUP take the E-STOP path (``station.interrupts``):
+the arm stops, the gripper opens, the trial cut short or waiting for its
+outcome is logged as interrupted, and the exit code is 130 / 143 / 129.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from analysis.vocabulary import OUTCOME_KEYS, OUTCOME_WORDS
+from station.interrupts import Interrupted, Interrupts, stop_the_robot
 from station.options import normalize
 from station.policies import FIXED_OPEN_LOOP, TACTILE_METHODS
 
@@ -36,20 +40,21 @@ def run(args) -> int:
     except Exception as exc:
         print(f"singulate station --headless: {exc}", file=sys.stderr)
         return 2
-    try:
-        table = run_headless(config, target_ks=args.k, cloths=args.cloth, methods=args.methods,
-                             trials_per_method=args.trials or 10, seed=args.seed,
-                             auto_judge=args.auto_judge, logs_dir=args.logs,
-                             models_dir=args.models, model_path=args.model,
-                             session=args.session, operator=args.operator,
-                             pause_timeout=args.pause_timeout)
-    except HeadlessError as exc:
-        print(f"singulate station --headless: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("singulate station --headless: stopped (Ctrl-C); the session log has every record",
-              file=sys.stderr)
-        return 130
+    with Interrupts() as interrupts:
+        try:
+            table = run_headless(config, target_ks=args.k, cloths=args.cloth, methods=args.methods,
+                                 trials_per_method=args.trials or 10, seed=args.seed,
+                                 auto_judge=args.auto_judge, logs_dir=args.logs,
+                                 models_dir=args.models, model_path=args.model,
+                                 session=args.session, operator=args.operator,
+                                 pause_timeout=args.pause_timeout, interrupts=interrupts)
+        except HeadlessError as exc:
+            print(f"singulate station --headless: {exc}", file=sys.stderr)
+            return 2
+        except Interrupted:
+            table = None
+    if interrupts.received:
+        return interrupts.report("singulate station --headless")
     if table is None:
         return 3
     print_table(table, args)
@@ -72,7 +77,8 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
                  models_dir: str | Path = "models", model_path: str | Path | None = None,
                  session: str | None = None, operator: str = "headless",
                  pause_timeout: float = 30.0, rig=None,
-                 ask: Callable[[str], str] = input, say: Callable[[str], None] | None = None):
+                 ask: Callable[[str], str] = input, say: Callable[[str], None] | None = None,
+                 interrupts: Interrupts | None = None):
     """Run experiments on the daemons; returns the session's results table.
 
     Parameters
@@ -89,6 +95,9 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
         Default: a ``DaemonRig`` on ``config``.
     ask, say : callables
         Terminal input (for operator-judged outcomes) and output.
+    interrupts : Interrupts, optional
+        Installed signal handlers: a signal then stops the robot (the E-STOP
+        path) and the run ends with the trial cut short logged as interrupted.
 
     Returns
     -------
@@ -99,6 +108,7 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
     from station.bootstrap import ensure_model, find_model
     from station.engine import Engine
     from station.rig_daemons import DaemonRig
+    from station.run_control import RunControl
 
     say = say or (lambda text: print(text, file=sys.stderr, flush=True))
     own_rig = rig is None
@@ -107,6 +117,15 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
             rig = DaemonRig(config)
         except ValueError as exc:
             raise HeadlessError(str(exc)) from None
+    control = RunControl(rig)    # one for the bootstrap and the session: a signal stops either
+    if interrupts is not None:
+        interrupts.on_signal = lambda name: stop_the_robot(control, name)
+        typed = ask
+
+        def ask(prompt: str) -> str:
+            with interrupts.raising():   # no cancel token ends a wait for typed input
+                return typed(prompt)
+    engine = None
     try:
         if auto_judge and not rig.simulated:
             raise HeadlessError("--auto-judge needs the simulator's ground truth, and these "
@@ -115,6 +134,9 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
         if missing:
             raise HeadlessError(f"daemons not running or not answering: {', '.join(missing)}. "
                                 "Start them with: singulate daemons --sim")
+        if rig.stop_latched():
+            raise HeadlessError("the arm's stop is still latched from an emergency stop before: "
+                                "check the robot, then release it with: singulate call franka recover")
         try:
             found = model_path or find_model(models_dir)
             if found is not None:
@@ -123,7 +145,8 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
             elif rig.simulated:
                 say("no classifier yet: collecting simulated training episodes (bootstrap)")
                 model, report = ensure_model(rig, logs_dir, models_dir,
-                                             lambda d, t, m: say(f"  [{d}/{t}] {m}"))
+                                             lambda d, t, m: say(f"  [{d}/{t}] {m}"),
+                                             control=control)
                 say(report.message)
             elif any(m != FIXED_OPEN_LOOP for m in methods):
                 raise HeadlessError(f"no classifier in {models_dir}: give --model PATH")
@@ -133,18 +156,21 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
             raise HeadlessError(str(exc)) from None
         logs_dir = Path(logs_dir)
         if session and (logs_dir / session).is_dir():
-            engine = Engine.resume(logs_dir / session, rig, config=config, model=model)
+            engine = Engine.resume(logs_dir / session, rig, config=config, model=model,
+                                   control=control)
             say(f"resumed session {session}")
         else:
             engine = Engine.create(logs_dir, rig, cloth=cloths[0], operator=operator,
-                                   config=config, model=model, session_id=session)
+                                   config=config, model=model, session_id=session,
+                                   control=control)
             say(f"session {engine.session_id} in {logs_dir}")
-        try:
-            return _run_experiments(engine, rig, target_ks, cloths, methods, trials_per_method,
-                                    seed, auto_judge, pause_timeout, ask, say)
-        finally:
-            engine.close()
+        return _run_experiments(engine, rig, target_ks, cloths, methods, trials_per_method,
+                                seed, auto_judge, pause_timeout, ask, say)
     finally:
+        if interrupts is not None and interrupts.received:
+            interrupts.done.wait(10.0)   # the stop has run and the cut-short trial is logged
+        if engine is not None:
+            engine.close()
         if own_rig:
             rig.close()
 

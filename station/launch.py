@@ -1,22 +1,34 @@
 """Start the operator station: ``singulate demo`` and ``singulate station``.
 
 ``singulate demo`` starts the simulated daemons as a child process
-(``singulate daemons --sim --config ...``), waits until they answer, runs the
-station against them and stops them on exit. ``singulate station`` connects to
-daemons that already run (the robot PC). Both build the same engine and app,
-so every screen behaves the same against the simulated world and the robot.
+(``singulate daemons --sim --config ... --parent-pid``), waits until they
+answer, runs the station against them and stops them on exit; they also stop
+by themselves when the demo dies (SIGKILL included), and a next demo cleans
+up what a killed one left. ``singulate station`` connects to daemons that
+already run (the robot PC). Both build the same engine and app, so every
+screen behaves the same against the simulated world and the robot.
+
+SIGINT, SIGTERM and SIGHUP take the E-STOP path (``station.interrupts``).
 """
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
+from station.interrupts import Interrupts, stop_the_robot
 from station.options import normalize, user_name
+
+#: The demo's temporary folder: the prefix, then the demo's pid (a next demo removes
+#: the folders of demos that are gone).
+DEMO_DIR_PREFIX = "singulate-demo-"
 
 
 # -- the simulated daemons as a child process ---------------------------------------
@@ -65,22 +77,31 @@ def write_demo_config(path: Path, base_config: str | None, speed: float | None,
 class DaemonProcess:
     """The simulated daemons (``singulate daemons --sim``) running as a child process.
 
+    They watch this process (``--parent-pid``) and stop, halting the arm and
+    freeing their ports, when it is gone, however it died.
+
     Parameters
     ----------
     config_path : Path
-        The config file both the daemons and the station read.
+        The config file both the daemons and the station read (only at start).
     log_path : Path, optional
         Where the daemons' stdout/stderr go (they must not draw over the UI).
+    base_port : int, optional
+        Their first port: a note of who holds it (``leftover_file``) lets a
+        next demo stop daemons a killed demo left behind.
     """
 
-    def __init__(self, config_path: Path, log_path: Path | None = None):
+    def __init__(self, config_path: Path, log_path: Path | None = None,
+                 base_port: int | None = None):
         self.config_path = Path(config_path)
         self.log_path = log_path
+        self.base_port = base_port
         self.proc: subprocess.Popen | None = None
         self._log_file = None
 
     def start(self) -> "DaemonProcess":
-        cmd = _singulate_command() + ["daemons", "--sim", "--config", str(self.config_path)]
+        cmd = _singulate_command() + ["daemons", "--sim", "--config", str(self.config_path),
+                                      "--parent-pid", str(os.getpid())]
         if self.log_path is not None:
             self._log_file = open(self.log_path, "ab")
         out = self._log_file or subprocess.DEVNULL
@@ -88,6 +109,9 @@ class DaemonProcess:
         # stops the daemons in order, instead of killing both at once.
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=out,
                                      start_new_session=True)
+        if self.base_port is not None:
+            leftover_file(self.base_port).write_text(json.dumps(
+                {"pid": self.proc.pid, "parent": os.getpid(), "base_port": self.base_port}))
         return self
 
     @property
@@ -108,6 +132,8 @@ class DaemonProcess:
         if self._log_file is not None:
             self._log_file.close()
             self._log_file = None
+        if self.base_port is not None:
+            leftover_file(self.base_port).unlink(missing_ok=True)
         return self.proc.returncode
 
     def __enter__(self):
@@ -115,6 +141,66 @@ class DaemonProcess:
 
     def __exit__(self, *exc):
         self.stop()
+
+
+def leftover_file(base_port: int) -> Path:
+    """Where a demo notes the pid of the daemons on ``base_port`` (in the system's temp folder)."""
+    return Path(tempfile.gettempdir()) / f"singulate-demo-daemons-{int(base_port)}.json"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _is_demo_daemons(pid: int) -> bool:
+    """Whether ``pid`` runs ``singulate daemons ... --parent-pid`` (checked in /proc, so a
+    reused pid is never killed)."""
+    try:
+        args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return False
+    return b"daemons" in args and b"--parent-pid" in args
+
+
+def clean_leftovers(base_port: int, timeout: float = 5.0) -> list[str]:
+    """Clean what a killed demo left: daemons still holding ``base_port``'s ports, and the
+    temporary folders of demos that are gone. Returns what was done, one line each.
+
+    Raises ``RuntimeError`` when a running demo owns these ports.
+    """
+    done = []
+    note = leftover_file(base_port)
+    try:
+        held = json.loads(note.read_text())
+    except (OSError, ValueError):
+        held = None
+    if isinstance(held, dict) and isinstance(held.get("pid"), int):
+        pid, parent = held["pid"], held.get("parent")
+        if isinstance(parent, int) and parent != os.getpid() and _alive(parent) \
+                and _alive(pid) and _is_demo_daemons(pid):
+            raise RuntimeError(f"another singulate demo (pid {parent}) runs its daemons on port "
+                               f"{base_port}; stop it, or give --base-port")
+        if _alive(pid) and _is_demo_daemons(pid):
+            os.kill(pid, signal.SIGTERM)
+            deadline = time.monotonic() + timeout
+            while _alive(pid) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+            done.append(f"stopped the daemons (pid {pid}) a killed demo left on port {base_port}")
+        note.unlink(missing_ok=True)
+    for folder in Path(tempfile.gettempdir()).glob(f"{DEMO_DIR_PREFIX}*-*"):
+        pid_text = folder.name[len(DEMO_DIR_PREFIX):].split("-", 1)[0]
+        if folder.is_dir() and pid_text.isdigit() and not _alive(int(pid_text)):
+            shutil.rmtree(folder, ignore_errors=True)
+            done.append(f"removed {folder}, left by a demo that is gone")
+    return done
 
 
 # -- the session and the classifier, chosen inside the running station --------------
@@ -188,6 +274,8 @@ class StationStartup:
                 self._say(f"Daemons not answering: {', '.join(missing)}. Start them "
                           "(singulate daemons, on the robot PC) — the status line shows when they are back.",
                           "error")
+            elif self.rig.stop_latched():
+                self.app.control.found_stopped("the arm's stop is still latched from before")
             self._load_model()
 
         self.app.run_worker(lambda: self.app.call_from_thread(done, wait()), thread=True,
@@ -284,16 +372,23 @@ def _load_config(path: str | None, sim: bool = False):
     return load_config(path, sim=sim)
 
 
-def _run_app(config, args, rig, ready_timeout: float) -> int:
+def _run_app(config, args, rig, ready_timeout: float, interrupts: Interrupts) -> int:
     from station.app import make_app
 
     startup = StationStartup(rig, config, logs_dir=args.logs, models_dir=args.models,
                              session=args.session, cloth=args.cloth[0], operator=args.operator,
                              ready_timeout=ready_timeout)
     app = make_app(config, rig=rig, log_folder=args.logs, on_start=startup)
+
+    def on_signal(name: str) -> None:
+        interrupts.problem = stop_the_robot(app.control, name)
+        app.request_exit(interrupts.exit_code)
+    interrupts.on_signal = on_signal
     try:
         app.run()
     finally:
+        if interrupts.received:
+            interrupts.done.wait(10.0)   # the stopped run has logged its end
         if startup.engine is not None:
             startup.engine.close()
     if app.return_code not in (None, 0):
@@ -313,38 +408,56 @@ def run_station(args) -> int:
     except (ConfigError, ValueError) as exc:   # ValueError: a daemon disabled in the config
         print(f"singulate station: {exc}", file=sys.stderr)
         return 2
-    try:
-        return _run_app(config, args, rig, ready_timeout=10.0)
-    finally:
-        rig.close()
+    with Interrupts() as interrupts:
+        try:
+            code = _run_app(config, args, rig, 10.0, interrupts)
+        finally:
+            rig.close()
+    return interrupts.report("singulate station") if interrupts.received else code
 
 
 def run_demo(args) -> int:
     """``singulate demo``: start the simulated daemons as a child process, then the station.
 
-    The daemons stop when the station exits (also after Ctrl-C or an error).
+    The daemons stop when the station exits (also after a signal or an error),
+    and by themselves when the demo is killed.
     """
+    with Interrupts() as interrupts:
+        code = _demo(args, interrupts)
+    return interrupts.report("singulate demo") if interrupts.received else code
+
+
+def _demo(args, interrupts: Interrupts) -> int:
     from hw_daemons.config import ConfigError
     from station.rig_daemons import DaemonRig
 
     normalize(args, operator=user_name())
-    workdir = Path(tempfile.mkdtemp(prefix="singulate-demo-"))
+    # the folder only holds the daemons' config until they have read it
+    workdir = Path(tempfile.mkdtemp(prefix=f"{DEMO_DIR_PREFIX}{os.getpid()}-"))
     try:
         config_path = write_demo_config(workdir / "demo.toml", args.config,
                                         getattr(args, "speed", None), getattr(args, "base_port", None))
         config = _load_config(str(config_path), sim=True)
-    except (ConfigError, OSError) as exc:
+        base_port = int(config["network.base_port"])
+        for line in clean_leftovers(base_port):
+            print(f"singulate demo: {line}", file=sys.stderr)
+    except (ConfigError, OSError, RuntimeError) as exc:
+        shutil.rmtree(workdir, ignore_errors=True)
         print(f"singulate demo: {exc}", file=sys.stderr)
         return 2
     Path(args.logs).mkdir(parents=True, exist_ok=True)
     daemon_log = Path(args.logs) / "demo-daemons.log"
-    daemons = DaemonProcess(config_path, log_path=daemon_log).start()
+    daemons = DaemonProcess(config_path, log_path=daemon_log, base_port=base_port).start()
     rig = None
     try:
         print(f"singulate demo: starting the simulated daemons (output in {daemon_log})…",
               file=sys.stderr, flush=True)
         rig = DaemonRig(config, simulated=True)
-        missing = rig.wait_ready(args.ready_timeout, give_up=lambda: not daemons.running)
+        missing = rig.wait_ready(args.ready_timeout,
+                                 give_up=lambda: not daemons.running or interrupts.received)
+        shutil.rmtree(workdir, ignore_errors=True)   # read by now; nothing left after a kill
+        if interrupts.received:
+            return interrupts.exit_code
         if not daemons.running:
             print(f"singulate demo: the simulated daemons exited (code {daemons.proc.returncode}); "
                   f"see {daemon_log}", file=sys.stderr)
@@ -353,7 +466,7 @@ def run_demo(args) -> int:
             print(f"singulate demo: no heartbeat from {', '.join(missing)} after "
                   f"{args.ready_timeout:g} s; see {daemon_log}", file=sys.stderr)
             return 1
-        return _run_app(config, args, rig, ready_timeout=args.ready_timeout)
+        return _run_app(config, args, rig, args.ready_timeout, interrupts)
     finally:
         if rig is not None:
             rig.close()

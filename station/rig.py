@@ -179,6 +179,11 @@ class Rig(ABC):
         """Each daemon's liveness (alive / stale / gone)."""
         return []
 
+    def stop_latched(self) -> bool:
+        """Whether the arm's stop is still latched from before (an emergency stop the
+        station did not release): nothing moves until ``recover``."""
+        return False
+
     def wait_ready(self, timeout: float, *, give_up=None, silent_after: float | None = None
                    ) -> list[str]:
         """Wait until every daemon's heartbeat is heard; return the names still not alive.

@@ -100,6 +100,10 @@ class DaemonRig(Rig):
                 return missing
             time.sleep(0.1)
 
+    def stop_latched(self) -> bool:
+        arm = (self.liveness.daemons["franka"].status or {}).get("arm") or {}
+        return arm.get("state") == "stopped"
+
     # ------------------------------------------------------------ commands
 
     def _call(self, daemon: str, cmd: str, timeout: float = 5.0,

@@ -19,6 +19,7 @@ session's), so the station's E-STOP reaches whatever runs.
 from __future__ import annotations
 
 import threading
+import time
 from contextlib import contextmanager
 from typing import Callable, Iterator
 
@@ -80,8 +81,8 @@ class RunControl:
         self._paused: tuple[str, str] | None = None
         self._continue = threading.Event()
         self._on_stop: list[Callable[[str], None]] = []
-        #: Set when the station is going away (a signal): cut-short trials are
-        #: then logged as interrupted, not aborted.
+        #: Set when the station is going away (a signal: its name): cut-short and
+        #: waiting trials are then logged as interrupted, not aborted.
         self.exiting: str | None = None
 
     def subscribe(self, callback: Callable[[EngineEvent], None]) -> Callable[[], None]:
@@ -182,6 +183,15 @@ class RunControl:
             if run is not before:
                 self.release(run)
 
+    def wait_idle(self, timeout: float) -> bool:
+        """Wait until no run holds the robot (a cut-short run has logged its end); False after ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while self._run is not None:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.02)
+        return True
+
     def cancel(self, reason: str) -> bool:
         """Cut the current run short (abort, stop a batch); False when nothing runs."""
         run = self._run
@@ -241,6 +251,12 @@ class RunControl:
             self._emit(EmergencyStop(self._stopped))
             for callback in list(self._on_stop):
                 callback(self._stopped)
+
+    def found_stopped(self, reason: str) -> None:
+        """The arm's stop was found latched (from before this station): engage the stop here
+        too, so the operator checks the robot and releases it, instead of every motion being refused."""
+        self._stopped = reason
+        self._emit(EmergencyStop(reason))
 
     def clear_stop(self) -> None:
         """Release the emergency stop (the operator checked the robot): the arm may move again.

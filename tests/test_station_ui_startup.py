@@ -121,3 +121,18 @@ async def test_new_session_instead_of_resuming(tmp_path):
         await pilot.press("n")
         await until(pilot, lambda: app.engine is not None, "engine attached")
         assert app.engine.log.path.name != "lab_day" and app.engine.collection.episodes() == []
+
+
+async def test_an_arm_stop_latched_from_before_shows_the_stop_until_released(tmp_path):
+    rig = FakeRig()
+    rig.stop_latched = lambda: True          # the franka daemon still says "stopped"
+    app, startup = startup_app(tmp_path, rig)
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.control.stopped, "the stop engaged at start-up")
+        await until(pilot, lambda: "EMERGENCY STOP" in str(app.banner.render()), "banner")
+        await screen_shown(pilot, app, "BootstrapScreen")
+        await pilot.press("q")
+        await until(pilot, lambda: app.engine is not None, "engine attached")
+        await pilot.press("r")
+        await until(pilot, lambda: not app.control.stopped, "released")
+        assert rig.calls[-1] == "recover"
