@@ -285,7 +285,7 @@ def record_problem(record) -> str | None:
     rtype = record.get("type")
     if not isinstance(rtype, str) or rtype not in SCHEMAS:
         return f"unknown record type {_shown(rtype)}; known: {', '.join(sorted(SCHEMAS))}"
-    if _too_deep(record):
+    if any(isinstance(v, (dict, list, tuple)) for v in record.values()) and _too_deep(record):
         return f"{rtype} record: nested deeper than {MAX_DEPTH} levels"
     for table in (COMMON, SCHEMAS[rtype]):
         for name, spec in table.items():

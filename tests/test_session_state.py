@@ -165,3 +165,49 @@ def test_the_reducer_agrees_with_the_engine_on_a_real_session(tmp_path):
     assert [t.trial for t in state.unfinished()] == [trials.current_trial.trial_id]
     eng.close()
     assert [e.label for e in read_logs(tmp_path).episodes(include_discarded=True)] == [0, 1, None, None]
+
+
+KILLED_BEFORE_ITS_FIRST_ATTEMPT = """
+import sys, time
+from station.engine import Engine
+from tests.test_engine_fakes import FakeModel, FakeRig
+eng = Engine.create(sys.argv[1], FakeRig(step_delay=0.2), cloth="gray_towel", operator="t",
+                    model=FakeModel(), seed=2, session_id="killed")
+eng.experiments.start_experiment(1, "gray_towel", ["Feedback-Tactile"], 3, seed=42)
+eng.experiments.begin_trial()
+print("STARTED", flush=True)
+eng.experiments.run_trial()      # slow steps: killed before its first attempt is logged
+"""
+
+
+def test_a_trial_killed_before_its_first_attempt_is_interrupted_on_resume_and_keeps_no_attempts(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from station.engine import Engine
+    from tests.helpers import REPO
+    from tests.test_engine_fakes import FakeModel, FakeRig
+
+    child = subprocess.Popen([sys.executable, "-c", KILLED_BEFORE_ITS_FIRST_ATTEMPT, str(tmp_path)],
+                             cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "STARTED"
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(10)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    before = fold_session(read_logs(tmp_path).sessions[0].records, "killed")
+    assert [(t.trial, t.status, len(t.attempts)) for t in before.trials] == [("exp1-t1", "open", 0)]
+    eng = Engine.resume(tmp_path / "killed", FakeRig(), model=FakeModel())
+    trials = eng.experiments
+    trials.begin_trial()
+    trials.run_trial()
+    trials.record_outcome("success")
+    eng.close()
+    after = read_logs(tmp_path).trials()
+    assert [(t.trial, t.status) for t in after] == [("exp1-t1", "interrupted"), ("exp1-t2", "done")]
+    assert len(after[0].attempts) == 0 and len(after[1].attempts) >= 1
