@@ -170,6 +170,12 @@ COMMON = {
 
 _EPISODE_REF = {"episode": req(integer(0)), "undo_of": opt(integer(0))}
 _TRIAL_REF = {"trial": req(ref)}
+_JUDGED = {  # an outcome and its corrections
+    **_TRIAL_REF,
+    "outcome": req(one_of(OUTCOMES)),
+    "failure_type": opt(nullable(text)),  # which ones go with the outcome: check_outcome
+    "note": opt(nullable(text)),
+}
 
 SCHEMAS: dict[str, dict[str, Field]] = {
     "session": {
@@ -233,21 +239,12 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "final_lift_interrupted": opt(text),
     },
     "outcome": {
-        **_TRIAL_REF,
-        "outcome": req(one_of(OUTCOMES)),
-        "failure_type": opt(nullable(text)),
-        "note": opt(nullable(text)),
+        **_JUDGED,
         "attempts": opt(integer(0)),
         "method": opt(one_of(METHODS)),
         "judged_by": opt(text),
     },
-    "outcome_correction": {
-        **_TRIAL_REF,
-        "outcome": req(one_of(OUTCOMES)),
-        "failure_type": opt(nullable(text)),
-        "note": opt(nullable(text)),
-        "reason": opt(nullable(text)),
-    },
+    "outcome_correction": {**_JUDGED, "reason": opt(nullable(text))},
     "trial_interrupted": {**_TRIAL_REF, "reason": opt(nullable(text))},
     "trial_aborted": {**_TRIAL_REF, "reason": opt(nullable(text))},
     "log_repair": {
