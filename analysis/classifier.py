@@ -1,20 +1,27 @@
-"""The tactile classifiers: fit, predict, the window decision, and model files.
+"""The tactile classifier: one model object from raw readings (and their baseline) to layers, and its file.
 
 A reading is the 15-D ReSkin vector (Bx, By, Bz of chips 0-4, in chip order).
-Every model standardizes each feature on its training set (sklearn's
-``StandardScaler``) and then classifies one reading at a time:
+A model is a scikit-learn ``Pipeline`` of three steps, applied the same way by
+training, cross-validation, plots, the station and the studies:
 
-- ``knn``: k nearest neighbours (k = 10, ``weights="distance"`` as the
-  original lab's code; ``uniform`` is an option), exact Euclidean distances in
-  float64, equal distances ordered by training index (as sklearn's brute force);
-- ``svm``: RBF support vector machine (sklearn ``SVC`` defaults, one-vs-one votes);
-- ``lr``: multinomial logistic regression;
-- ``rf``: random forest (100 trees), predicted by our own vectorized traversal.
+- ``tare`` (:class:`Tare`): the reading minus the mean of its attempt's
+  baseline readings (taken just before contact), or the reading as it is;
+- ``scale``: ``StandardScaler`` fitted on the training readings;
+- ``classify``: ``knn`` (k = 10, ``weights="distance"`` as the original lab's
+  code), ``svm`` (RBF ``SVC``), ``lr`` (``LogisticRegression``) or ``rf``
+  (``RandomForestClassifier``, 100 trees).
 
-sklearn is used to *fit*; prediction is plain numpy on arrays, so a model
-file is just arrays plus JSON metadata and loads without running code (no
-pickle). ``load_model(path)`` and ``TactileModel.predict/decide`` are what the
-station uses during trials.
+The pipeline's input is each reading beside its baseline mean, (n, 30)
+(:func:`model_input`). Callers never build it: :class:`TactileModel` takes raw
+readings and the attempt's baseline readings, ``model.predict(b, baseline)``
+and ``model.decide(b, baseline)``; whether it tares is the model's business
+(``model.tares``).
+
+Predictions are the pipeline's own, except kNN's: an exact index over the
+standardized training readings (:class:`_ChunkIndex`, for the station's
+160-reading windows), whose predictions the tests prove equal to the
+pipeline's. Model files are skops archives (no pickle): :func:`load_model`
+accepts only the types a model holds (``TRUSTED_TYPES``), see docs/classifiers.md.
 """
 
 from __future__ import annotations
@@ -29,14 +36,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sklearn.base import BaseEstimator, TransformerMixin
 
 FEATURE_NAMES = tuple(f"{axis}{chip}" for chip in range(5) for axis in ("Bx", "By", "Bz"))
+N_FEATURES = len(FEATURE_NAMES)
 # Bump when the meaning or order of the 15 features changes: old model files then refuse to load.
 FEATURE_LAYOUT_VERSION = 1
 LAYER_CLASSES = (0, 1, 2, 3)
 MODEL_KINDS = ("knn", "svm", "lr", "rf")
 FILE_FORMAT = "singulate-tactile-model"
-FILE_FORMAT_VERSION = 1
+FILE_FORMAT_VERSION = 2          # 1 was .npz arrays with our own predictors
+MODEL_SUFFIX = ".skops"
 
 DEFAULT_PARAMS: dict[str, dict[str, Any]] = {
     "knn": {"n_neighbors": 10, "weights": "distance"},
@@ -45,9 +55,17 @@ DEFAULT_PARAMS: dict[str, dict[str, Any]] = {
     "rf": {"n_estimators": 100, "max_depth": None, "min_samples_leaf": 1, "random_state": 0},
 }
 
+#: Types a model file may hold beyond skops' defaults (scikit-learn's estimators, numpy arrays,
+#: builtins): our tare step and the random forest's trees. Anything else refuses to load.
+TRUSTED_TYPES = ["analysis.classifier.Tare", "sklearn.tree._tree.Tree"]
+
+# The classifier step of each kind, by class name (checked at load).
+_CLASSIFIER_CLASS = {"knn": "KNeighborsClassifier", "svm": "SVC", "lr": "LogisticRegression",
+                     "rf": "RandomForestClassifier"}
+
 
 class ModelFileError(Exception):
-    """A model file that is missing, corrupt, or made for another feature layout."""
+    """A model file that is missing, corrupt, not a model, or made for another feature layout."""
 
     def __init__(self, path: str | os.PathLike, reason: str):
         self.path = Path(path)
@@ -75,10 +93,10 @@ def data_hash(X: np.ndarray, y: np.ndarray, groups: np.ndarray | None = None) ->
 def as_readings(B, where: str = "readings") -> np.ndarray:
     """Check a (n, 15) batch of readings and return it as float64."""
     B = np.asarray(B)
-    if B.ndim == 1 and B.shape[0] == len(FEATURE_NAMES):
+    if B.ndim == 1 and B.shape[0] == N_FEATURES:
         B = B[None, :]
-    if B.ndim != 2 or B.shape[1] != len(FEATURE_NAMES):
-        raise ValueError(f"{where}: expected shape (n, {len(FEATURE_NAMES)}), got {B.shape}")
+    if B.ndim != 2 or B.shape[1] != N_FEATURES:
+        raise ValueError(f"{where}: expected shape (n, {N_FEATURES}), got {B.shape}")
     B = B.astype(np.float64, copy=False)
     if not np.isfinite(B).all():
         bad = int(np.flatnonzero(~np.isfinite(B).all(axis=1))[0])
@@ -86,28 +104,104 @@ def as_readings(B, where: str = "readings") -> np.ndarray:
     return B
 
 
-# --------------------------------------------------------------------------- standardization
+# --------------------------------------------------------------------------- the tare step
 
-@dataclass(frozen=True)
-class Standardizer:
-    """Per-feature affine map fitted on the training set, identical to sklearn's ``StandardScaler``."""
+def baseline_mean(baseline) -> np.ndarray:
+    """Mean (15,) of an attempt's baseline readings (m, 15), over the finite ones; ValueError if none."""
+    base = np.asarray(baseline, dtype=np.float64)
+    if base.ndim == 1 and base.shape[0] == N_FEATURES:
+        base = base[None, :]
+    if base.ndim != 2 or base.shape[1] != N_FEATURES:
+        raise ValueError(f"baseline: expected shape (m, {N_FEATURES}), got {base.shape}")
+    base = base[np.isfinite(base).all(axis=1)]
+    if base.shape[0] == 0:
+        raise ValueError("baseline: no finite baseline readings to tare with")
+    return base.mean(axis=0)
 
-    mean: np.ndarray
-    scale: np.ndarray
 
-    @classmethod
-    def fit(cls, X: np.ndarray) -> "Standardizer":
-        from sklearn.preprocessing import StandardScaler
+def model_input(readings, baseline_means=None) -> np.ndarray:
+    """The pipeline's input (n, 30): each reading beside its baseline mean (NaN where there is none).
 
-        sc = StandardScaler().fit(np.asarray(X, dtype=np.float64))
-        return cls(sc.mean_.astype(np.float64), sc.scale_.astype(np.float64))
+    ``baseline_means`` is one mean (15,) for the whole batch, one per reading (n, 15), or None.
+    """
+    B = as_readings(readings)
+    out = np.empty((B.shape[0], 2 * N_FEATURES))
+    out[:, :N_FEATURES] = B
+    out[:, N_FEATURES:] = np.nan if baseline_means is None else np.asarray(baseline_means, dtype=np.float64)
+    return out
 
-    def transform(self, B: np.ndarray) -> np.ndarray:
-        # Same operations, same order as StandardScaler.transform: subtract, then divide.
-        Z = np.array(B, dtype=np.float64, copy=True)
-        Z -= self.mean
-        Z /= self.scale
-        return Z
+
+class Tare(TransformerMixin, BaseEstimator):
+    """The pipeline's first step: (n, 30) reading | baseline mean -> (n, 15) reading minus baseline.
+
+    ``subtract=False`` passes the reading through (an untared model ignores the baseline).
+    Stateless: fitting only checks the input.
+    """
+
+    def __init__(self, subtract: bool = True):
+        self.subtract = subtract
+
+    def fit(self, X, y=None):
+        self.n_features_in_ = self._check(X).shape[1]
+        return self
+
+    def transform(self, X):
+        X = self._check(X)
+        if not self.subtract:
+            return X[:, :N_FEATURES]
+        T = X[:, :N_FEATURES] - X[:, N_FEATURES:]
+        if not np.isfinite(T).all():
+            bad = int(np.flatnonzero(~np.isfinite(T).all(axis=1))[0])
+            raise ValueError(f"tare: reading {bad} has no baseline to tare with")
+        return T
+
+    @staticmethod
+    def _check(X) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != 2 * N_FEATURES:
+            raise ValueError(f"tare: expected (n, {2 * N_FEATURES}) readings beside their baseline mean, "
+                             f"got {X.shape}")
+        return X
+
+
+def make_params(kind: str, **overrides) -> dict:
+    if kind not in MODEL_KINDS:
+        raise ValueError(f"unknown model kind {kind!r}; choose one of {', '.join(MODEL_KINDS)}")
+    params = dict(DEFAULT_PARAMS[kind])
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        if key not in params:
+            raise ValueError(f"model kind {kind!r} has no parameter {key!r}")
+        params[key] = value
+    if kind == "knn":
+        if params["weights"] not in ("distance", "uniform"):
+            raise ValueError(f"knn weights must be 'distance' or 'uniform', got {params['weights']!r}")
+        if not isinstance(params["n_neighbors"], (int, np.integer)) or params["n_neighbors"] < 1:
+            raise ValueError(f"knn needs k >= 1 neighbours, got {params['n_neighbors']!r}")
+    return params
+
+
+def model_pipeline(kind: str = "knn", params: dict | None = None, tare: bool = False):
+    """The unfitted pipeline ``tare -> scale -> classify`` of a model kind (what ``fit_model`` fits)."""
+    from sklearn.ensemble import RandomForestClassifier
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.neighbors import KNeighborsClassifier
+    from sklearn.pipeline import Pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVC
+
+    p = make_params(kind, **(params or {}))
+    est = {
+        "knn": lambda: KNeighborsClassifier(n_neighbors=p["n_neighbors"], weights=p["weights"],
+                                            algorithm="brute"),
+        "svm": lambda: SVC(kernel="rbf", C=p["C"], gamma=p["gamma"]),
+        "lr": lambda: LogisticRegression(C=p["C"], max_iter=p["max_iter"]),
+        "rf": lambda: RandomForestClassifier(n_estimators=p["n_estimators"], max_depth=p["max_depth"],
+                                             min_samples_leaf=p["min_samples_leaf"],
+                                             random_state=p["random_state"]),
+    }[kind]()
+    return Pipeline([("tare", Tare(subtract=bool(tare))), ("scale", StandardScaler()), ("classify", est)])
 
 
 # --------------------------------------------------------------------------- kNN
@@ -180,44 +274,6 @@ def knn_vote(neigh_dist: np.ndarray, neigh_label_idx: np.ndarray, n_classes: int
     return np.argmax(scores, axis=1)
 
 
-class _KnnPredictor:
-    kind = "knn"
-
-    def __init__(self, train: np.ndarray, label_idx: np.ndarray, n_neighbors: int, weights: str):
-        self.train = np.ascontiguousarray(train, dtype=np.float64)
-        self.label_idx = np.asarray(label_idx, dtype=np.int64)
-        self.k = int(n_neighbors)
-        self.weights = weights
-        self.sqnorm = np.einsum("ij,ij->i", self.train, self.train)
-        self.n_classes = int(self.label_idx.max()) + 1 if self.label_idx.size else 0
-
-    @classmethod
-    def fit(cls, Z, y_idx, params):
-        return cls(Z, y_idx, params["n_neighbors"], params["weights"])
-
-    def arrays(self):
-        return {"knn_train": self.train, "knn_label_idx": self.label_idx}
-
-    @classmethod
-    def from_arrays(cls, a, params, n_classes):
-        p = cls(a["knn_train"], a["knn_label_idx"], params["n_neighbors"], params["weights"])
-        p.n_classes = n_classes
-        if p.train.shape[0] >= 8 * p.k and p.train.shape[1] == len(FEATURE_NAMES):
-            p._index = _ChunkIndex(p.train, p.sqnorm)   # built at load, so the first trial waits for nothing
-        return p
-
-    def predict_index(self, Z: np.ndarray) -> np.ndarray:
-        if Z.shape[0] * self.train.shape[0] < 200_000 or self.train.shape[0] < 8 * self.k:
-            d, nb = knn_neighbors(self.train, Z, self.k, self.sqnorm)
-        else:
-            if self._index is None:
-                self._index = _ChunkIndex(self.train, self.sqnorm)
-            d, nb = self._index.neighbors(Z, self.k)
-        return knn_vote(d, self.label_idx[nb], self.n_classes, self.weights)
-
-    _index = None
-
-
 _BLAS = None
 
 
@@ -268,7 +324,7 @@ class _ChunkIndex:
         self.r_max = float(r.max()) if r.size else 0.0
         self._blas = _blas_controller()
 
-    def neighbors(self, Z: np.ndarray, k: int, probe: int = 4):
+    def neighbors(self, Z: np.ndarray, k: int, probe: int = 8):
         with self._blas.limit(limits=1, user_api="blas"):
             return self._neighbors(Z, k, probe)
 
@@ -310,7 +366,7 @@ class _ChunkIndex:
         return self._exact(Z, zq, q_aug, ub2, k, tc[near.any(axis=0)])
 
     #: A reading whose bound leaves more than this fraction of the chunks is searched by brute force.
-    HARD_FRACTION = 0.125
+    HARD_FRACTION = 0.25    # with probe 8: tared windows 4.8 -> 2.5 ms median (bench_predict data)
 
     def _exact(self, Z, zq, q_aug, ub2, k, tc):
         """Exact k nearest of each reading among the readings of chunks ``tc`` (which hold them)."""
@@ -334,180 +390,31 @@ class _ChunkIndex:
         return np.sqrt(np.take_along_axis(D, o, 1)), np.take_along_axis(C, o, 1)
 
 
-# --------------------------------------------------------------------------- SVM
+class _KnnIndex:
+    """The kNN window search: exact neighbours among the standardized training readings, voted as sklearn.
 
-class _SvmPredictor:
-    kind = "svm"
+    Holds its own copy of the standardized training readings (the pipeline's
+    kNN keeps them in private attributes, which we do not read); predictions
+    equal the pipeline's (tests/test_classifier_models.py).
+    """
 
-    def __init__(self, support, dual_coef, intercept, n_support, gamma):
-        self.support = np.ascontiguousarray(support, dtype=np.float64)
-        self.dual_coef = np.asarray(dual_coef, dtype=np.float64)
-        self.intercept = np.asarray(intercept, dtype=np.float64)
-        self.n_support = np.asarray(n_support, dtype=np.int64)
-        self.gamma = float(gamma)
-        self.sv_sqnorm = np.einsum("ij,ij->i", self.support, self.support)
+    def __init__(self, train: np.ndarray, label_idx: np.ndarray, n_neighbors: int, weights: str,
+                 n_classes: int):
+        self.train = np.ascontiguousarray(train, dtype=np.float64)
+        self.label_idx = np.asarray(label_idx, dtype=np.int64)
+        self.k = int(n_neighbors)
+        self.weights = weights
+        self.n_classes = int(n_classes)
+        self.sqnorm = np.einsum("ij,ij->i", self.train, self.train)
+        # built at load, so the first trial waits for nothing
+        self.chunks = _ChunkIndex(self.train, self.sqnorm) if self.train.shape[0] >= 8 * self.k else None
 
-    @classmethod
-    def fit(cls, Z, y_idx, params):
-        from sklearn.svm import SVC
-
-        est = SVC(kernel="rbf", C=params["C"], gamma=params["gamma"]).fit(Z, y_idx)
-        return cls(est.support_vectors_, est._dual_coef_, est._intercept_, est._n_support, est._gamma), est
-
-    def arrays(self):
-        return {"svm_support": self.support, "svm_dual_coef": self.dual_coef,
-                "svm_intercept": self.intercept, "svm_n_support": self.n_support,
-                "svm_gamma": np.array(self.gamma)}
-
-    @classmethod
-    def from_arrays(cls, a, params, n_classes):
-        return cls(a["svm_support"], a["svm_dual_coef"], a["svm_intercept"], a["svm_n_support"],
-                   float(a["svm_gamma"]))
-
-    def decision_ovo(self, Z: np.ndarray) -> np.ndarray:
-        """libsvm's one-vs-one decision values, pairs (0,1), (0,2), ..., positive = first class."""
-        zn = np.einsum("ij,ij->i", Z, Z)
-        d2 = zn[:, None] + self.sv_sqnorm[None, :] - 2.0 * (Z @ self.support.T)
-        np.maximum(d2, 0.0, out=d2)
-        K = np.exp(-self.gamma * d2)
-        n_cls = len(self.n_support)
-        start = np.concatenate([[0], np.cumsum(self.n_support)])
-        dec = []
-        p = 0
-        for i in range(n_cls):
-            for j in range(i + 1, n_cls):
-                si, sj = slice(start[i], start[i + 1]), slice(start[j], start[j + 1])
-                v = K[:, si] @ self.dual_coef[j - 1, si] + K[:, sj] @ self.dual_coef[i, sj]
-                dec.append(v + self.intercept[p])  # sklearn stores -rho here
-                p += 1
-        return np.stack(dec, axis=1)
-
-    def predict_index(self, Z):
-        dec = self.decision_ovo(Z)
-        n_cls = len(self.n_support)
-        votes = np.zeros((Z.shape[0], n_cls), dtype=np.int64)
-        p = 0
-        for i in range(n_cls):
-            for j in range(i + 1, n_cls):
-                win_i = dec[:, p] > 0
-                votes[:, i] += win_i
-                votes[:, j] += ~win_i
-                p += 1
-        return np.argmax(votes, axis=1)  # libsvm: first class with the most votes
-
-
-# --------------------------------------------------------------------------- logistic regression
-
-class _LrPredictor:
-    kind = "lr"
-
-    def __init__(self, coef, intercept):
-        self.coef = np.asarray(coef, dtype=np.float64)
-        self.intercept = np.asarray(intercept, dtype=np.float64)
-
-    @classmethod
-    def fit(cls, Z, y_idx, params):
-        from sklearn.linear_model import LogisticRegression
-
-        est = LogisticRegression(C=params["C"], max_iter=params["max_iter"]).fit(Z, y_idx)
-        return cls(est.coef_, est.intercept_), est
-
-    def arrays(self):
-        return {"lr_coef": self.coef, "lr_intercept": self.intercept}
-
-    @classmethod
-    def from_arrays(cls, a, params, n_classes):
-        return cls(a["lr_coef"], a["lr_intercept"])
-
-    def predict_index(self, Z):
-        scores = Z @ self.coef.T + self.intercept
-        if scores.shape[1] == 1:  # two classes: one score, positive = second class
-            return (scores[:, 0] > 0).astype(np.int64)
-        return np.argmax(scores, axis=1)
-
-
-# --------------------------------------------------------------------------- random forest
-
-class _RfPredictor:
-    """All trees in flat arrays; children indices are global (-1 = leaf)."""
-
-    kind = "rf"
-
-    def __init__(self, feature, threshold, left, right, proba, roots):
-        self.feature = np.asarray(feature, dtype=np.int64)
-        self.threshold = np.asarray(threshold, dtype=np.float64)
-        self.left = np.asarray(left, dtype=np.int64)
-        self.right = np.asarray(right, dtype=np.int64)
-        self.proba = np.asarray(proba, dtype=np.float64)
-        self.roots = np.asarray(roots, dtype=np.int64)
-
-    @classmethod
-    def fit(cls, Z, y_idx, params):
-        from sklearn.ensemble import RandomForestClassifier
-
-        est = RandomForestClassifier(n_estimators=params["n_estimators"], max_depth=params["max_depth"],
-                                     min_samples_leaf=params["min_samples_leaf"],
-                                     random_state=params["random_state"]).fit(Z, y_idx)
-        feats, thrs, lefts, rights, probas, roots = [], [], [], [], [], []
-        offset = 0
-        n_cls = len(est.classes_)
-        for tree in est.estimators_:
-            t = tree.tree_
-            leaf = t.children_left == -1
-            roots.append(offset)
-            feats.append(np.where(leaf, 0, t.feature))
-            thrs.append(t.threshold)
-            lefts.append(np.where(leaf, -1, t.children_left + offset))
-            rights.append(np.where(leaf, -1, t.children_right + offset))
-            # the same normalization DecisionTreeClassifier.predict_proba applies
-            v = t.value[:, 0, :n_cls].astype(np.float64)
-            norm = v.sum(axis=1)[:, None]
-            norm[norm == 0.0] = 1.0
-            probas.append(v / norm)
-            offset += t.node_count
-        return cls(np.concatenate(feats), np.concatenate(thrs), np.concatenate(lefts),
-                   np.concatenate(rights), np.concatenate(probas), np.array(roots)), est
-
-    def arrays(self):
-        return {"rf_feature": self.feature.astype(np.int16), "rf_threshold": self.threshold,
-                "rf_left": self.left.astype(np.int32), "rf_right": self.right.astype(np.int32),
-                "rf_proba": self.proba, "rf_roots": self.roots.astype(np.int32)}
-
-    @classmethod
-    def from_arrays(cls, a, params, n_classes):
-        return cls(a["rf_feature"], a["rf_threshold"], a["rf_left"], a["rf_right"], a["rf_proba"],
-                   a["rf_roots"])
-
-    def leaves(self, Z: np.ndarray) -> np.ndarray:
-        # sklearn's trees compare float32 features against float64 thresholds
-        Xf = np.asarray(Z, dtype=np.float32)
-        n, n_trees = Xf.shape[0], self.roots.size
-        node = np.tile(self.roots, n)                    # (reading, tree) pairs, flat
-        # only the pairs still inside a tree move on, and the list of them shrinks as they reach leaves
-        at = np.flatnonzero(self.left[node] != -1)
-        x_at = Xf.ravel()
-        n_feat = Xf.shape[1]
-        while at.size:
-            nd = node[at]
-            go_left = x_at[(at // n_trees) * n_feat + self.feature[nd]] <= self.threshold[nd]
-            nxt = np.where(go_left, self.left[nd], self.right[nd])
-            node[at] = nxt
-            at = at[self.left[nxt] != -1]
-        return node.reshape(n, n_trees)
-
-    def predict_proba(self, Z):
-        node = self.leaves(Z)
-        acc = np.zeros((Z.shape[0], self.proba.shape[1]))
-        for t in range(node.shape[1]):  # summed tree by tree, in order, as sklearn does
-            acc += self.proba[node[:, t]]
-        acc /= node.shape[1]
-        return acc
-
-    def predict_index(self, Z):
-        return np.argmax(self.predict_proba(Z), axis=1)
-
-
-_PREDICTORS = {"knn": _KnnPredictor, "svm": _SvmPredictor, "lr": _LrPredictor, "rf": _RfPredictor}
+    def predict_index(self, Z: np.ndarray) -> np.ndarray:
+        if self.chunks is None or Z.shape[0] * self.train.shape[0] < 200_000:
+            d, nb = knn_neighbors(self.train, Z, self.k, self.sqnorm)
+        else:
+            d, nb = self.chunks.neighbors(Z, self.k)
+        return knn_vote(d, self.label_idx[nb], self.n_classes, self.weights)
 
 
 # --------------------------------------------------------------------------- the model
@@ -533,81 +440,82 @@ class Decision:
 
 
 class TactileModel:
-    """A fitted tactile classifier: standardize, then predict one reading at a time."""
+    """A fitted tactile classifier: raw readings and their baseline in, layers out.
 
-    def __init__(self, kind: str, classes: np.ndarray, standardizer: Standardizer, predictor,
-                 metadata: dict):
-        self.kind = kind
-        self.classes = np.asarray(classes, dtype=np.int64)
-        self.standardizer = standardizer
-        self._predictor = predictor
+    ``pipeline`` is the fitted scikit-learn pipeline (tare, scale, classify);
+    ``metadata`` the JSON-ready description of the model and its training data.
+    """
+
+    def __init__(self, pipeline, metadata: dict, knn_index: _KnnIndex | None = None):
+        self.pipeline = pipeline
         self.metadata = metadata
+        self.kind = metadata["kind"]
+        self.classes = np.asarray(pipeline.classes_, dtype=np.int64)
+        self._features = pipeline[:-1]          # tare + scale, the pipeline's own fitted steps
+        self._knn = knn_index
 
     @property
     def params(self) -> dict:
         return dict(self.metadata.get("params", {}))
 
     @property
-    def tared(self) -> bool:
-        """Trained on tared readings: tare the window (minus its baseline mean) before predicting."""
-        return bool((self.metadata.get("training") or {}).get("tared", False))
+    def tares(self) -> bool:
+        """Whether the model subtracts the attempt's baseline mean (its pipeline's tare step)."""
+        return bool(self.pipeline.named_steps["tare"].subtract)
 
-    def predict(self, B) -> np.ndarray:
-        """Class (number of layers) of each reading in ``B`` (n, 15)."""
-        B = as_readings(B)
-        if B.shape[0] == 0:
+    def _inputs(self, readings, baseline) -> np.ndarray:
+        if not self.tares:
+            return model_input(readings)
+        if baseline is None:
+            raise ValueError("this model tares: give the attempt's baseline readings (taken just before contact)")
+        return model_input(readings, baseline_mean(baseline))
+
+    def predict(self, readings, baseline=None) -> np.ndarray:
+        """Class (number of layers) of each reading (n, 15), given the attempt's baseline readings (m, 15)."""
+        X = self._inputs(readings, baseline)
+        if X.shape[0] == 0:
             return np.empty(0, dtype=np.int64)
-        return self.classes[self._predictor.predict_index(self.standardizer.transform(B))]
+        if self._knn is not None:
+            return self.classes[self._knn.predict_index(self._features.transform(X))]
+        return np.asarray(self.pipeline.predict(X), dtype=np.int64)
 
-    def decide(self, B) -> Decision:
+    def decide(self, readings, baseline=None) -> Decision:
         """The window decision: mode of the per-reading predictions (see ``Decision``)."""
-        pred = self.predict(B)
+        pred = self.predict(readings, baseline)
         if pred.size == 0:
             raise ValueError("decide: the window holds no readings")
         counts = np.bincount(pred, minlength=len(LAYER_CLASSES))
         return Decision(int(np.argmax(counts)), tuple(int(c) for c in counts), pred)
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the model as an ``.npz`` of plain arrays plus a JSON metadata string."""
+        """Write the model as a skops archive (no pickle); readers never see a half-written file."""
+        import skops.io as sio
+
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {"metadata_json": np.array(json.dumps(self.metadata, sort_keys=True)),
-                  "classes": self.classes, "scaler_mean": self.standardizer.mean,
-                  "scaler_scale": self.standardizer.scale}
-        arrays.update(self._predictor.arrays())
+        state = {"format": FILE_FORMAT, "format_version": FILE_FORMAT_VERSION,
+                 "metadata_json": json.dumps(self.metadata, sort_keys=True), "pipeline": self.pipeline}
+        if self._knn is not None:
+            state["knn_train"] = self._knn.train
+            state["knn_label_idx"] = self._knn.label_idx
         tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:  # a file object keeps numpy from appending ".npz"
-            np.savez(f, **arrays)
-        os.replace(tmp, path)  # readers never see a half-written model
+        sio.dump(state, tmp)
+        os.replace(tmp, path)
         return path
 
 
-def make_params(kind: str, **overrides) -> dict:
-    if kind not in MODEL_KINDS:
-        raise ValueError(f"unknown model kind {kind!r}; choose one of {', '.join(MODEL_KINDS)}")
-    params = dict(DEFAULT_PARAMS[kind])
-    for key, value in overrides.items():
-        if value is None:
-            continue
-        if key not in params:
-            raise ValueError(f"model kind {kind!r} has no parameter {key!r}")
-        params[key] = value
-    if kind == "knn" and params["weights"] not in ("distance", "uniform"):
-        raise ValueError(f"knn weights must be 'distance' or 'uniform', got {params['weights']!r}")
-    return params
-
-
-def fit_model(X, y, kind: str = "knn", params: dict | None = None,
-              training: dict | None = None) -> TactileModel:
-    """Fit a tactile classifier.
+def fit_model(X, y, kind: str = "knn", params: dict | None = None, training: dict | None = None, *,
+              tare: bool = False, baseline=None) -> TactileModel:
+    """Fit a tactile classifier on raw readings.
 
     Parameters
     ----------
-    X : (n, 15) readings (µT); y : (n,) classes (layers).
-    kind : one of ``MODEL_KINDS``.
-    params : overrides of ``DEFAULT_PARAMS[kind]``.
+    X : (n, 15) raw readings (µT); y : (n,) classes (layers).
+    kind : one of ``MODEL_KINDS``; params : overrides of ``DEFAULT_PARAMS[kind]``.
     training : summary of the training data for the metadata (episodes and
         readings per class and cloth, data hash, ...).
+    tare : subtract each reading's baseline mean (then ``baseline`` is required).
+    baseline : (n, 15) each reading's baseline mean (its episode's), or None.
     """
     params = make_params(kind, **(params or {}))
     X = as_readings(X, "training readings")
@@ -620,11 +528,16 @@ def fit_model(X, y, kind: str = "knn", params: dict | None = None,
     if kind == "knn" and X.shape[0] < params["n_neighbors"]:
         raise ValueError(f"kNN with k={params['n_neighbors']} needs at least that many training readings, "
                          f"got {X.shape[0]}")
-    y_idx = np.searchsorted(classes, y)
-    std = Standardizer.fit(X)
-    Z = std.transform(X)
-    fitted = _PREDICTORS[kind].fit(Z, y_idx, params)
-    predictor = fitted[0] if isinstance(fitted, tuple) else fitted
+    if tare and baseline is None:
+        raise ValueError("a tared model needs each training reading's baseline mean")
+    inputs = model_input(X, baseline if tare else None)
+    pipe = model_pipeline(kind, params, tare).fit(inputs, y)
+    knn = None
+    if kind == "knn":
+        knn = _KnnIndex(pipe[:-1].transform(inputs), np.searchsorted(classes, y), params["n_neighbors"],
+                        params["weights"], classes.size)
+    import sklearn
+
     meta = {
         "format": FILE_FORMAT,
         "format_version": FILE_FORMAT_VERSION,
@@ -632,128 +545,138 @@ def fit_model(X, y, kind: str = "knn", params: dict | None = None,
         "feature_names": list(FEATURE_NAMES),
         "kind": kind,
         "params": params,
+        "tare": bool(tare),
         "classes": [int(c) for c in classes],
-        "standardization": "per-feature mean/std of the training set (sklearn StandardScaler)",
+        "pipeline": "tare (reading minus its attempt's baseline mean) -> StandardScaler -> "
+                    f"{_CLASSIFIER_CLASS[kind]}" if tare else
+                    f"tare (off: the reading as it is) -> StandardScaler -> {_CLASSIFIER_CLASS[kind]}",
         "software_version": software_version(),
+        "sklearn_version": sklearn.__version__,
         "training": dict(training or {}),
     }
     meta["training"].setdefault("readings", int(X.shape[0]))
     meta["training"].setdefault("data_hash", data_hash(X, y))
-    return TactileModel(kind, classes, std, predictor, meta)
-
-
-def sklearn_estimator(kind: str, params: dict | None = None):
-    """The sklearn pipeline equivalent to ``fit_model(kind, params)`` (for checks and the plain CV loop)."""
-    from sklearn.ensemble import RandomForestClassifier
-    from sklearn.linear_model import LogisticRegression
-    from sklearn.neighbors import KNeighborsClassifier
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-    from sklearn.svm import SVC
-
-    p = make_params(kind, **(params or {}))
-    est = {
-        "knn": lambda: KNeighborsClassifier(n_neighbors=p["n_neighbors"], weights=p["weights"],
-                                            algorithm="brute"),
-        "svm": lambda: SVC(kernel="rbf", C=p["C"], gamma=p["gamma"]),
-        "lr": lambda: LogisticRegression(C=p["C"], max_iter=p["max_iter"]),
-        "rf": lambda: RandomForestClassifier(n_estimators=p["n_estimators"], max_depth=p["max_depth"],
-                                             min_samples_leaf=p["min_samples_leaf"],
-                                             random_state=p["random_state"]),
-    }[kind]()
-    return make_pipeline(StandardScaler(), est)
+    return TactileModel(pipe, meta, knn)
 
 
 # --------------------------------------------------------------------------- loading
 
-_REQUIRED = {
-    "knn": ("knn_train", "knn_label_idx"),
-    "svm": ("svm_support", "svm_dual_coef", "svm_intercept", "svm_n_support", "svm_gamma"),
-    "lr": ("lr_coef", "lr_intercept"),
-    "rf": ("rf_feature", "rf_threshold", "rf_left", "rf_right", "rf_proba", "rf_roots"),
-}
-
-
 def load_model(path: str | os.PathLike) -> TactileModel:
-    """Load a model file written by ``TactileModel.save`` (no code runs: ``allow_pickle=False``).
+    """Load a model file written by ``TactileModel.save``; only ``TRUSTED_TYPES`` are rebuilt.
 
     Raises
     ------
     ModelFileError
-        The file does not exist, is not a model file, is corrupt, or was made
-        for another feature layout or file format.
+        The file does not exist, is not a model file, holds types a model
+        never holds, is damaged, or was made for another feature layout or
+        file format (the message says which).
     """
+    import skops.io as sio
+    from skops.io.exceptions import UntrustedTypesFoundException
+
     path = Path(path)
     if not path.exists():
         raise ModelFileError(path, "does not exist")
     if path.is_dir():
         raise ModelFileError(path, "is a directory, not a model file")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {name: npz[name] for name in npz.files}
-    except (zipfile.BadZipFile, EOFError, OSError, KeyError) as exc:
-        raise ModelFileError(path, f"not a readable .npz model file ({exc.__class__.__name__}: {exc})") from None
-    except ValueError as exc:  # e.g. an object array that would need pickle
-        raise ModelFileError(path, f"refused to load: {exc}") from None
-    if "metadata_json" not in arrays:
-        raise ModelFileError(path, "has no metadata_json: not a Singulate model file")
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+    except (zipfile.BadZipFile, OSError, ValueError):
+        raise ModelFileError(path, "not a model file (a model is a .skops file written by "
+                                   "`singulate analysis train`)") from None
+    if "metadata_json.npy" in names:
+        raise ModelFileError(path, "written by an older Singulate (model file format 1, .npz arrays): "
+                                   "retrain it with `singulate analysis train`")
+    if "schema.json" not in names:
+        raise ModelFileError(path, "not a model file (a zip archive without a skops schema)")
     try:
-        meta = json.loads(str(arrays["metadata_json"]))
-    except json.JSONDecodeError as exc:
-        raise ModelFileError(path, f"metadata is not valid JSON ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FILE_FORMAT:
-        raise ModelFileError(path, "metadata does not describe a Singulate tactile model")
-    if meta.get("format_version") != FILE_FORMAT_VERSION:
-        raise ModelFileError(path, f"file format version {meta.get('format_version')!r}, "
+        state = sio.load(path, trusted=TRUSTED_TYPES)
+    except UntrustedTypesFoundException as exc:
+        raise ModelFileError(path, f"refused: it holds types a model file never holds ({exc})") from None
+    except Exception as exc:  # noqa: BLE001 - any damage inside the archive: one clear line, never a traceback
+        raise ModelFileError(path, f"damaged model file ({exc.__class__.__name__}: {exc})") from None
+    if not isinstance(state, dict) or state.get("format") != FILE_FORMAT:
+        raise ModelFileError(path, "not a model file (it does not describe a Singulate tactile model)")
+    if state.get("format_version") != FILE_FORMAT_VERSION:
+        raise ModelFileError(path, f"file format version {state.get('format_version')!r}, "
                                    f"this software reads version {FILE_FORMAT_VERSION}")
+    try:
+        meta = json.loads(state.get("metadata_json", ""))
+    except (TypeError, json.JSONDecodeError) as exc:
+        raise ModelFileError(path, f"metadata is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ModelFileError(path, "metadata is not a JSON object")
     if meta.get("feature_layout_version") != FEATURE_LAYOUT_VERSION or \
             meta.get("feature_names") != list(FEATURE_NAMES):
         raise ModelFileError(path, f"made for feature layout {meta.get('feature_layout_version')!r} "
                                    f"({meta.get('feature_names')}), this software uses layout "
                                    f"{FEATURE_LAYOUT_VERSION}: retrain the model")
     kind = meta.get("kind")
-    if kind not in _PREDICTORS:
+    if kind not in MODEL_KINDS:
         raise ModelFileError(path, f"unknown model kind {kind!r}")
-    missing = [k for k in ("classes", "scaler_mean", "scaler_scale") + _REQUIRED[kind] if k not in arrays]
-    if missing:
-        raise ModelFileError(path, f"missing arrays: {', '.join(missing)}")
-    classes = arrays["classes"]
-    mean, scale = arrays["scaler_mean"], arrays["scaler_scale"]
-    n_feat = len(FEATURE_NAMES)
-    if classes.ndim != 1 or classes.size < 2 or mean.shape != (n_feat,) or scale.shape != (n_feat,):
-        raise ModelFileError(path, f"bad shapes: classes {classes.shape}, scaler {mean.shape}/{scale.shape}")
     try:
-        params = make_params(kind, **meta.get("params", {}))
-        predictor = _PREDICTORS[kind].from_arrays(arrays, params, int(classes.size))
-        _check_predictor(predictor, kind, n_feat, int(classes.size))
-    except (ValueError, KeyError, TypeError, IndexError) as exc:
-        raise ModelFileError(path, f"inconsistent {kind} arrays: {exc}") from None
-    return TactileModel(kind, classes, Standardizer(mean.astype(np.float64), scale.astype(np.float64)),
-                        predictor, meta)
+        params = make_params(kind, **(meta.get("params") or {}))
+        pipe = state.get("pipeline")
+        _check_pipeline(pipe, kind)
+        knn = None
+        if kind == "knn":
+            classes = np.asarray(pipe.classes_)
+            knn = _KnnIndex(state["knn_train"], state["knn_label_idx"], params["n_neighbors"],
+                            params["weights"], classes.size)
+            _check_knn(knn, pipe, classes.size)
+        model = TactileModel(pipe, meta, knn)
+        model.predict(pipe.named_steps["scale"].mean_, np.zeros(N_FEATURES))   # fails here, not mid-trial
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as exc:
+        raise ModelFileError(path, f"inconsistent {kind} model: {exc}") from None
+    return model
 
 
-def _check_predictor(p, kind: str, n_feat: int, n_classes: int) -> None:
-    """Shape/range checks so a damaged file fails at load, not mid-trial."""
-    if kind == "knn":
-        if p.train.ndim != 2 or p.train.shape[1] != n_feat or p.label_idx.shape != (p.train.shape[0],):
-            raise ValueError(f"training points {p.train.shape}, labels {p.label_idx.shape}")
-        if p.train.shape[0] < p.k or p.label_idx.min() < 0 or p.label_idx.max() >= n_classes:
-            raise ValueError("too few training points or labels out of range")
+def _check_pipeline(pipe, kind: str) -> None:
+    """Structure and shapes through public attributes, so a damaged file fails at load, not mid-trial."""
+    from sklearn.pipeline import Pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    if not isinstance(pipe, Pipeline) or [n for n, _ in pipe.steps] != ["tare", "scale", "classify"]:
+        raise ValueError("not a tare -> scale -> classify pipeline")
+    tare, scale, clf = (s for _, s in pipe.steps)
+    if type(tare) is not Tare or type(scale) is not StandardScaler or \
+            type(clf).__name__ != _CLASSIFIER_CLASS[kind]:
+        raise ValueError(f"steps {[type(s).__name__ for _, s in pipe.steps]}, expected Tare, StandardScaler, "
+                         f"{_CLASSIFIER_CLASS[kind]}")
+    if np.shape(scale.mean_) != (N_FEATURES,) or np.shape(scale.scale_) != (N_FEATURES,) or \
+            clf.n_features_in_ != N_FEATURES:
+        raise ValueError("not made for 15 features")
+    classes = np.asarray(clf.classes_)
+    if classes.ndim != 1 or classes.size < 2 or not set(classes.tolist()) <= set(LAYER_CLASSES):
+        raise ValueError(f"classes {classes.tolist()}, expected two or more of {list(LAYER_CLASSES)}")
+    if kind == "rf":
+        for tree in clf.estimators_:
+            t = tree.tree_
+            n = t.node_count
+            left, right, feat = np.asarray(t.children_left), np.asarray(t.children_right), np.asarray(t.feature)
+            inner = left != -1
+            if left.shape != (n,) or right.shape != (n,) or feat.shape != (n,) or \
+                    ((right == -1) != ~inner).any() or (feat[inner] < 0).any() or \
+                    (feat[inner] >= N_FEATURES).any() or (left[inner] >= n).any() or \
+                    (right[inner] >= n).any() or (left[inner] <= np.flatnonzero(inner)).any() or \
+                    (right[inner] <= np.flatnonzero(inner)).any():
+                raise ValueError("tree node indices out of range")
     elif kind == "svm":
-        if p.support.ndim != 2 or p.support.shape[1] != n_feat or p.n_support.sum() != p.support.shape[0] \
-                or p.dual_coef.shape != (n_classes - 1, p.support.shape[0]) or len(p.n_support) != n_classes:
+        sv, ns = np.asarray(clf.support_vectors_), np.asarray(clf.n_support_)
+        if sv.ndim != 2 or sv.shape[1] != N_FEATURES or ns.shape != (classes.size,) or ns.sum() != sv.shape[0] or \
+                np.shape(clf.dual_coef_) != (classes.size - 1, sv.shape[0]):
             raise ValueError("support vectors / dual coefficients do not match")
     elif kind == "lr":
-        rows = 1 if n_classes == 2 else n_classes
-        if p.coef.shape != (rows, n_feat) or p.intercept.shape != (rows,):
-            raise ValueError(f"coef {p.coef.shape}, intercept {p.intercept.shape}")
-    elif kind == "rf":
-        n = p.feature.size
-        if not (p.threshold.size == p.left.size == p.right.size == p.proba.shape[0] == n) \
-                or p.proba.shape[1] != n_classes or p.roots.size == 0:
-            raise ValueError("tree arrays differ in length")
-        inner = p.left != -1
-        if (p.feature[inner] < 0).any() or (p.feature[inner] >= n_feat).any() or \
-                (p.left[inner] >= n).any() or (p.right[inner] >= n).any() or \
-                (p.left[inner] <= np.flatnonzero(inner)).any() or (p.roots >= n).any():
-            raise ValueError("tree node indices out of range")
+        rows = 1 if classes.size == 2 else classes.size
+        if np.shape(clf.coef_) != (rows, N_FEATURES) or np.shape(clf.intercept_) != (rows,):
+            raise ValueError(f"coef {np.shape(clf.coef_)}, intercept {np.shape(clf.intercept_)}")
+
+
+def _check_knn(knn: _KnnIndex, pipe, n_classes: int) -> None:
+    if knn.train.ndim != 2 or knn.train.shape[1] != N_FEATURES or knn.label_idx.shape != (knn.train.shape[0],):
+        raise ValueError(f"training readings {knn.train.shape}, labels {knn.label_idx.shape}")
+    if knn.train.shape[0] != pipe.named_steps["classify"].n_samples_fit_:
+        raise ValueError("the window index and the pipeline hold different training sets")
+    if knn.train.shape[0] < knn.k or knn.label_idx.min() < 0 or knn.label_idx.max() >= n_classes:
+        raise ValueError("too few training readings or labels out of range")

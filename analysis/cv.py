@@ -15,9 +15,12 @@ Choices (see docs/classifiers.md):
   average (NaN-aware mean); balanced accuracy per fold is the mean recall over
   the classes present (sklearn's ``balanced_accuracy_score``).
 - std is the sample standard deviation over folds (ddof = 1).
-- kNN folds run on a fast exact path (``knn_cv_predictions``) whose
-  predictions equal the plain per-fold sklearn loop (asserted in
-  bench/bench_cv.py, tested in tests/test_cv_*.py).
+- Each fold fits the model's own pipeline (``analysis.classifier.model_pipeline``:
+  tare, scale, classify) on its training episodes, so tare is applied the way
+  the station applies it. kNN folds run on a fast exact path
+  (``knn_cv_predictions``) whose predictions equal that per-fold pipeline
+  (asserted in bench/bench_cv.py, tested in tests/test_cv_folds.py and
+  tests/test_model_preprocessing.py).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from analysis.classifier import MODEL_KINDS, fit_model, knn_vote, make_params
+from analysis.classifier import MODEL_KINDS, Tare, knn_vote, make_params, model_pipeline
 from analysis.dataset import Dataset, DatasetError
 
 
@@ -176,17 +179,18 @@ class _quiet:
 # --------------------------------------------------------------------------- running folds
 
 def fold_predictions(ds: Dataset, folds: Sequence[Fold], kind: str = "knn", params: dict | None = None,
-                     on_fold: Callable[[], None] | None = None, fast: bool = True) -> list[np.ndarray]:
+                     on_fold: Callable[[], None] | None = None, fast: bool = True,
+                     tare: bool = False) -> list[np.ndarray]:
     """Predicted class of every test reading of every fold (test rows in dataset order)."""
     params = make_params(kind, **(params or {}))
+    inputs = ds.inputs()
     if kind == "knn" and fast:
-        return knn_cv_predictions(ds.X, ds.y, ds.groups, folds, params["n_neighbors"], params["weights"],
-                                  on_fold=on_fold)
+        return knn_cv_predictions(inputs, ds.y, ds.groups, folds, params["n_neighbors"], params["weights"],
+                                  tare=tare, on_fold=on_fold)
     out = []
     for fold in folds:
         tr, te = rows_of(ds.groups, fold.train), rows_of(ds.groups, fold.test)
-        model = fit_model(ds.X[tr], ds.y[tr], kind, params)
-        out.append(model.predict(ds.X[te]))
+        out.append(model_pipeline(kind, params, tare).fit(inputs[tr], ds.y[tr]).predict(inputs[te]))
         if on_fold:
             on_fold()
     return out
@@ -195,17 +199,20 @@ def fold_predictions(ds: Dataset, folds: Sequence[Fold], kind: str = "knn", para
 def cross_validate(ds: Dataset, kind: str = "knn", params: dict | None = None, n_folds: int = 100,
                    test_fraction: float = 0.2, seed: int = 0, train_cloth: str | None = None,
                    test_cloth: str | None = None, on_fold: Callable[[], None] | None = None,
-                   folds: Sequence[Fold] | None = None) -> CvResult:
-    """Run episode-grouped CV of one model kind; see the module docstring for the choices."""
+                   folds: Sequence[Fold] | None = None, tare: bool = False) -> CvResult:
+    """Run episode-grouped CV of one model kind; see the module docstring for the choices.
+
+    With ``tare`` every episode needs a baseline (``Dataset.with_baselines()`` first).
+    """
     if kind not in MODEL_KINDS:
         raise ValueError(f"unknown model kind {kind!r}; choose one of {', '.join(MODEL_KINDS)}")
     params = make_params(kind, **(params or {}))
     if folds is None:
         folds = make_folds(ds, n_folds, test_fraction, seed, train_cloth, test_cloth)
     classes = np.unique(ds.y)
-    preds = fold_predictions(ds, folds, kind, params, on_fold=on_fold)
+    preds = fold_predictions(ds, folds, kind, params, on_fold=on_fold, tare=tare)
     conf = [confusion_counts(ds.y[rows_of(ds.groups, f.test)], p, classes) for f, p in zip(folds, preds)]
-    settings = {"seed": seed, "test_fraction": test_fraction, "tared": ds.tared,
+    settings = {"seed": seed, "test_fraction": test_fraction, "tared": bool(tare),
                 "episodes": ds.n_episodes, "readings": ds.n_readings,
                 "train_cloth": train_cloth, "test_cloth": test_cloth}
     return summarize(conf, classes, kind, params, settings)
@@ -239,10 +246,25 @@ def _same_pool_folds(ds, pool, n_folds, test_fraction, seed):
 
 # --------------------------------------------------------------------------- fast exact kNN folds
 
-def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights: str = "distance",
+def fold_scaled(X: np.ndarray, train_rows: np.ndarray) -> np.ndarray:
+    """All rows scaled by sklearn's ``StandardScaler`` fitted on the fold's training rows.
+
+    The transform is elementwise, so each row equals what the pipeline's scaler gives it.
+    """
+    from sklearn.preprocessing import StandardScaler
+
+    return StandardScaler().fit(X[train_rows]).transform(X)
+
+
+def knn_cv_predictions(inputs, y, groups, folds: Sequence[Fold], k: int = 10, weights: str = "distance",
                        on_fold: Callable[[], None] | None = None, chunk: int = 8,
-                       workers: int = 2, compiled: bool | None = None) -> list[np.ndarray]:
-    """kNN predictions of every fold, identical to fitting StandardScaler + kNN per fold.
+                       workers: int = 2, compiled: bool | None = None, tare: bool = False) -> list[np.ndarray]:
+    """kNN predictions of every fold, identical to fitting the model's pipeline (tare, scale, kNN) per fold.
+
+    ``inputs`` is the pipeline's input, (n, 30) readings beside their baseline
+    mean (``Dataset.inputs()``). The tare step is the pipeline's own
+    (``Tare``: row by row, so it is applied once for all folds); each fold then
+    fits sklearn's ``StandardScaler`` on its training rows.
 
     Why it is fast: readings of one episode taken one after another sit close
     together. Each episode is cut into chunks of ``chunk`` consecutive
@@ -273,9 +295,7 @@ def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights
     """
     from threadpoolctl import threadpool_limits
 
-    from analysis.classifier import Standardizer
-
-    X = np.asarray(X, dtype=np.float64)
+    X = Tare(subtract=tare).fit_transform(inputs)
     classes = np.unique(y)
     y_idx = np.searchsorted(classes, y)
     groups = np.asarray(groups)
@@ -295,8 +315,7 @@ def knn_cv_predictions(X, y, groups, folds: Sequence[Fold], k: int = 10, weights
     out = []
     def one(fold):
         tr_ep, te_ep = np.isin(episodes, fold.train), np.isin(episodes, fold.test)
-        std = Standardizer.fit(X[tr_ep[row_ep]])
-        Z = std.transform(X)              # elementwise, so rows equal sklearn's on the subsets
+        Z = fold_scaled(X, tr_ep[row_ep])
         fold_knn = _compiled_fold if use_compiled else _knn_fold
         return classes[fold_knn(Z, y_idx, tr_ep[chunk_ep], te_ep[chunk_ep], geo, k, weights)]
 
@@ -693,15 +712,12 @@ def _compiled_fold(Z, y_idx, tr_chunks, te_chunks, geo, k, weights):
     return knn_vote(dist, y_idx[nbr], n_cls, weights)
 
 
-def knn_cv_predictions_plain(X, y, groups, folds: Sequence[Fold], k: int = 10,
-                             weights: str = "distance") -> list[np.ndarray]:
-    """The straightforward loop: sklearn StandardScaler + brute-force kNN fitted per fold."""
-    from analysis.classifier import sklearn_estimator
-
-    X = np.asarray(X, dtype=np.float64)
+def knn_cv_predictions_plain(inputs, y, groups, folds: Sequence[Fold], k: int = 10,
+                             weights: str = "distance", tare: bool = False) -> list[np.ndarray]:
+    """The straightforward loop: the model's pipeline (tare, StandardScaler, brute-force kNN) fitted per fold."""
     out = []
     for fold in folds:
         tr, te = rows_of(groups, fold.train), rows_of(groups, fold.test)
-        est = sklearn_estimator("knn", {"n_neighbors": k, "weights": weights}).fit(X[tr], y[tr])
-        out.append(est.predict(X[te]))
+        pipe = model_pipeline("knn", {"n_neighbors": k, "weights": weights}, tare).fit(inputs[tr], y[tr])
+        out.append(pipe.predict(inputs[te]))
     return out

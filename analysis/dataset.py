@@ -5,12 +5,14 @@ relabel wins; discarded episodes are left out — both resolved by
 ``analysis.logs``). ``groups`` holds each reading's episode index, so
 cross-validation can split by episode.
 
-Tare (``tare=True``) subtracts each episode's own pre-contact baseline, the
-mean of its ``baseline`` readings. Episodes without baseline readings are
-**skipped and counted** (``Dataset.skipped["no_baseline"]``), not fatal: an
-imported dataset may have a few presses without rest rows, and one such
-episode should not block training on the others. If nothing is left, it is an
-error.
+Readings stay raw: each episode keeps the mean of its own pre-contact
+``baseline`` readings beside them (``episode_baseline``), and a model that
+tares subtracts it inside its pipeline (``analysis.classifier``), exactly as
+the station's attempts are tared. A tared model needs episodes with a
+baseline: ``Dataset.with_baselines()`` leaves the others out and **counts**
+them (``skipped["no_baseline"]``) rather than failing: an imported dataset may
+have a few presses without rest rows, and one such episode should not block
+training on the others. If nothing is left, it is an error.
 """
 
 from __future__ import annotations
@@ -22,9 +24,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from analysis.classifier import FEATURE_NAMES, LAYER_CLASSES, data_hash
-
-N_FEATURES = len(FEATURE_NAMES)
+from analysis.classifier import LAYER_CLASSES, N_FEATURES, data_hash, model_input
 
 
 class DatasetError(Exception):
@@ -48,14 +48,15 @@ class Dataset:
 
     Attributes
     ----------
-    X : (n, 15) float32, µT (tared if ``tared``)
+    X : (n, 15) float32, raw readings in µT
     y : (n,) int64, layers 0-3
     groups : (n,) int64, index into ``episode_ids``
     cloth : (n,) str
     episode_ids : episode keys (``SESSION/ID``), one per group
     episode_labels : (n_episodes,) int64
     episode_cloth : cloth per episode
-    tared : whether each episode's baseline mean was subtracted
+    episode_baseline : (n_episodes, 15) float64, mean of each episode's baseline
+        readings; a NaN row for an episode without any
     skipped : episodes left out, by reason (``unlabelled``, ``no_readings``,
         ``no_baseline``, ``bad_shape``, ``bad_label``) and ``nonfinite_readings``
         (readings dropped from kept episodes)
@@ -69,7 +70,7 @@ class Dataset:
     episode_ids: tuple[str, ...]
     episode_labels: np.ndarray
     episode_cloth: tuple[str, ...]
-    tared: bool = False
+    episode_baseline: np.ndarray
     skipped: dict = field(default_factory=dict)
     problems: tuple[str, ...] = ()
 
@@ -88,6 +89,29 @@ class Dataset:
     def data_hash(self) -> str:
         return data_hash(self.X, self.y, self.groups)
 
+    def baseline_rows(self) -> np.ndarray:
+        """(n, 15) each reading's episode baseline mean (NaN rows where the episode has none)."""
+        return self.episode_baseline[self.groups]
+
+    def inputs(self) -> np.ndarray:
+        """The model pipeline's input (n, 30): each reading beside its episode's baseline mean."""
+        return model_input(self.X, self.baseline_rows())
+
+    def with_baselines(self) -> "Dataset":
+        """Only the episodes with baseline readings (what a tared model needs); the others counted."""
+        have = np.isfinite(self.episode_baseline).all(axis=1)
+        if have.all():
+            return self
+        lost = [self.episode_ids[i] for i in np.flatnonzero(~have)]
+        if not have.any():
+            raise DatasetError(f"no episode has baseline readings to tare with ({len(lost)} episodes); "
+                               "train without tare (--no-tare)")
+        ds = self.select_episodes(np.flatnonzero(have))
+        skipped = dict(ds.skipped)
+        skipped["no_baseline"] = skipped.get("no_baseline", 0) + len(lost)
+        problems = ds.problems + tuple(f"episode {k}: no baseline readings to tare with; skipped" for k in lost)
+        return Dataset(**{**ds.__dict__, "skipped": skipped, "problems": problems})
+
     def select_episodes(self, episodes: Sequence[int] | np.ndarray) -> "Dataset":
         """The dataset restricted to the given episode indices, renumbered in index order."""
         keep = np.unique(np.asarray(episodes, dtype=np.int64))
@@ -96,8 +120,8 @@ class Dataset:
         remap[keep] = np.arange(keep.size)
         return Dataset(self.X[rows], self.y[rows], remap[self.groups[rows]], self.cloth[rows],
                        tuple(self.episode_ids[i] for i in keep), self.episode_labels[keep],
-                       tuple(self.episode_cloth[i] for i in keep), self.tared, dict(self.skipped),
-                       self.problems)
+                       tuple(self.episode_cloth[i] for i in keep), self.episode_baseline[keep],
+                       dict(self.skipped), self.problems)
 
     def select_cloth(self, cloth: str | Iterable[str]) -> "Dataset":
         wanted = {cloth} if isinstance(cloth, str) else set(cloth)
@@ -124,12 +148,13 @@ class Dataset:
         return {"episodes": self.n_episodes, "readings": self.n_readings,
                 "episodes_per_class": count(self.episode_labels),
                 "readings_per_class": count(self.episode_labels, per_ep),
-                "by_cloth": by_cloth, "tared": self.tared,
+                "by_cloth": by_cloth,
+                "episodes_without_baseline": int((~np.isfinite(self.episode_baseline).all(axis=1)).sum()),
                 "skipped": dict(self.skipped), "data_hash": self.data_hash()}
 
 
-def dataset_from_episodes(episodes: Iterable[EpisodeData], cloth: str | Iterable[str] | None = None,
-                          tare: bool = False) -> Dataset:
+def dataset_from_episodes(episodes: Iterable[EpisodeData], cloth: str | Iterable[str] | None = None
+                          ) -> Dataset:
     """Build a dataset from labelled episodes (the array-level core of ``load_dataset``).
 
     Unusable episodes are skipped and counted by reason; non-finite readings
@@ -138,7 +163,7 @@ def dataset_from_episodes(episodes: Iterable[EpisodeData], cloth: str | Iterable
     wanted = None if cloth is None else ({cloth} if isinstance(cloth, str) else set(cloth))
     skipped: Counter = Counter()
     problems: list[str] = []
-    Xs, ys, gs, keys, labels, cloths = [], [], [], [], [], []
+    Xs, ys, gs, keys, labels, cloths, bases = [], [], [], [], [], [], []
     for ep in episodes:
         if wanted is not None and ep.cloth not in wanted:
             continue
@@ -163,15 +188,11 @@ def dataset_from_episodes(episodes: Iterable[EpisodeData], cloth: str | Iterable
             skipped["no_readings"] += 1
             continue
         b = b.astype(np.float32)
-        if tare:
-            base = np.asarray(ep.baseline) if ep.baseline is not None else np.empty((0, N_FEATURES))
-            if base.ndim == 2 and base.shape[1] == N_FEATURES:
-                base = base[np.isfinite(base).all(axis=1)]
-            if base.ndim != 2 or base.shape[1] != N_FEATURES or base.shape[0] == 0:
-                skipped["no_baseline"] += 1
-                problems.append(f"episode {ep.key}: no baseline readings to tare with; skipped")
-                continue
-            b = (b.astype(np.float64) - base.astype(np.float64).mean(axis=0)).astype(np.float32)
+        base = np.asarray(ep.baseline, dtype=np.float64) if ep.baseline is not None else np.empty((0, N_FEATURES))
+        if base.ndim == 2 and base.shape[1] == N_FEATURES:
+            base = base[np.isfinite(base).all(axis=1)]
+        have_base = base.ndim == 2 and base.shape[1] == N_FEATURES and base.shape[0] > 0
+        bases.append(base.mean(axis=0) if have_base else np.full(N_FEATURES, np.nan))
         gi = len(keys)
         keys.append(ep.key)
         labels.append(int(ep.label))
@@ -188,18 +209,16 @@ def dataset_from_episodes(episodes: Iterable[EpisodeData], cloth: str | Iterable
     return Dataset(X=X, y=np.concatenate(ys), groups=groups,
                    cloth=np.asarray(cloths, dtype=str)[groups], episode_ids=tuple(keys),
                    episode_labels=np.asarray(labels, dtype=np.int64), episode_cloth=tuple(cloths),
-                   tared=bool(tare), skipped=dict(skipped), problems=tuple(problems))
+                   episode_baseline=np.stack(bases), skipped=dict(skipped), problems=tuple(problems))
 
 
-def load_dataset(logs_dir: str | os.PathLike, cloth: str | Iterable[str] | None = None,
-                 tare: bool = False) -> Dataset:
+def load_dataset(logs_dir: str | os.PathLike, cloth: str | Iterable[str] | None = None) -> Dataset:
     """Readings of every labelled, not discarded episode under ``logs_dir``.
 
     Parameters
     ----------
     logs_dir : a logs folder (or one session folder).
     cloth : keep only episodes of this cloth (or these cloths).
-    tare : subtract each episode's own baseline mean (episodes without one are skipped and counted).
 
     Raises
     ------
@@ -211,7 +230,7 @@ def load_dataset(logs_dir: str | os.PathLike, cloth: str | Iterable[str] | None 
     logs = read_logs(logs_dir)
     eps = (EpisodeData(key=e.key, cloth=e.cloth, label=e.label, b=e.readings.get("b"),
                        baseline=e.baseline.get("b")) for e in logs.episodes())
-    ds = dataset_from_episodes(eps, cloth=cloth, tare=tare)
+    ds = dataset_from_episodes(eps, cloth=cloth)
     log_problems = tuple(str(p) for p in logs.problems)
     if log_problems:
         ds = Dataset(**{**ds.__dict__, "problems": log_problems + ds.problems})

@@ -1,10 +1,11 @@
 """Benchmark: 100-fold episode-grouped kNN CV on 18,838 readings, fast path vs the plain sklearn loop.
 
-    /work/venv/bin/python bench/bench_cv.py [--folds 100] [--plain-folds 100] [--workers 2] [--repeat 3]
+    .venv/bin/python bench/bench_cv.py [--folds 100] [--plain-folds 100] [--workers 2] [--repeat 3]
                                              [--data synthetic|sim]
 
-The plain loop fits StandardScaler + KNeighborsClassifier(k=10, distance,
-brute force) per fold and predicts. The fast path is
+The plain loop fits the model's pipeline (tare, StandardScaler,
+KNeighborsClassifier(k=10, distance, brute force)) per fold and predicts;
+``--tare`` tares (each reading minus its episode's baseline mean) in both. The fast path is
 ``analysis.cv.knn_cv_predictions``: compiled (numba, if installed) and the
 numpy path, both timed. Predictions are asserted identical on
 every fold the plain loop ran. ``--plain-folds`` < ``--folds`` times the plain
@@ -40,7 +41,8 @@ def sim_dataset(seed: int):
     from analysis.dataset import EpisodeData, dataset_from_episodes
 
     ep = collect(seed, "gray_towel", 50, stride=4)
-    return dataset_from_episodes([EpisodeData(str(e), "gray_towel", int(label), ep.X[ep.group == e], None)
+    return dataset_from_episodes([EpisodeData(str(e), "gray_towel", int(label), ep.X[ep.group == e],
+                                              None)     # the study keeps no baseline: --tare needs --data synthetic
                                   for e, label in enumerate(ep.labels)])
 
 
@@ -71,26 +73,30 @@ def main(argv=None) -> int:
                     help="synthetic: 55 episodes of 18,838 readings (the paper's size); sim: the simulated "
                          "world's gray-towel training set of bench/sim_classifier_study.py (200 episodes, "
                          "19,000 readings)")
+    ap.add_argument("--tare", action=argparse.BooleanOptionalAction, default=False,
+                    help="tare in the pipeline (default off: the speed is the same, the data differ)")
     args = ap.parse_args(argv)
 
     ds = synthetic_dataset(seed=args.seed) if args.data == "synthetic" else sim_dataset(args.seed)
     folds = episode_folds(ds.episode_labels, args.folds, 0.2, seed=args.seed)
+    inputs, t = ds.inputs(), args.tare
     try:
         import numba  # noqa: F401
         have_numba = True
     except ImportError:
         have_numba = False
-    knn_cv_predictions(ds.X, ds.y, ds.groups, folds[:1], workers=1, compiled=False)   # warm up imports
+    knn_cv_predictions(inputs, ds.y, ds.groups, folds[:1], workers=1, compiled=False, tare=t)   # warm up imports
     if have_numba:
-        knn_cv_predictions(ds.X, ds.y, ds.groups, folds[:1], compiled=True)          # compile (cached)
-    knn_cv_predictions_plain(ds.X, ds.y, ds.groups, folds[:1])
+        knn_cv_predictions(inputs, ds.y, ds.groups, folds[:1], compiled=True, tare=t)          # compile (cached)
+    knn_cv_predictions_plain(inputs, ds.y, ds.groups, folds[:1], tare=t)
 
     n_plain = min(args.plain_folds, args.folds)
-    fns = {"numpy": lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds, workers=args.workers, compiled=False),
-           "plain": lambda: knn_cv_predictions_plain(ds.X, ds.y, ds.groups, folds[:n_plain])}
+    fns = {"numpy": lambda: knn_cv_predictions(inputs, ds.y, ds.groups, folds, workers=args.workers, compiled=False,
+                                               tare=t),
+           "plain": lambda: knn_cv_predictions_plain(inputs, ds.y, ds.groups, folds[:n_plain], tare=t)}
     if have_numba:
-        fns["compiled"] = lambda: knn_cv_predictions(ds.X, ds.y, ds.groups, folds, workers=args.workers,
-                                                     compiled=True)
+        fns["compiled"] = lambda: knn_cv_predictions(inputs, ds.y, ds.groups, folds, workers=args.workers,
+                                                     compiled=True, tare=t)
     res = median_timed(fns, max(1, args.repeat))
     fast1, fast1_wall, fast1_cpu, fast1_runs = res["numpy"]
     fast, fast_wall, fast_cpu, fast_runs = res.get("compiled", res["numpy"])
@@ -105,7 +111,7 @@ def main(argv=None) -> int:
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load "
                    f"{os.getloadavg()[0]:.1f}",
-        "data": args.data, "readings": ds.n_readings, "episodes": ds.n_episodes, "folds": args.folds,
+        "data": args.data, "tare": args.tare, "readings": ds.n_readings, "episodes": ds.n_episodes, "folds": args.folds,
         "compiled": have_numba, "repeat": max(1, args.repeat),
         "fast_wall_runs_s": fast_runs, "plain_wall_runs_s": [round(x * scale, 2) for x in plain_runs],
         "fast_wall_s": round(fast_wall, 2), "fast_cpu_s": round(fast_cpu, 2),

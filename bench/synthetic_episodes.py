@@ -56,5 +56,5 @@ def synthetic_episodes(n_episodes: int = 55, n_readings: int = 18838, seed: int 
     return episodes
 
 
-def synthetic_dataset(n_episodes: int = 55, n_readings: int = 18838, seed: int = 0, tare: bool = False) -> Dataset:
-    return dataset_from_episodes(synthetic_episodes(n_episodes, n_readings, seed), tare=tare)
+def synthetic_dataset(n_episodes: int = 55, n_readings: int = 18838, seed: int = 0) -> Dataset:
+    return dataset_from_episodes(synthetic_episodes(n_episodes, n_readings, seed))

@@ -26,7 +26,7 @@ from station.rig import NotSimulated, Rig, RigInterrupted
 from station.run_control import RunControl
 
 #: The model file ``ensure_model`` writes and looks for first.
-DEFAULT_MODEL_NAME = "tactile_knn.npz"
+DEFAULT_MODEL_NAME = "tactile_knn.skops"
 
 
 @dataclass
@@ -50,12 +50,14 @@ class BootstrapReport:
 
 
 def find_model(models_dir: str | Path) -> Path | None:
-    """``models_dir/tactile_knn.npz`` if it exists, else the newest ``*.npz`` there, else None."""
+    """``models_dir/tactile_knn.skops`` if it exists, else the newest model file there, else None."""
+    from analysis.classifier import MODEL_SUFFIX
+
     models_dir = Path(models_dir)
     preferred = models_dir / DEFAULT_MODEL_NAME
     if preferred.is_file():
         return preferred
-    files = sorted(models_dir.glob("*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
+    files = sorted(models_dir.glob(f"*{MODEL_SUFFIX}"), key=lambda p: p.stat().st_mtime, reverse=True)
     return files[0] if files else None
 
 
@@ -81,7 +83,7 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
         Stop topping up after this many episodes in all (default: three times
         the planned ``4 * n_per_label``); the report warns about short labels.
     tare : bool
-        Train on tared readings (the engine then tares each attempt's window
+        Train a model that tares (it then tares each attempt's window itself
         with the readings just before its close).
     control : RunControl, optional
         The rig's run control (the station's, so its E-STOP stops the
@@ -124,8 +126,10 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
         engine.close()
     # tared (each episode minus its pre-contact baseline): the skin's slow drift
     # then does not shift every reading away from the training set
-    dataset = load_dataset(session_dir, cloth=cloth, tare=tare)
-    model = fit_model(dataset.X, dataset.y, kind="knn",
+    dataset = load_dataset(session_dir, cloth=cloth)
+    if tare:
+        dataset = dataset.with_baselines()
+    model = fit_model(dataset.X, dataset.y, kind="knn", tare=tare, baseline=dataset.baseline_rows(),
                       training={**dataset.summary(), "source": "simulated bootstrap",
                                 "session": session_dir.name})
     path = model.save(Path(models_dir) / DEFAULT_MODEL_NAME)

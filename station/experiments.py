@@ -22,8 +22,6 @@ import threading
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
-import numpy as np
-
 from analysis.vocabulary import check_outcome
 from station.events import (AttemptMade, EngineEvent, ExperimentStarted, OutcomeRecorded, Step,
                             TrialAborted, TrialFinished, TrialInterrupted, TrialStarted)
@@ -90,37 +88,22 @@ class _Trial:
 # ---------------------------------------------------------------- classifier glue
 
 
-def model_is_tared(model) -> bool:
-    """True when the model was trained on tared readings (each episode's baseline mean subtracted)."""
-    meta = getattr(model, "metadata", None) or {}
-    return bool((meta.get("training") or {}).get("tared", False))
-
-
 def window_decision(model, readings: Readings, baseline: Readings | None = None
                     ) -> tuple[int | None, list[int], tuple[int, ...]]:
-    """Classify every reading of a window; the decision is the mode.
+    """The model's decision on a window: ``model.decide(b, baseline)`` (the model tares if it was trained so).
 
-    A model trained on tared readings (``model_is_tared``) gets the window
-    minus the mean of ``baseline`` (the readings just before the close), as
-    its training episodes had. Returns ``(decision, predictions, counts)``
-    with ``counts[c]`` the readings predicted c layers (c = 0..3);
-    ``(None, [], ())`` for an empty window or no model. Ties go to the fewest
-    layers (``analysis.classifier.Decision``).
+    Returns ``(decision, predictions, counts)`` with ``counts[c]`` the readings
+    predicted c layers (c = 0..3); ``(None, [], ())`` for an empty window or no
+    model. Ties go to the fewest layers (``analysis.classifier.Decision``).
     """
     if model is None or len(readings) == 0:
         return None, [], ()
-    b = readings.b
-    if model_is_tared(model):
-        if baseline is None or len(baseline) == 0:
-            raise EngineError("the classifier was trained on tared readings but this attempt "
-                              "has no baseline readings to tare with")
-        b = (b.astype(np.float64) - baseline.b.astype(np.float64).mean(axis=0)).astype(np.float32)
-    if hasattr(model, "decide"):
-        d = model.decide(b)
-        return int(d.mode), [int(p) for p in d.predictions], tuple(int(c) for c in d.counts)
-    preds = np.asarray(model.predict(b)).astype(np.int64)
-    counts = np.bincount(preds, minlength=4)
-    return int(np.argmax(counts)), [int(p) for p in preds], tuple(int(c) for c in counts)
+    base = None if baseline is None or len(baseline) == 0 else baseline.b
+    try:
+        d = model.decide(readings.b, baseline=base)
+    except ValueError as exc:          # e.g. a model that tares and an attempt without baseline readings
+        raise EngineError(f"the classifier cannot decide this attempt: {exc}") from None
+    return int(d.mode), [int(p) for p in d.predictions], tuple(int(c) for c in d.counts)
 
 
 # ---------------------------------------------------------------- experiments

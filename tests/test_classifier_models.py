@@ -1,15 +1,21 @@
-"""Tactile classifiers: behaviour, equality with sklearn, model files, the window decision."""
+"""Tactile classifiers: behaviour, equality with the scikit-learn pipeline, model files, the window decision."""
 
 from __future__ import annotations
 
 import json
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from analysis.classifier import (FEATURE_NAMES, MODEL_KINDS, Decision, ModelFileError, fit_model, load_model,
-                                 sklearn_estimator)
+from analysis.classifier import (FEATURE_NAMES, MODEL_KINDS, TRUSTED_TYPES, Decision, ModelFileError, fit_model,
+                                 load_model, model_input, model_pipeline)
+
+
+def sklearn_predict(kind, X, y, Xq, params=None):
+    """What the model's scikit-learn pipeline itself predicts (fitted from scratch)."""
+    return model_pipeline(kind, params).fit(model_input(X), y).predict(model_input(Xq))
 
 
 def gaussian_classes(rng, n_per_class, centres, sd):
@@ -42,7 +48,7 @@ def test_well_separated_classes_are_recognized(kind):
 def test_predictions_equal_sklearn(kind, overlapping):
     X, y, Xq, _ = overlapping
     ours = fit_model(X, y, kind).predict(Xq)
-    theirs = sklearn_estimator(kind).fit(X.astype(np.float64), y).predict(Xq.astype(np.float64))
+    theirs = sklearn_predict(kind, X, y, Xq)
     np.testing.assert_array_equal(ours, theirs)
 
 
@@ -59,7 +65,7 @@ def test_knn_equal_distances_break_by_training_index_as_sklearn(weights, order):
     q = base[0] + 0.3 * (base[1] - base[0]) + 0.1 * (base[2] - base[0])
     Xq = q[None, :]
     ours = fit_model(X, y, "knn", {"weights": weights}).predict(Xq)
-    theirs = sklearn_estimator("knn", {"weights": weights}).fit(X, y).predict(Xq)
+    theirs = sklearn_predict("knn", X, y, Xq, {"weights": weights})
     np.testing.assert_array_equal(ours, theirs)
 
 
@@ -72,9 +78,9 @@ def test_knn_window_search_on_a_large_quantized_training_set_equals_sklearn(weig
     y = rng.integers(0, 4, 3000)
     window = np.round(rng.normal(0, 3, (160, 15)) + X[rng.integers(0, 3000)])
     model = fit_model(X, y, "knn", {"weights": weights})
-    expected = sklearn_estimator("knn", {"weights": weights}).fit(X, y).predict(window)
+    expected = sklearn_predict("knn", X, y, window, {"weights": weights})
     np.testing.assert_array_equal(model.predict(window), expected)
-    assert model._predictor._index is not None      # the chunk index answered
+    assert model._knn.chunks is not None      # the chunk index answered
 
 
 @pytest.mark.parametrize("weights", ["distance", "uniform"])
@@ -95,7 +101,7 @@ def test_knn_window_with_the_fingers_still_closing_equals_sklearn(weights, monke
     brute_rows = []
     real = clf.knn_neighbors
     monkeypatch.setattr(clf, "knn_neighbors", lambda t, q, *a, **kw: brute_rows.append(len(q)) or real(t, q, *a, **kw))
-    expected = sklearn_estimator("knn", {"weights": weights}).fit(X, y).predict(window)
+    expected = sklearn_predict("knn", X, y, window, {"weights": weights})
     np.testing.assert_array_equal(model.predict(window), expected)
     assert brute_rows and 0 < sum(brute_rows) < 160      # some readings, not the whole window
 
@@ -111,7 +117,7 @@ def test_window_predictions_use_all_training_points_when_the_window_is_spread(ov
     X, y, Xq, _ = overlapping
     model = fit_model(X, y, "knn")
     spread = np.concatenate([Xq[:80], Xq[-80:]])     # two different classes in one window
-    expected = sklearn_estimator("knn").fit(X.astype(np.float64), y).predict(spread.astype(np.float64))
+    expected = sklearn_predict("knn", X, y, spread)
     np.testing.assert_array_equal(model.predict(spread), expected)
 
 
@@ -119,7 +125,7 @@ def test_window_predictions_use_all_training_points_when_the_window_is_spread(ov
 def test_save_load_round_trip_predicts_the_same(kind, overlapping, tmp_path):
     X, y, Xq, _ = overlapping
     model = fit_model(X, y, kind, training={"note": "test"})
-    path = model.save(tmp_path / f"{kind}.npz")
+    path = model.save(tmp_path / f"{kind}.skops")
     loaded = load_model(path)
     np.testing.assert_array_equal(loaded.predict(Xq), model.predict(Xq))
     meta = loaded.metadata
@@ -128,8 +134,9 @@ def test_save_load_round_trip_predicts_the_same(kind, overlapping, tmp_path):
     assert meta["training"]["readings"] == len(X) and meta["training"]["data_hash"].startswith("sha256:")
     assert meta["training"]["note"] == "test"
     assert "software_version" in meta and meta["params"] == model.params
-    with np.load(path, allow_pickle=False) as npz:   # plain arrays only
-        assert all(npz[k].dtype != object for k in npz.files)
+    import skops.io as sio
+
+    assert set(sio.get_untrusted_types(file=path)) <= set(TRUSTED_TYPES)   # nothing else to trust
 
 
 def test_decision_is_the_mode_and_ties_go_to_fewer_layers():
@@ -171,69 +178,103 @@ def test_fit_refuses_a_single_class():
 @pytest.fixture
 def model_file(overlapping, tmp_path):
     X, y, _, _ = overlapping
-    return fit_model(X, y, "knn").save(tmp_path / "good.npz")
+    return fit_model(X, y, "knn").save(tmp_path / "good.skops")
 
 
 def _rewrite(src, dst, change):
-    with np.load(src, allow_pickle=False) as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    change(arrays)
-    with open(dst, "wb") as f:
-        np.savez(f, **arrays)
+    import skops.io as sio
+
+    state = sio.load(src, trusted=TRUSTED_TYPES)
+    change(state)
+    sio.dump(state, dst)
     return dst
 
 
 def test_missing_file(tmp_path):
-    with pytest.raises(ModelFileError, match="nope.npz: does not exist"):
-        load_model(tmp_path / "nope.npz")
+    with pytest.raises(ModelFileError, match="nope.skops: does not exist"):
+        load_model(tmp_path / "nope.skops")
 
 
 def test_corrupt_file(model_file, tmp_path):
-    bad = tmp_path / "corrupt.npz"
+    bad = tmp_path / "corrupt.skops"
     bad.write_bytes(model_file.read_bytes()[:500])
-    with pytest.raises(ModelFileError, match="corrupt.npz: not a readable"):
+    with pytest.raises(ModelFileError, match="corrupt.skops: not a model file"):
         load_model(bad)
-    junk = tmp_path / "junk.npz"
+    junk = tmp_path / "junk.skops"
     junk.write_bytes(b"hello")
-    with pytest.raises(ModelFileError, match="junk.npz"):
+    with pytest.raises(ModelFileError, match="junk.skops: not a model file"):
         load_model(junk)
 
 
 def test_other_feature_layout(model_file, tmp_path):
-    def change(a):
-        meta = json.loads(str(a["metadata_json"]))
+    def change(state):
+        meta = json.loads(state["metadata_json"])
         meta["feature_layout_version"] = 99
-        a["metadata_json"] = np.array(json.dumps(meta))
-    bad = _rewrite(model_file, tmp_path / "layout.npz", change)
-    with pytest.raises(ModelFileError, match="layout.npz: made for feature layout 99"):
+        state["metadata_json"] = json.dumps(meta)
+    bad = _rewrite(model_file, tmp_path / "layout.skops", change)
+    with pytest.raises(ModelFileError, match="layout.skops: made for feature layout 99"):
         load_model(bad)
 
 
 def test_file_without_metadata_or_with_missing_arrays(model_file, tmp_path):
-    bad = _rewrite(model_file, tmp_path / "nometa.npz", lambda a: a.pop("metadata_json"))
-    with pytest.raises(ModelFileError, match="no metadata_json"):
+    bad = _rewrite(model_file, tmp_path / "nometa.skops", lambda s: s.pop("metadata_json"))
+    with pytest.raises(ModelFileError, match="metadata is not valid JSON"):
         load_model(bad)
-    bad = _rewrite(model_file, tmp_path / "noarr.npz", lambda a: a.pop("knn_train"))
-    with pytest.raises(ModelFileError, match="missing arrays: knn_train"):
+    bad = _rewrite(model_file, tmp_path / "noarr.skops", lambda s: s.pop("knn_train"))
+    with pytest.raises(ModelFileError, match="inconsistent knn model.*knn_train"):
         load_model(bad)
-    bad = _rewrite(model_file, tmp_path / "shape.npz", lambda a: a.update(knn_train=a["knn_train"][:, :14]))
-    with pytest.raises(ModelFileError, match="inconsistent knn arrays"):
+    bad = _rewrite(model_file, tmp_path / "shape.skops", lambda s: s.update(knn_train=s["knn_train"][:, :14]))
+    with pytest.raises(ModelFileError, match="inconsistent knn model"):
+        load_model(bad)
+    bad = _rewrite(model_file, tmp_path / "other.skops", lambda s: s.update(knn_train=s["knn_train"][:-3],
+                                                                                 knn_label_idx=s["knn_label_idx"][:-3]))
+    with pytest.raises(ModelFileError, match="different training sets"):
         load_model(bad)
 
 
-def test_file_needing_pickle_is_refused(model_file, tmp_path):
-    bad = tmp_path / "pickle.npz"
-    with open(bad, "wb") as f:
-        np.savez(f, metadata_json=np.array([{"evil": 1}], dtype=object))
-    with pytest.raises(ModelFileError, match="pickle.npz"):
+def test_a_pickle_is_refused_without_running_it(tmp_path):
+    import pickle
+
+    class Touch:
+        def __reduce__(self):
+            return (Path.touch, (tmp_path / "ran",))
+
+    bad = tmp_path / "pickle.skops"
+    bad.write_bytes(pickle.dumps(Touch()))
+    with pytest.raises(ModelFileError, match="pickle.skops: not a model file"):
         load_model(bad)
+    assert not (tmp_path / "ran").exists()
+
+
+def test_an_old_npz_model_file_says_to_retrain(tmp_path):
+    old = tmp_path / "tactile_knn.npz"
+    with open(old, "wb") as f:
+        np.savez(f, metadata_json=np.array("{}"), knn_train=np.zeros((3, 15)))
+    with pytest.raises(ModelFileError, match="older Singulate.*retrain"):
+        load_model(old)
 
 
 def test_zip_with_a_damaged_member(model_file, tmp_path):
-    bad = tmp_path / "member.npz"
+    bad = tmp_path / "member.skops"
     with zipfile.ZipFile(model_file) as src, zipfile.ZipFile(bad, "w") as dst:
         for info in src.infolist():
             data = src.read(info)
-            dst.writestr(info, data[:40] if info.filename == "knn_train.npy" else data)
-    with pytest.raises(ModelFileError, match="member.npz"):
+            dst.writestr(info, data[:40] if info.filename.endswith(".npy") else data)
+    with pytest.raises(ModelFileError, match="member.skops: damaged model file"):
+        load_model(bad)
+
+
+def test_a_forest_with_a_tree_pointing_outside_itself_is_refused(overlapping, tmp_path):
+    X, y, _, _ = overlapping
+    path = fit_model(X[::3], y[::3], "rf", {"n_estimators": 3}).save(tmp_path / "rf.skops")
+
+    def change(state):
+        tree = state["pipeline"].named_steps["classify"].estimators_[1].tree_
+        st = tree.__getstate__()
+        nodes = st["nodes"].copy()
+        nodes["left_child"][0] = 10 ** 6
+        st["nodes"] = nodes
+        tree.__setstate__(st)
+    bad = _rewrite(path, tmp_path / "tree.skops", change)
+    with pytest.raises(ModelFileError, match="tree.skops: inconsistent rf model: tree node indices"):
         load_model(bad)

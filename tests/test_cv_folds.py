@@ -31,6 +31,14 @@ def episodes(rng, n_per_class=5, n=40, centres=(0.0, 60.0, 120.0, 180.0), noise=
     return out
 
 
+def assert_same_predictions(fast, plain, folds, ds):
+    """Fold by fold equal, one array per fold, each holding every test reading of its fold."""
+    assert len(fast) == len(plain) == len(folds) > 0
+    for a, b, f in zip(fast, plain, folds):
+        assert len(a) == len(b) == rows_of(ds.groups, f.test).size > 0
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.fixture(scope="module")
 def ds():
     return dataset_from_episodes(episodes(np.random.default_rng(0)))
@@ -52,6 +60,7 @@ def test_folds_are_reproducible_by_seed(ds):
     a = episode_folds(ds.episode_labels, 5, seed=3)
     b = episode_folds(ds.episode_labels, 5, seed=3)
     c = episode_folds(ds.episode_labels, 5, seed=4)
+    assert len(a) == len(b) == len(c) == 5
     assert all((x.test == y.test).all() for x, y in zip(a, b))
     assert any((x.test != y.test).any() for x, y in zip(a, c))
 
@@ -96,10 +105,9 @@ def test_fast_knn_folds_equal_the_plain_sklearn_loop(quantum, weights):
     data = dataset_from_episodes(episodes(rng, n_per_class=5, n=50, centres=(0.0, 10.0, 20.0, 25.0), noise=6.0,
                                           quantum=quantum))
     folds = episode_folds(data.episode_labels, 6, seed=2)
-    fast = knn_cv_predictions(data.X, data.y, data.groups, folds, 10, weights, chunk=8, compiled=False)
-    plain = knn_cv_predictions_plain(data.X, data.y, data.groups, folds, 10, weights)
-    for a, b in zip(fast, plain):
-        np.testing.assert_array_equal(a, b)
+    fast = knn_cv_predictions(data.inputs(), data.y, data.groups, folds, 10, weights, chunk=8, compiled=False)
+    plain = knn_cv_predictions_plain(data.inputs(), data.y, data.groups, folds, 10, weights)
+    assert_same_predictions(fast, plain, folds, data)
 
 
 def test_compiled_knn_folds_equal_the_plain_sklearn_loop():
@@ -108,10 +116,11 @@ def test_compiled_knn_folds_equal_the_plain_sklearn_loop():
     data = dataset_from_episodes(episodes(rng, n_per_class=5, n=50, centres=(0.0, 10.0, 20.0, 25.0), noise=6.0,
                                           quantum=2.0))
     folds = episode_folds(data.episode_labels, 4, seed=5)
-    fast = knn_cv_predictions(data.X, data.y, data.groups, folds, 10, "distance", compiled=True)
-    plain = knn_cv_predictions_plain(data.X, data.y, data.groups, folds, 10, "distance")
-    for a, b in zip(fast, plain):
-        np.testing.assert_array_equal(a, b)
+    for tare in (False, True):
+        fast = knn_cv_predictions(data.inputs(), data.y, data.groups, folds, 10, "distance", compiled=True,
+                                  tare=tare)
+        plain = knn_cv_predictions_plain(data.inputs(), data.y, data.groups, folds, 10, "distance", tare=tare)
+        assert_same_predictions(fast, plain, folds, data)
 
 
 def test_cross_cloth_folds_draw_each_side_from_its_cloth():
@@ -181,7 +190,7 @@ def test_cv_verb_errors_are_one_line(tmp_path, capsys):
 
 @pytest.mark.parametrize("kind", ["knn", "rf"])
 def test_train_verb_writes_a_loadable_model(logs, tmp_path, capsys, kind):
-    out = tmp_path / "models" / f"{kind}.npz"
+    out = tmp_path / "models" / f"{kind}.skops"
     assert cli.main(["train", "--logs", str(logs), "--model", kind, "--out", str(out), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     model = load_model(out)
@@ -198,8 +207,8 @@ def test_train_verb_writes_a_loadable_model(logs, tmp_path, capsys, kind):
 def test_train_verb_default_name_in_models(logs, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert cli.main(["train", "--logs", str(logs), "--train-fraction", "1", "--tare"]) == 0
-    files = list((tmp_path / "models").glob("knn_all_tare_*.npz"))
-    assert len(files) == 1 and load_model(files[0]).metadata["training"]["tared"] is True
+    files = list((tmp_path / "models").glob("knn_all_tare_*.skops"))
+    assert len(files) == 1 and load_model(files[0]).tares
     assert "wrote models/knn_all_tare_" in capsys.readouterr().out
 
 
@@ -207,22 +216,22 @@ def test_train_verb_default_name_in_models(logs, tmp_path, capsys, monkeypatch):
 def test_ctrl_c_during_the_folds_stops_them_without_running_the_rest(compiled, monkeypatch):
     if compiled:
         pytest.importorskip("numba")
-    import analysis.classifier as clf
+    import analysis.cv as cv
 
     rng = np.random.default_rng(6)
     data = dataset_from_episodes(episodes(rng, n_per_class=5, n=50))
     folds = episode_folds(data.episode_labels, 60, seed=1)
     fitted = []
-    real_fit = clf.Standardizer.fit.__func__
+    real_scaled = cv.fold_scaled
 
-    def slow_fit(cls, X):             # a fold takes >= 20 ms, so the count does not race the workers
+    def slow_scaled(X, rows):             # a fold takes >= 20 ms, so the count does not race the workers
         fitted.append(1)
         time.sleep(0.02)
-        return real_fit(cls, X)
-    monkeypatch.setattr(clf.Standardizer, "fit", classmethod(slow_fit))
+        return real_scaled(X, rows)
+    monkeypatch.setattr(cv, "fold_scaled", slow_scaled)
 
     def ctrl_c():
         raise KeyboardInterrupt
     with pytest.raises(KeyboardInterrupt):
-        knn_cv_predictions(data.X, data.y, data.groups, folds, workers=2, compiled=compiled, on_fold=ctrl_c)
+        knn_cv_predictions(data.inputs(), data.y, data.groups, folds, workers=2, compiled=compiled, on_fold=ctrl_c)
     assert 1 <= len(fitted) <= 6          # the first folds and those already running, not all 60

@@ -1,4 +1,4 @@
-"""Datasets from episodes and from session logs: labels, groups, corrections, tare, bad episodes."""
+"""Datasets from episodes and from session logs: labels, groups, corrections, baselines, bad episodes."""
 
 from __future__ import annotations
 
@@ -47,16 +47,22 @@ def test_nothing_usable_is_a_clear_error():
         dataset_from_episodes([episode("s/1", 1)], cloth="white_towel")
 
 
-def test_tare_subtracts_each_episodes_own_baseline_mean_and_skips_those_without():
+def test_each_episode_keeps_its_baseline_mean_and_a_tared_model_skips_those_without():
     base = np.stack([np.full(15, 100.0), np.full(15, 300.0)]).astype(np.float32)   # mean 200
     ds = dataset_from_episodes([episode("s/1", 1, 2, value=250.0, baseline=base),
                                 episode("s/2", 2, 2, value=10.0, baseline=None),
-                                episode("s/3", 3, 2, value=5.0, baseline=np.zeros((0, 15)))], tare=True)
-    assert ds.tared and ds.episode_ids == ("s/1",)
-    np.testing.assert_allclose(ds.X[:, 0], [50.0, 51.0])
-    assert ds.skipped == {"no_baseline": 2}
-    raw = dataset_from_episodes([episode("s/1", 1, 2, value=250.0, baseline=base)])
-    np.testing.assert_allclose(raw.X[:, 0], [250.0, 251.0])
+                                episode("s/3", 3, 2, value=5.0, baseline=np.zeros((0, 15)))])
+    np.testing.assert_allclose(ds.X[:, 0], [250.0, 251.0, 10.0, 11.0, 5.0, 6.0])     # readings stay raw
+    np.testing.assert_allclose(ds.episode_baseline[0], 200.0)
+    assert np.isnan(ds.episode_baseline[1:]).all()
+    inputs = ds.inputs()
+    assert inputs.shape == (6, 30)
+    np.testing.assert_allclose(inputs[:2, 15:], 200.0)
+    with_base = ds.with_baselines()
+    assert with_base.episode_ids == ("s/1",) and with_base.skipped == {"no_baseline": 2}
+    assert any("s/2" in p and "baseline" in p for p in with_base.problems)
+    with pytest.raises(DatasetError, match="no episode has baseline readings"):
+        dataset_from_episodes([episode("s/2", 2, 2)]).with_baselines()
 
 
 def test_select_cloth_and_episodes():
@@ -94,8 +100,7 @@ def test_load_dataset_uses_effective_labels_and_leaves_out_discarded(tmp_path):
     assert ds.n_episodes == 4
     np.testing.assert_array_equal(ds.episode_labels, [1, 2, 3, 2])
     assert ds.n_readings == 24
-    tared = load_dataset(tmp_path, tare=True)
-    np.testing.assert_allclose(tared.X, ds.X - 7.0, atol=1e-4)
+    np.testing.assert_allclose(ds.episode_baseline, 7.0)          # the log's baseline readings, averaged
     assert load_dataset(tmp_path, cloth="gray_towel").n_episodes == 4
     with pytest.raises(DatasetError):
         load_dataset(tmp_path, cloth="white_towel")

@@ -17,7 +17,7 @@ def test_trains_once_then_loads(tmp_path):
     assert report.trained and n >= 12 and report.readings == n * 400
     assert (tmp_path / "models" / DEFAULT_MODEL_NAME).is_file()
     assert seen[-1][0] == seen[-1][1] and len(seen) == n + 1
-    assert model.metadata["training"]["tared"] is True
+    assert model.tares and model.metadata["tare"] is True
     eps = read_logs(tmp_path / "logs").episodes()
     assert len(eps) == n and all(e.label is not None for e in eps)
     again, report2 = ensure_model(SimRig(seed=4), tmp_path / "logs", tmp_path / "models")

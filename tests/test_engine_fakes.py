@@ -128,9 +128,16 @@ class FakeModel:
     def __init__(self, wrong: dict | None = None):
         self.wrong = wrong or {}
 
-    def predict(self, b):
+    def predict(self, b, baseline=None):
         true = np.clip(np.round(np.asarray(b)[:, 0]), 0, 3).astype(int)
         return np.array([self.wrong.get(int(x), int(x)) for x in true])
+
+    def decide(self, b, baseline=None):
+        from analysis.classifier import Decision
+
+        pred = self.predict(b)
+        counts = np.bincount(pred, minlength=4)
+        return Decision(int(np.argmax(counts)), tuple(int(c) for c in counts), pred)
 
 
 def test_fake_rig_pinches_by_height():

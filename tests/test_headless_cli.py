@@ -35,7 +35,7 @@ def test_study_through_the_cli_entry_prints_the_tables(tmp_path, capsys, monkeyp
     assert args._run(args) == 0
     out = capsys.readouterr().out
     assert "Fixed-Open-Loop" in out and "2 simulated trials" in out
-    assert (tmp_path / "models" / "tactile_knn.npz").is_file()  # bootstrapped for the newcomer
+    assert (tmp_path / "models" / "tactile_knn.skops").is_file()  # bootstrapped for the newcomer
 
 
 def test_headless_without_daemons_fails_with_one_line(tmp_path, capsys):

@@ -141,7 +141,7 @@ def test_plot_confusion_from_a_model_evaluates_it_on_the_logs(tmp_path, capsys):
                         "readings": {"b": rng.normal(100 * label, 1, size=(20, 15)).astype(np.float32)}})
     X = np.vstack([rng.normal(100 * k, 1, size=(30, 15)) for k in range(4)]).astype(np.float32)
     y = np.repeat(np.arange(4), 30)
-    model_file = fit_model(X, y).save(tmp_path / "m.npz")
+    model_file = fit_model(X, y).save(tmp_path / "m.skops")
     args = _args(tmp_path / "logs", "confusion", cv=None, model=model_file, json=True)
     assert plot_verb.run(args) == 0
     out = json.loads(capsys.readouterr().out)

@@ -34,7 +34,7 @@ async def test_first_run_offers_the_bootstrap_shows_progress_and_says_what_it_di
         await pilot.press("enter")                       # continue to the station
         await until(pilot, lambda: app.engine is not None, "engine attached")
         assert app.engine.model is not None
-        assert (tmp_path / "models" / "tactile_knn.npz").is_file()
+        assert (tmp_path / "models" / "tactile_knn.skops").is_file()
     assert any("trained a kNN on 8 simulated gray_towel episodes" in m for m in shown)
     assert any(m.startswith("New session") for m in shown)
 
@@ -71,7 +71,7 @@ def _model_file(tmp_path) -> None:
     rng = np.random.default_rng(0)
     X = rng.normal(size=(40, 15)).astype(np.float32)
     y = np.repeat([0, 1, 2, 3], 10)
-    fit_model(X, y, kind="knn").save(tmp_path / "models" / "tactile_knn.npz")
+    fit_model(X, y, kind="knn").save(tmp_path / "models" / "tactile_knn.skops")
 
 
 async def test_session_option_resumes_after_a_kill_and_the_next_trial_runs(tmp_path):

@@ -21,8 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cloth", help="only episodes of this cloth")
     parser.add_argument("--train-cloth", help="train on this cloth's episodes ...")
     parser.add_argument("--test-cloth", help="... and test on this cloth's (generalization to an unseen cloth)")
-    parser.add_argument("--tare", action="store_true",
-                        help="subtract each episode's pre-contact baseline mean (episodes without one are skipped)")
+    parser.add_argument("--tare", action=argparse.BooleanOptionalAction, default=True,
+                        help="the model subtracts each episode's pre-contact baseline mean, as `train` (default); "
+                             "--no-tare: raw readings. Episodes without baseline readings are skipped and counted")
     parser.add_argument("--seed", type=int, default=0, help="seed of the splits (default 0)")
     parser.add_argument("--k", type=int, help="kNN: neighbours (default 10)")
     parser.add_argument("--weights", choices=("distance", "uniform"), help="kNN: vote weights (default distance)")
@@ -40,7 +41,9 @@ def run(args) -> int:
     kinds = list(MODEL_KINDS) if args.compare else [args.model]
     with stop_on_interrupt("cv") as stop:
         try:
-            ds = load_dataset(args.logs, cloth=args.cloth, tare=args.tare)
+            ds = load_dataset(args.logs, cloth=args.cloth)
+            if args.tare:
+                ds = ds.with_baselines()
             folds = make_folds(ds, args.folds, args.test_fraction, args.seed, args.train_cloth, args.test_cloth)
         except (FileNotFoundError, DatasetError, ValueError) as exc:
             print(f"cv: {exc}", file=sys.stderr)
@@ -51,7 +54,7 @@ def run(args) -> int:
                 params = {"n_neighbors": args.k, "weights": args.weights} if kind == "knn" else {}
                 results[kind] = cross_validate(ds, kind, params, test_fraction=args.test_fraction, seed=args.seed,
                                                train_cloth=args.train_cloth, test_cloth=args.test_cloth,
-                                               on_fold=progress.advance, folds=folds)
+                                               on_fold=progress.advance, folds=folds, tare=args.tare)
     if stop.interrupted:
         return stop.exit_code
     first = next(iter(results.values()))

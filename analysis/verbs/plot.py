@@ -1,7 +1,7 @@
 """``singulate analysis plot``: episodes, confusion matrices and success rates, in the terminal or to a file.
 
     singulate analysis plot episode SESSION/ID [--save ep.png]
-    singulate analysis plot confusion --cv cv.json | --model models/knn.npz [--save conf.svg]
+    singulate analysis plot confusion --cv cv.json | --model models/knn.skops [--save conf.svg]
     singulate analysis plot success [--cloth C] [--k K] [--save success.png]
 
 ``--save`` writes the same figure to a file: ``.png`` and ``.svg`` are images,
@@ -111,21 +111,28 @@ def _confusion(args):
     classes = [int(c) for c in model.classes]
     counts = np.zeros((len(classes), len(classes)), np.int64)
     n_eps = 0
+    no_baseline = 0
     for ep in read_logs(args.logs).episodes():
         if ep.label not in classes or ep.n_readings == 0:
             continue
-        pred = np.asarray(model.predict(ep.readings["b"]))
+        base = ep.baseline.get("b")
+        if model.tares and (base is None or len(base) == 0):
+            no_baseline += 1          # a tared model needs the episode's baseline, as the station's attempts
+            continue
+        pred = np.asarray(model.predict(ep.readings["b"], baseline=base))
         idx = np.searchsorted(classes, pred)
         np.add.at(counts[classes.index(ep.label)], idx, 1)
         n_eps += 1
     if n_eps == 0:
-        raise PlotError(f"{args.model}: no stored confusion, and no labelled episodes in {args.logs} to evaluate it on")
+        why = f" ({no_baseline} without the baseline readings this tared model needs)" if no_baseline else ""
+        raise PlotError(f"{args.model}: no stored confusion, and no labelled episodes in {args.logs} to evaluate "
+                        f"it on{why}")
     tot = counts.sum(axis=1, keepdims=True)
     conf = np.where(tot > 0, counts / np.maximum(tot, 1), np.nan)
     fig = plots.confusion_figure(conf, classes, f"{args.model.name} on {n_eps} episodes in {args.logs} "
                                  "(per reading; not cross-validated)", counts=counts)
     return fig, {"source": str(args.model), "logs": str(args.logs), "episodes": n_eps, "classes": classes,
-                 "counts": counts.tolist()}
+                 "counts": counts.tolist(), "tares": model.tares, "skipped_no_baseline": no_baseline}
 
 
 def _success(args):

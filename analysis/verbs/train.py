@@ -21,11 +21,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train-fraction", type=float, default=0.95, metavar="F",
                         help="fraction of episodes to train on (default 0.95, as the paper); "
                              "the rest (random episodes, never a class's last) is held out and scored; 1 = all")
-    parser.add_argument("--tare", action="store_true",
-                        help="subtract each episode's pre-contact baseline mean (episodes without one are skipped)")
+    parser.add_argument("--tare", action=argparse.BooleanOptionalAction, default=True,
+                        help="the model subtracts each attempt's pre-contact baseline mean, as the station's "
+                             "bootstrap model (default); --no-tare: raw readings. Episodes without baseline "
+                             "readings are skipped and counted")
     parser.add_argument("--cloth", help="only episodes of this cloth")
     parser.add_argument("--out", type=Path, metavar="PATH",
-                        help="model file to write (default: models/<model>_<cloth>[_tare]_<UTC time>.npz)")
+                        help="model file to write (default: models/<model>_<cloth>[_tare]_<UTC time>.skops)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the held-out split (default 0)")
     parser.add_argument("--k", type=int, help="kNN: neighbours (default 10)")
     parser.add_argument("--weights", choices=("distance", "uniform"),
@@ -34,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def default_out(kind: str, cloth: str | None, tare: bool, when: float | None = None) -> Path:
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(when))
-    return Path("models") / f"{kind}_{cloth or 'all'}{'_tare' if tare else ''}_{stamp}.npz"
+    from analysis.classifier import MODEL_SUFFIX
+
+    return Path("models") / f"{kind}_{cloth or 'all'}{'_tare' if tare else ''}_{stamp}{MODEL_SUFFIX}"
 
 
 def held_out_episodes(episode_labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
@@ -63,7 +67,9 @@ def run(args) -> int:
         return 2
     with stop_on_interrupt("train") as stop:
         try:
-            ds = load_dataset(args.logs, cloth=args.cloth, tare=args.tare)
+            ds = load_dataset(args.logs, cloth=args.cloth)
+            if args.tare:
+                ds = ds.with_baselines()
         except (FileNotFoundError, DatasetError) as exc:
             print(f"train: {exc}", file=sys.stderr)
             return 1
@@ -77,21 +83,24 @@ def run(args) -> int:
             print("train: --k and --weights apply to --model knn only", file=sys.stderr)
             return 2
         summary = train.summary()
-        summary.update({"logs": str(args.logs), "cloth_filter": args.cloth, "train_fraction": args.train_fraction,
+        summary.update({"logs": str(args.logs), "cloth_filter": args.cloth, "tare": args.tare,
+                        "train_fraction": args.train_fraction,
                         "seed": args.seed, "held_out_episodes": [ds.episode_ids[i] for i in held]})
         if not stop.interrupted:
             if not args.json:
                 print(f"train: fitting {args.model} on {train.n_readings} readings of {train.n_episodes} episodes...",
                       file=sys.stderr)
             try:
-                model = fit_model(train.X, train.y, args.model, params, training=summary)
+                model = fit_model(train.X, train.y, args.model, params, training=summary, tare=args.tare,
+                                  baseline=train.baseline_rows())
             except ValueError as exc:
                 print(f"train: {exc}", file=sys.stderr)
                 return 1
             held_score = None
             if held.size:
                 te = rows_of(ds.groups, held)
-                pred = model.predict(ds.X[te])
+                pred = np.concatenate([model.predict(ds.X[ds.groups == e], baseline=ds.episode_baseline[e:e + 1])
+                                       for e in held])            # rows_of keeps episodes in this order
                 norm = row_normalized(confusion_counts(ds.y[te], pred, np.unique(ds.y)))
                 held_score = float(np.nanmean(np.diagonal(norm)))
             out = args.out or default_out(args.model, args.cloth, args.tare)
