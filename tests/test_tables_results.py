@@ -145,3 +145,15 @@ def test_results_table_from_logset_trials_equals_live(tmp_path):
     live = results_from_records(log.records)
     assert [(r.method, r.successes, r.n, r.p_vs_reference) for r in offline.rows] == \
         [(r.method, r.successes, r.n, r.p_vs_reference) for r in live.rows]
+
+
+def test_intervals_and_tests_are_scipys():
+    from scipy import stats as sps
+
+    for s, n in [(0, 1), (1, 1), (3, 7), (6, 10), (95, 100), (0, 30)]:
+        ci = sps.binomtest(s, n).proportion_ci(method="wilson")
+        lo, hi = wilson_interval(s, n)
+        assert lo == pytest.approx(max(0.0, ci.low), abs=1e-12) and hi == pytest.approx(min(1.0, ci.high), abs=1e-12)
+    for table in [(10, 0, 6, 4), (8, 2, 3, 7), (0, 5, 5, 0), (3, 97, 12, 88)]:
+        a, b, c, d = table
+        assert fisher_exact(*table) == pytest.approx(sps.fisher_exact([[a, b], [c, d]]).pvalue, rel=1e-12)
