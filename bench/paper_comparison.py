@@ -108,7 +108,7 @@ def bootstrap(seed: int, root: Path):
     """The station's bootstrap classifier for ``seed``, and its training set."""
     logs, models = root / f"seed{seed}" / "logs", root / f"seed{seed}" / "models"
     model, report = ensure_model(SimRig(seed=seed + BOOTSTRAP_SEED_OFFSET), logs, models)
-    return model, report, load_dataset(logs, cloth=GRAY, tare=True)
+    return model, report, load_dataset(logs, cloth=GRAY).with_baselines()
 
 
 def run_seed(model, seed: int, trials: int, workers: int) -> list[dict]:
@@ -161,7 +161,7 @@ def comparison_table(pooled: dict, per_seed: list[dict]) -> tuple[str, int, int]
 
 def table_i(seeds, datasets) -> tuple[str, list[str]]:
     """Table I from each seed's bootstrap training set: CV beside the paper's, and the bands."""
-    results = [cross_validate(ds, "knn", n_folds=100, seed=0) for ds in datasets]
+    results = [cross_validate(ds, "knn", n_folds=100, seed=0, tare=True) for ds in datasets]
     lines = ["| true \\ pred | 0 | 1 | 2 | 3 | paper row |", "|---|---|---|---|---|---|"]
     mean = np.nanmean([r.confusion for r in results], axis=0)
     for i in range(4):
