@@ -171,16 +171,17 @@ def success_figure(rows, title: str = "success rate by method (Wilson 95% CI)") 
 # ------------------------------------------------------------------ terminal
 
 
-def to_terminal(fig, width: int = 100, height: int = 30) -> str:
-    """The figure as terminal text (ANSI colours from plotext for line and bar figures)."""
+def to_terminal(fig, width: int = 100, height: int = 30, color: bool = True) -> str:
+    """The figure as terminal text; line and bar figures in plotext's ANSI colours unless ``color=False``."""
     if isinstance(fig, MatrixFigure):
         return _matrix_text(fig)
     import plotext as plt
 
     try:
-        return _build_plotext(fig, width, height)
+        text = _build_plotext(fig, width, height)
     finally:
         _reset_plotext()
+    return text if color else plt.uncolorize(text)
 
 
 def _reset_plotext() -> None:

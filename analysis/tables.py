@@ -36,6 +36,8 @@ def attempts_cell(r: ResultRow, pm: str = "±") -> str:
         return "1 (fixed)"
     if r.attempts_mean is None:
         return "-"
+    if r.n == 1:                        # one trial has no spread to show
+        return f"{r.attempts_mean:.1f} (n = 1)"
     sep = " " if pm == "±" else ""
     return f"{r.attempts_mean:.1f}{sep}{pm}{sep}{r.attempts_std:.1f}"
 

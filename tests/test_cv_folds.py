@@ -191,6 +191,7 @@ def test_cv_verb_errors_are_one_line(tmp_path, capsys):
 @pytest.mark.parametrize("kind", ["knn", "rf"])
 def test_train_verb_writes_a_loadable_model(logs, tmp_path, capsys, kind):
     out = tmp_path / "models" / f"{kind}.skops"
+    out.parent.mkdir()              # --out names a file in a folder that exists (no folder made behind a typo)
     assert cli.main(["train", "--logs", str(logs), "--model", kind, "--out", str(out), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     model = load_model(out)

@@ -11,9 +11,11 @@ HELP = "episode-grouped cross-validation: confusion matrix, balanced accuracy"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from analysis.classifier import MODEL_KINDS
+    from analysis.cli import fraction_open, positive_int
 
-    parser.add_argument("--folds", type=int, default=100, help="number of random 80/20 episode splits (default 100)")
-    parser.add_argument("--test-fraction", type=float, default=0.2, metavar="F",
+    parser.add_argument("--folds", type=positive_int, default=100,
+                        help="number of random 80/20 episode splits (default 100)")
+    parser.add_argument("--test-fraction", type=fraction_open, default=0.2, metavar="F",
                         help="fraction of episodes tested per fold, by class (default 0.2)")
     parser.add_argument("--model", choices=MODEL_KINDS, default="knn", help="classifier (default knn)")
     parser.add_argument("--compare", action="store_true",
@@ -25,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the model subtracts each episode's pre-contact baseline mean, as `train` (default); "
                              "--no-tare: raw readings. Episodes without baseline readings are skipped and counted")
     parser.add_argument("--seed", type=int, default=0, help="seed of the splits (default 0)")
-    parser.add_argument("--k", type=int, help="kNN: neighbours (default 10)")
+    parser.add_argument("--k", type=positive_int, help="kNN: neighbours (default 10)")
     parser.add_argument("--weights", choices=("distance", "uniform"), help="kNN: vote weights (default distance)")
 
 
@@ -35,9 +37,6 @@ def run(args) -> int:
     from analysis.dataset import DatasetError, load_dataset
     from analysis.progress import Progress, stop_on_interrupt
 
-    if args.folds < 1:
-        print(f"cv: --folds must be >= 1, got {args.folds}", file=sys.stderr)
-        return 2
     kinds = list(MODEL_KINDS) if args.compare else [args.model]
     with stop_on_interrupt("cv") as stop:
         try:
@@ -49,8 +48,10 @@ def run(args) -> int:
             print(f"cv: {exc}", file=sys.stderr)
             return 1
         results = {}
-        with Progress(len(folds) * len(kinds), what="folds", label="cv") as progress:
-            for kind in kinds:
+        for kind in kinds:
+            # one count per model: their folds take very different times (kNN's compiled folds
+            # ~20 ms, an SVM's seconds), so one rate for all would promise the end too early
+            with Progress(len(folds), what="folds", label=f"cv {kind}") as progress:
                 params = {"n_neighbors": args.k, "weights": args.weights} if kind == "knn" else {}
                 results[kind] = cross_validate(ds, kind, params, test_fraction=args.test_fraction, seed=args.seed,
                                                train_cloth=args.train_cloth, test_cloth=args.test_cloth,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -24,7 +25,13 @@ from analysis.logs import read_logs
 HELP = "terminal plots of episodes, confusion matrices and success rates (--save FILE.png|.svg|.txt|.html)"
 
 
+MIN_WIDTH, MIN_HEIGHT = 30, 8       # smaller terminal figures are unreadable
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from analysis.cli import _number, non_negative_int, out_file
+    from analysis.verbs.tables import add_trial_filters
+
     sub = parser.add_subparsers(dest="what", metavar="WHAT", required=True)
     ep = sub.add_parser("episode", help="an episode's 15 B channels over time")
     ep.add_argument("episode", metavar="EPISODE_ID", help="SESSION_ID/ID, or the bare id if only one session has it")
@@ -35,13 +42,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--model", type=Path, metavar="FILE",
                      help="model file: its stored CV confusion, else its predictions on the episodes in --logs")
     succ = sub.add_parser("success", help="success rate by method, per cloth and k (Wilson 95%% CI)")
-    succ.add_argument("--cloth", help="only this cloth")
-    succ.add_argument("--k", type=int, help="only this target number of layers")
+    add_trial_filters(succ, non_negative_int)
     for p in (ep, conf, succ):
-        p.add_argument("--save", type=Path, metavar="FILE", help="also write the figure (.png, .svg, .txt, .html)")
-        p.add_argument("--width", type=int, default=None, help="terminal columns (default: the terminal's)")
-        p.add_argument("--height", type=int, default=None, help="terminal rows (default: the terminal's)")
-        # The lead's dispatcher adds --logs/--json on the verb; accept them after WHAT too.
+        p.add_argument("--save", type=out_file, metavar="FILE",
+                       help="also write the figure (.png, .svg, .pdf, .txt, .html)")
+        p.add_argument("--width", type=_number(int, MIN_WIDTH), default=None,
+                       help=f"terminal columns, >= {MIN_WIDTH} (default: the terminal's)")
+        p.add_argument("--height", type=_number(int, MIN_HEIGHT), default=None,
+                       help=f"terminal rows, >= {MIN_HEIGHT} (default: the terminal's)")
+        # --logs/--json belong to the verb; accept them after WHAT too.
         p.add_argument("--logs", type=Path, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
         p.add_argument("--json", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
@@ -137,9 +146,11 @@ def _confusion(args):
 
 def _success(args):
     from analysis.results import results_table
+    from analysis.verbs.tables import filter_trials
 
-    trials = [t for t in read_logs(args.logs).trials()
-              if (args.cloth is None or t.cloth == args.cloth) and (args.k is None or t.target_k == args.k)]
+    trials, nothing = filter_trials(read_logs(args.logs).trials(), args.cloth, args.k)
+    if nothing:
+        raise PlotError(nothing)
     table = results_table(trials)
     rows = [r for r in table.rows if r.n]
     if not rows:
@@ -164,7 +175,9 @@ def run(args) -> int:
         print(json.dumps(data, indent=2))
         return 0
     cols, rows = shutil.get_terminal_size((100, 30))
-    print(plots.to_terminal(fig, args.width or min(cols, 160), args.height or max(20, rows - 4)), end="")
+    color = sys.stdout.isatty() and not os.environ.get("NO_COLOR")   # plain text into pipes and files
+    print(plots.to_terminal(fig, args.width or min(cols, 160), args.height or max(20, rows - 4), color=color),
+          end="")
     if args.save is not None:
         print(f"saved {args.save}", file=sys.stderr)
     return 0

@@ -12,7 +12,9 @@ HELP = "what a log folder holds: sessions, episodes by label and cloth, trials b
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--max-problems", type=int, default=50,
+    from analysis.cli import non_negative_int
+
+    parser.add_argument("--max-problems", type=non_negative_int, default=50,
                         help="list at most this many problems in text output (default: 50; all with --json)")
 
 

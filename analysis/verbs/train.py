@@ -15,10 +15,11 @@ HELP = "train a tactile classifier from the logs into models/"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from analysis.classifier import MODEL_KINDS
+    from analysis.cli import fraction_up_to_one, out_file, positive_int
 
     parser.add_argument("--model", choices=MODEL_KINDS, default="knn",
                         help="classifier: knn (the paper's, default), svm, lr or rf")
-    parser.add_argument("--train-fraction", type=float, default=0.95, metavar="F",
+    parser.add_argument("--train-fraction", type=fraction_up_to_one, default=0.95, metavar="F",
                         help="fraction of episodes to train on (default 0.95, as the paper); "
                              "the rest (random episodes, never a class's last) is held out and scored; 1 = all")
     parser.add_argument("--tare", action=argparse.BooleanOptionalAction, default=True,
@@ -26,10 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "bootstrap model (default); --no-tare: raw readings. Episodes without baseline "
                              "readings are skipped and counted")
     parser.add_argument("--cloth", help="only episodes of this cloth")
-    parser.add_argument("--out", type=Path, metavar="PATH",
+    parser.add_argument("--out", type=out_file, metavar="PATH",
                         help="model file to write (default: models/<model>_<cloth>[_tare]_<UTC time>.skops)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the held-out split (default 0)")
-    parser.add_argument("--k", type=int, help="kNN: neighbours (default 10)")
+    parser.add_argument("--k", type=positive_int, help="kNN: neighbours (default 10)")
     parser.add_argument("--weights", choices=("distance", "uniform"),
                         help="kNN: vote weights (default distance, as the original code)")
 
@@ -62,9 +63,6 @@ def run(args) -> int:
     from analysis.dataset import DatasetError, load_dataset
     from analysis.progress import stop_on_interrupt
 
-    if not 0.0 < args.train_fraction <= 1.0:
-        print(f"train: --train-fraction must be in (0, 1], got {args.train_fraction}", file=sys.stderr)
-        return 2
     with stop_on_interrupt("train") as stop:
         try:
             ds = load_dataset(args.logs, cloth=args.cloth)
