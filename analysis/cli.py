@@ -104,13 +104,11 @@ def _load(module: str):
     except ModuleNotFoundError as exc:
         if exc.name == f"analysis.verbs.{module}":
             return None
-        if exc.name and exc.name.split(".")[0] in _EXTRA_OF:
-            raise SystemExit(missing_extra(exc.name)) from None
         raise
 
 
 #: Third-party packages the analysis verbs need, and the extra that installs them.
-_EXTRA_OF = {"sklearn": "analysis", "scipy": "analysis", "skops": "analysis", "numba": "analysis",
+EXTRA_OF = {"sklearn": "analysis", "scipy": "analysis", "skops": "analysis", "numba": "analysis",
              "matplotlib": "analysis", "plotext": "analysis", "threadpoolctl": "analysis"}
 
 
@@ -118,7 +116,7 @@ def missing_extra(module: str) -> str:
     """The one line a verb prints when a package of an extra is not installed."""
     top = module.split(".")[0]
     return (f"singulate analysis: needs {top}, which this install lacks: "
-            f"pip install -e '.[{_EXTRA_OF.get(top, 'analysis')}]'")
+            f"pip install -e '.[{EXTRA_OF.get(top, 'analysis')}]'")
 
 
 def _quiet_stdout() -> None:
@@ -133,6 +131,16 @@ def _quiet_stdout() -> None:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     chosen = next((a for a in argv if not a.startswith("-")), None)
+    try:
+        return _main(argv, chosen)
+    except ModuleNotFoundError as exc:      # a base install without the analysis extra
+        if exc.name and exc.name.split(".")[0] in EXTRA_OF:
+            print(missing_extra(exc.name), file=sys.stderr)
+            return 2
+        raise
+
+
+def _main(argv: list[str], chosen: str | None) -> int:
     parser = build_parser(chosen=chosen)
     args = parser.parse_args(argv)
     mod = _load(args._module)
@@ -149,11 +157,6 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `... | head` is fine
         _quiet_stdout()
         return 0
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.split(".")[0] in _EXTRA_OF:
-            print(missing_extra(exc.name), file=sys.stderr)
-            return 2
-        raise
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
-"""Plot speed: an episode of 400 readings (15 channels) in the terminal (plotext), as PNG and as SVG.
+"""Plot speed: an episode of 400 readings (15 channels) in the terminal (plotext), as PNG, SVG and PDF (matplotlib).
 
-Run: /work/venv/bin/python bench/bench_plots.py
+Run: .venv/bin/python bench/bench_plots.py
 """
 
 import tempfile
@@ -29,8 +29,10 @@ def main() -> None:
     conf = plots.confusion_figure(rng.dirichlet(np.ones(4), size=4), [0, 1, 2, 3])
     with tempfile.TemporaryDirectory() as tmp:
         print(f"episode, terminal 100x30: {1e3 * timed(lambda: plots.to_terminal(fig, 100, 30)):.0f} ms")
-        print(f"episode, PNG 900 px:      {1e3 * timed(lambda: plots.save(fig, Path(tmp) / 'e.png')):.0f} ms")
+        plots.save(fig, Path(tmp) / "warm.png")          # matplotlib's import and font cache, once
+        print(f"episode, PNG 7 in 200 dpi: {1e3 * timed(lambda: plots.save(fig, Path(tmp) / 'e.png')):.0f} ms")
         print(f"episode, SVG:             {1e3 * timed(lambda: plots.save(fig, Path(tmp) / 'e.svg')):.0f} ms")
+        print(f"episode, PDF:             {1e3 * timed(lambda: plots.save(fig, Path(tmp) / 'e.pdf')):.0f} ms")
         print(f"confusion 4x4, PNG:       {1e3 * timed(lambda: plots.save(conf, Path(tmp) / 'c.png')):.0f} ms")
         print(f"PNG size: {(Path(tmp) / 'e.png').stat().st_size / 1e3:.0f} kB")
 

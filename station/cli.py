@@ -13,6 +13,7 @@ import argparse
 import importlib
 import sys
 
+from analysis.cli import EXTRA_OF as ANALYSIS_EXTRAS  # stdlib only: safe on a base install
 from hw_daemons import cli as hw
 
 
@@ -35,16 +36,39 @@ def _station_parsers(sub, chosen: str | None) -> None:
                              help="in-process simulated study: no daemons, many trials fast")
 
 
+#: Packages outside the base install (the robot PC's daemons), and the extra that brings each.
+EXTRA_OF = {**ANALYSIS_EXTRAS, "textual": "station", "rich": "station"}
+
+
 def _optional(module: str):
     try:
         return importlib.import_module(module)
     except ModuleNotFoundError as exc:
         if exc.name == module:
             return None
+        top = (exc.name or "").split(".")[0]
+        if top in EXTRA_OF:   # a base install (the robot PC's): say what to install, not a traceback
+            raise SystemExit(f"singulate: {module.split('.')[0]} needs {top}, which this install lacks: "
+                             f"pip install -e '.[{EXTRA_OF[top]}]'") from None
         raise
 
 
+def _require_station() -> None:
+    """The station's packages, checked before anything starts (demo would start daemons first)."""
+    import importlib.util
+
+    for top in ("textual", "sklearn", "skops", "scipy"):
+        try:
+            found = importlib.util.find_spec(top) is not None
+        except (ModuleNotFoundError, ValueError):
+            found = False
+        if not found:
+            raise SystemExit(f"singulate: the station needs {top}, which this install lacks: "
+                             f"pip install -e '.[{EXTRA_OF[top]}]'")
+
+
 def _launch(fn: str, args) -> int:
+    _require_station()
     launch = _optional("station.launch")
     if launch is None:
         print("singulate: the operator station is not part of this build", file=sys.stderr)
@@ -54,6 +78,7 @@ def _launch(fn: str, args) -> int:
 
 def _run_station(args) -> int:
     study = getattr(args, "study", False)
+    _require_station()
     if study or getattr(args, "headless", False):
         mod = _optional("station.study" if study else "station.headless")
         if mod is None:

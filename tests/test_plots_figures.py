@@ -1,46 +1,28 @@
-"""Plots: terminal figures and the files --save writes (PNG decoded back, SVG parsed)."""
+"""Plots: terminal figures and the files --save writes (PNG read back, SVG parsed, PDF fonts)."""
 
 import argparse
 import json
-import struct
 import xml.etree.ElementTree as ET
-import zlib
 
 import numpy as np
 import pytest
 
 from analysis import plots
-from analysis.logs import SessionLog
+from analysis.logs import SessionLog, read_logs
 from analysis.verbs import plot as plot_verb
 
 
-def _decode_png(data: bytes) -> np.ndarray:
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    pos, idat, size = 8, b"", None
-    while pos < len(data):
-        (n,) = struct.unpack(">I", data[pos:pos + 4])
-        kind, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]
-        (crc,) = struct.unpack(">I", data[pos + 8 + n:pos + 12 + n])
-        assert crc == zlib.crc32(kind + body) & 0xFFFFFFFF, kind
-        if kind == b"IHDR":
-            w, h, depth, ctype = struct.unpack(">IIBB", body[:10])
-            assert (depth, ctype) == (8, 2)
-            size = (h, w)
-        elif kind == b"IDAT":
-            idat += body
-        pos += 12 + n
-    h, w = size
-    raw = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, 1 + 3 * w)
-    assert (raw[:, 0] == 0).all()
-    return raw[:, 1:].reshape(h, w, 3)
+def _png(path):
+    """The saved PNG as an (h, w, 4) float image (matplotlib reads it back)."""
+    from matplotlib import image
+
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return image.imread(path)
 
 
-def test_png_writer_round_trips_pixels(tmp_path):
-    img = np.random.default_rng(0).integers(0, 256, size=(7, 11, 3), dtype=np.uint8)
-    plots.write_png(tmp_path / "x.png", img)
-    np.testing.assert_array_equal(_decode_png((tmp_path / "x.png").read_bytes()), img)
-    with pytest.raises(ValueError, match="shape"):
-        plots.write_png(tmp_path / "y.png", np.zeros((3, 3)))
+def _svg_texts(path):
+    root = ET.fromstring(path.read_text())
+    return [t.text or "".join(t.itertext()) for t in root.iter("{http://www.w3.org/2000/svg}text")]
 
 
 def _log_with_episode_and_trials(tmp_path):
@@ -72,11 +54,12 @@ def test_plot_episode_in_terminal_and_as_png(tmp_path, capsys):
     assert plot_verb.run(args) == 0
     text = capsys.readouterr().out
     assert f"episode {log.session_id}/{eid}" in text and "120 readings" in text
-    img = _decode_png(out.read_bytes())
-    assert img.shape[1] == 900
-    # Five chip colours are drawn somewhere on the white canvas.
-    colours = {tuple(c) for c in img.reshape(-1, 3)}
-    assert sum(tuple(c) in colours for c in plots.PALETTE[:5]) == 5
+    img = _png(out)
+    assert img.shape[1] > 1000 and img.shape[0] > 600          # 7 in wide at 200 dpi, three panels
+    mfig = plots.to_matplotlib(plots.episode_figure(read_logs(tmp_path).episode(f"{log.session_id}/{eid}")))
+    axes = mfig.get_axes()
+    assert [ax.get_ylabel() for ax in axes] == ["Bx (µT)", "By (µT)", "Bz (µT)"]     # a real µ, lower case
+    assert all(len(ax.get_lines()) == 5 for ax in axes)                               # one line per chip
     # By bare id works when unambiguous; a missing one is a clear error.
     assert plot_verb.run(_args(tmp_path, "episode", episode=str(eid), baseline=False)) == 0
     capsys.readouterr()
@@ -91,9 +74,12 @@ def test_plot_success_svg_and_json(tmp_path, capsys):
     data = json.loads(capsys.readouterr().out)
     rates = {r["method"]: (r["successes"], r["n"]) for r in data["rows"]}
     assert rates == {"Feedback-Tactile": (4, 4), "Fixed-Open-Loop": (2, 4)}
-    root = ET.fromstring(out.read_text())
-    texts = [t.text for t in root.iter("{http://www.w3.org/2000/svg}text")]
-    assert "4/4" in texts and "2/4" in texts and "Fixed-Open-Loop" in texts
+    texts = _svg_texts(out)
+    assert "4/4" in texts and "2/4" in texts and "Fixed-Open-Loop" in texts        # text stays text
+    pdf = tmp_path / "s.pdf"
+    assert plot_verb.run(_args(tmp_path, "success", cloth=None, k=None, save=pdf)) == 0
+    data = pdf.read_bytes()
+    assert data.startswith(b"%PDF") and b"STIX" in data                              # the serif font, embedded
 
 
 def test_plot_confusion_from_cv_json(tmp_path, capsys):
@@ -108,8 +94,9 @@ def test_plot_confusion_from_cv_json(tmp_path, capsys):
     assert txt.read_text() == text
     png = tmp_path / "c.png"
     assert plot_verb.run(_args(tmp_path, "confusion", cv=cv, model=None, save=png)) == 0
-    img = _decode_png(png.read_bytes())
-    assert (img == plots._cell_color(1.0)).all(axis=2).sum() > 1000  # the dark diagonal cell
+    img = _png(png)
+    dark = (img[..., :3].max(axis=2) < 0.35).sum()          # Blues at 1.0 is a dark navy
+    assert dark > 1000                                       # the full diagonal cells
     bad = tmp_path / "bad.json"
     bad.write_text('{"classes": [0, 1]}')
     assert plot_verb.run(_args(tmp_path, "confusion", cv=bad, model=None)) == 1
@@ -118,7 +105,7 @@ def test_plot_confusion_from_cv_json(tmp_path, capsys):
 
 def test_unsupported_suffix_names_the_supported_ones(tmp_path):
     fig = plots.confusion_figure(np.eye(2), [0, 1])
-    with pytest.raises(ValueError, match=r"\.png, \.svg, \.txt, \.html"):
+    with pytest.raises(ValueError, match=r"\.png, \.svg, \.pdf, \.txt, \.html"):
         plots.save(fig, tmp_path / "x.jpg")
 
 

@@ -64,7 +64,8 @@ def logs(lab_tree):
 
 def test_import_train_cv_on_real_recordings(logs, lab_tree, capsys):
     capsys.readouterr()
-    model_file = lab_tree.parent / "models" / "real.npz"
+    model_file = lab_tree.parent / "models" / "real.skops"
+    model_file.parent.mkdir(exist_ok=True)
     assert cli.main(["train", "--logs", str(logs), "--out", str(model_file), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     model = load_model(model_file)

@@ -2,10 +2,11 @@
 
     singulate analysis plot episode SESSION/ID [--save ep.png]
     singulate analysis plot confusion --cv cv.json | --model models/knn.skops [--save conf.svg]
-    singulate analysis plot success [--cloth C] [--k K] [--save success.png]
+    singulate analysis plot success [--cloth C] [--k K] [--save success.pdf]
 
-``--save`` writes the same figure to a file: ``.png`` and ``.svg`` are images,
-``.txt`` and ``.html`` the terminal figure.
+``--save`` writes the same figure to a file: ``.png``, ``.svg`` and ``.pdf`` are
+matplotlib figures in the paper's style, ``.txt`` and ``.html`` the terminal figure.
+In a pipe (or with ``NO_COLOR`` set) the terminal figure has no colour codes.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 from analysis import plots
 from analysis.logs import read_logs
 
-HELP = "terminal plots of episodes, confusion matrices and success rates (--save FILE.png|.svg|.txt|.html)"
+HELP = "terminal plots of episodes, confusion matrices and success rates (--save FILE.png|.svg|.pdf|.txt|.html)"
 
 
 MIN_WIDTH, MIN_HEIGHT = 30, 8       # smaller terminal figures are unreadable
