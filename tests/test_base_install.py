@@ -15,7 +15,7 @@ import pytest
 from tests.helpers import REPO, SimDaemons, free_base_port, write_sim_config
 
 EXTRAS = ("textual", "rich", "sklearn", "scipy", "skops", "matplotlib", "plotext", "numba", "threadpoolctl",
-          "torch", "torchvision", "franky")
+          "torch", "torchvision", "franky", "cv2")
 BASE_ONLY = f"""
 import importlib.abc, sys
 class Missing(importlib.abc.MetaPathFinder):
