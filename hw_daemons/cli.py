@@ -25,6 +25,11 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base-port", type=int, metavar="N", help="override network.base_port")
 
 
+#: --config, --sim, --base-port, shared by daemons, status, tap and call (``parents=[CONFIG]``).
+CONFIG = argparse.ArgumentParser(add_help=False)
+add_config_arguments(CONFIG)
+
+
 def config_from(args):
     sim = args.sim or not args.config
     cfg = load_config(args.config, sim=sim)
@@ -41,7 +46,6 @@ def _fail(verb: str, message: str, code: int = 1) -> int:
 # ---------------------------------------------------------------- daemons
 
 def add_daemons_arguments(p: argparse.ArgumentParser) -> None:
-    add_config_arguments(p)
     p.add_argument("--seed", type=int, help="override sim.seed")
     p.add_argument("--speed", type=float, help="override sim.speed (simulated s per real s)")
     p.add_argument("--cloth", help="override sim.cloth")
@@ -69,7 +73,6 @@ def run_daemons(args) -> int:
 # ---------------------------------------------------------------- status
 
 def add_status_arguments(p: argparse.ArgumentParser) -> None:
-    add_config_arguments(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--wait", type=float, default=1.6, metavar="S", help="listen this long for heartbeats")
 
@@ -110,7 +113,6 @@ def run_status(args) -> int:
 # ---------------------------------------------------------------- tap
 
 def add_tap_arguments(p: argparse.ArgumentParser) -> None:
-    add_config_arguments(p)
     p.add_argument("stream", help=f"stream topic: {', '.join(STREAMS)} or hb.DAEMON")
     p.add_argument("--json", action="store_true", help="one JSON object per line, arrays as lists")
     p.add_argument("--count", type=int, metavar="N", help="exit after N messages")
@@ -176,7 +178,6 @@ def run_tap(args) -> int:
 # ---------------------------------------------------------------- call
 
 def add_call_arguments(p: argparse.ArgumentParser) -> None:
-    add_config_arguments(p)
     p.add_argument("daemon", help="reskin, franka, delta, world")
     p.add_argument("command", help="e.g. status, tare, move, close (try 'help')")
     p.add_argument("args", nargs="*", metavar="name=value", help="arguments; values are JSON (1, 0.5, true, [1,2]) or text")

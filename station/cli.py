@@ -99,7 +99,7 @@ def build_parser(chosen: str | None = None) -> argparse.ArgumentParser:
         ("tap", "print a stream's messages, or its rate with --rate", hw.add_tap_arguments, hw.run_tap),
         ("call", "send one command to a daemon and print the reply", hw.add_call_arguments, hw.run_call),
     ):
-        p = sub.add_parser(name, help=help_, description=help_)
+        p = sub.add_parser(name, help=help_, description=help_, parents=[hw.CONFIG])
         add(p)
         p.set_defaults(_run=run)
     sub.add_parser("analysis", help="offline analysis: import, train, cv, tables, plot, summary",
