@@ -148,7 +148,7 @@ class Tare(TransformerMixin, BaseEstimator):
     def transform(self, X):
         X = self._check(X)
         if not self.subtract:
-            return X[:, :N_FEATURES]
+            return np.ascontiguousarray(X[:, :N_FEATURES])
         T = X[:, :N_FEATURES] - X[:, N_FEATURES:]
         if not np.isfinite(T).all():
             bad = int(np.flatnonzero(~np.isfinite(T).all(axis=1))[0])
