@@ -53,11 +53,11 @@ def _optional(module: str):
         raise
 
 
-def _require_station() -> None:
+def _require_station(ui: bool = True) -> None:
     """The station's packages, checked before anything starts (demo would start daemons first)."""
     import importlib.util
 
-    for top in ("textual", "sklearn", "skops", "scipy"):
+    for top in ("textual",) * ui + ("sklearn", "skops", "scipy"):
         try:
             found = importlib.util.find_spec(top) is not None
         except (ModuleNotFoundError, ValueError):
@@ -78,8 +78,9 @@ def _launch(fn: str, args) -> int:
 
 def _run_station(args) -> int:
     study = getattr(args, "study", False)
-    _require_station()
-    if study or getattr(args, "headless", False):
+    headless = study or getattr(args, "headless", False)
+    _require_station(ui=not headless)
+    if headless:
         mod = _optional("station.study" if study else "station.headless")
         if mod is None:
             print("singulate station: headless runs are not part of this build", file=sys.stderr)
