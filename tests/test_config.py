@@ -126,10 +126,10 @@ def test_a_bad_override_names_the_command_line_and_changes_nothing():
     (["--seed", "-5"], "'sim.seed' = -5 must be 0 or more"),
 ])
 def test_daemons_command_line_overrides_give_one_line_not_a_traceback(capsys, argv, needle):
-    from hw_daemons.cli import add_daemons_arguments, run_daemons
+    from hw_daemons.cli import CONFIG, add_daemons_arguments, run_daemons
     import argparse
 
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(parents=[CONFIG])        # --config/--sim/--base-port, as `singulate daemons`
     add_daemons_arguments(p)
     args = p.parse_args(["--sim", "--base-port", "47110", *argv])
     assert run_daemons(args) == 2                       # before any daemon starts
