@@ -171,3 +171,11 @@ def test_tactile_stream_does_not_change_grasp_outcomes():
         return res
 
     assert outcomes(0) == outcomes(5)
+
+
+@pytest.mark.parametrize("start", [(0.45, 0.0), (float("nan"), 0.0, 0.26), (0.45, 0.0, float("inf"))])
+def test_a_start_pose_that_is_not_three_finite_numbers_is_refused(start):
+    from hw_daemons.world import World
+
+    with pytest.raises(ValueError, match="sim.start .* must be 3 finite numbers"):
+        World(seed=0, start=start)

@@ -54,6 +54,8 @@ class World:
         self._tactile = TactileModel()
         self.n_layers = int(n_layers)
         self.start = tuple(float(v) for v in start)
+        if len(self.start) != 3 or not np.isfinite(self.start).all():
+            raise ValueError(f"sim.start = {list(start)} must be 3 finite numbers (m)")
         self.edge_x = self.start[0] + EDGE_OFFSET_M
         self._ee = np.array(self.start, dtype=float)
         self._entry_z: float | None = None     # fingertip z where it crossed the edge
