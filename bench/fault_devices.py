@@ -152,9 +152,10 @@ def gripper_firmware(moves: int) -> dict:
     strokes = inverse(close_fingertips())
     c = Counter({"any mode: confirmed by another move's ack (must be 0)": 0})
     for mode in ("late_once", "fake_ack", "silent", "garbage", "reset", "noisy_ok", "always_late"):
-        with FakeDeltaFirmware(mode="ok" if mode == "always_late" else mode, late_ack_s=0.3,
-                               move_time_s=0.3 if mode == "always_late" else 0.01) as fake:
-            d = DeltaSerial(fake.port, ack_timeout_s=0.2, reset_wait_s=0.01)
+        # acks 0.3 s after the timeout, well inside the window a late ack is waited for
+        with FakeDeltaFirmware(mode="ok" if mode == "always_late" else mode, late_ack_s=0.6,
+                               move_time_s=0.6 if mode == "always_late" else 0.01) as fake:
+            d = DeltaSerial(fake.port, ack_timeout_s=0.3, reset_wait_s=0.01)
             d.connect()
             for i in range(moves):
                 if mode in ("late_once", "reset") and i % 2 == 0:

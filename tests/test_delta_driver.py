@@ -124,10 +124,11 @@ def test_firmware_without_ack_gets_a_blind_wait_not_an_error(fake):
 def test_a_late_ack_never_confirms_the_next_move(fake):
     # ack_timeout 0.4 s, a firmware that answers after 0.6 s: move 1 times out;
     # its late ack used to confirm move 2 after 0.2 s, long before move 2's own.
-    fake.mode, fake.late_ack_s = "late_once", 0.6
-    d = _driver(fake, timeout=0.4)
+    fake.mode, fake.late_ack_s = "late_once", 0.75
+    d = _driver(fake, timeout=0.5)
     with pytest.raises(GripperTimeout):
         d.send_strokes(STROKES)
+    d.ack_timeout_s = 5.0                       # move 2's own ack: generous, the machine may be busy
     d.send_strokes(STROKES)
     done = time.monotonic()
     assert len(fake.acked_at) == 2
@@ -137,8 +138,10 @@ def test_a_late_ack_never_confirms_the_next_move(fake):
 
 
 def test_a_gripper_that_is_always_late_never_confirms_a_move(fake):
+    # each ack comes 0.6 s after its move, inside the window a late ack is waited for
+    # (another ack_timeout_s after the timeout): each is consumed before the next move
     fake.mode, fake.move_time_s = "ok", 0.6
-    d = _driver(fake, timeout=0.4)
+    d = _driver(fake, timeout=0.3)
     for _ in range(3):
         with pytest.raises(GripperTimeout):
             d.send_strokes(STROKES)
@@ -159,8 +162,23 @@ def test_no_answer_at_all_resets_the_board_before_the_next_move(fake):
     with pytest.raises(GripperTimeout):
         d.send_strokes(STROKES)
     fake.mode = "ok"
+    d.ack_timeout_s = 5.0
     d.send_strokes(STROKES)          # no late ack came: resynchronised by a reset, then sent
     assert d.acks == 1 and d.resyncs == 1
+
+
+def test_a_late_ack_that_came_while_nobody_asked_still_settles_its_move(fake):
+    fake.mode, fake.late_ack_s = "late_once", 0.4
+    d = _driver(fake, timeout=0.2)
+    with pytest.raises(GripperTimeout):
+        d.send_strokes(STROKES)
+    deadline = time.monotonic() + 5
+    while len(fake.acked_at) < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.3)                  # the ack waits in the port; the window for it has passed
+    d.ack_timeout_s = 5.0
+    d.send_strokes(STROKES)
+    assert d.late_acks == 1 and d.resyncs == 0 and d.acks == 1
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])

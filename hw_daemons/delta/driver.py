@@ -6,10 +6,15 @@ the board's reset after opening the port, and turns every failure into a
 :class:`GripperError` whose message says what happened on which port.
 
 An ack carries no command id, so it is matched to its move by order: after a
-move timed out, its ack is still owed. Before the next move the driver waits
-(up to ``ack_timeout_s`` from the timeout) for that late ack; if none comes
-the board is reset, which ends whatever it was doing. Only then is the next
-move sent, so a late ack can never confirm a later move.
+move timed out, its ack is still owed. Before the next move the driver takes
+that late ack if it came, or waits for it until ``ack_timeout_s`` after the
+timeout (twice the timeout after the move was sent); only then is the next
+move sent, so a late ack within that window never confirms a later move. If
+none came, the command was lost (the firmware ignores a frame it cannot
+decode) or the board is stuck: it is reset (DTR) before the next move. A
+board still moving past that window that the reset does not reboot could
+still answer late, which is why ``ack_timeout_s`` (3 s) is well above the
+longest move (< 2 s).
 """
 
 from __future__ import annotations
@@ -216,9 +221,14 @@ class DeltaSerial:
         self._reset_board()
 
     def _wait_for_ack(self, deadline: float) -> bool:
-        """Read answers until an ack line or ``deadline``; other lines are garbage."""
+        """Read answers until an ack line or ``deadline``; other lines are garbage.
+
+        What is already waiting is always read, even past the deadline: a late
+        ack that came while nobody was asking still settles its move.
+        """
         self._replies.clear_recent()
-        while time.monotonic() < deadline:
+        while True:
             if self._replies.feed(self._read_waiting()):
                 return True
-        return False
+            if time.monotonic() >= deadline:
+                return False
