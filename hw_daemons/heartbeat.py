@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 from .streams import HEARTBEAT_PREFIX, StreamMessage
 
 PERIOD_S = 0.5       # 2 Hz: above the 1 Hz the lab asked for, cheap on the wire
+MAX_PERIOD_S = 30.0  # a heartbeat claiming a longer period is taken as malformed
 STALE_AFTER = 3      # periods without a heartbeat before "stale"
 GONE_AFTER = 10      # ... and before "gone"
 
@@ -52,6 +54,8 @@ class Liveness:
 
     def __init__(self, daemons):
         self.daemons = {name: DaemonHealth(name) for name in daemons}
+        self.malformed = 0                 # heartbeats with a period that is no period (counted, then default)
+        self.last_error: str | None = None
 
     def observe(self, msg: StreamMessage, now: float | None = None) -> DaemonHealth | None:
         if not msg.topic.startswith(HEARTBEAT_PREFIX):
@@ -60,8 +64,20 @@ class Liveness:
         h = self.daemons.setdefault(name, DaemonHealth(name))
         h.last_seen = time.monotonic() if now is None else now
         h.status = dict(msg.fields)
-        h.period_s = float(msg.fields.get("period_s", PERIOD_S)) or PERIOD_S
+        h.period_s = self._period(name, msg.fields.get("period_s"))
         return h
+
+    def _period(self, name: str, value) -> float:
+        if value is None:
+            return PERIOD_S
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) \
+            and math.isfinite(value) and 0 < value <= MAX_PERIOD_S
+        if ok:
+            return float(value)
+        self.malformed += 1
+        self.last_error = (f"heartbeat of {name}: period_s = {value!r:.40} is not a period"
+                           f" in (0, {MAX_PERIOD_S:g}] s; taken as {PERIOD_S} s")
+        return PERIOD_S
 
     def state(self, name: str, now: float | None = None) -> str:
         h = self.daemons.get(name)

@@ -33,6 +33,8 @@ INTERNAL = "internal"
 MAX_REQUEST_BYTES = 64 * 1024   # a move is ~60 bytes; a delta move with 6 floats ~100
 MAX_DEPTH = 8                   # nesting of lists/maps inside a request
 MAX_NAME_CHARS = 128            # a command name, a request id, an argument name
+MAX_STREAM_DEPTH = 8            # nesting inside a stream header (its fields: health maps and the like)
+MAX_ARRAY_DIMS = 8
 
 # dtypes allowed on the wire: plain numbers only, so a header can't make us build objects.
 _WIRE_DTYPES = {"|b1", "|i1", "|u1", "<i2", "<u2", "<i4", "<u4", "<i8", "<u8", "<f4", "<f8"}
@@ -121,45 +123,72 @@ class StreamMessage:
 
     @classmethod
     def decode(cls, frames: list[bytes]) -> "StreamMessage":
+        """The message in ``frames``; any bytes that aren't one raise ``ProtocolError`` (nothing else)."""
+        try:
+            return cls._decode(frames)
+        except ProtocolError:
+            raise
+        except Exception as exc:  # a case the checks below did not foresee: still the message's fault
+            raise ProtocolError(f"stream message not decodable: {exc.__class__.__name__}: {clip(str(exc))}") from None
+
+    @classmethod
+    def _decode(cls, frames: list[bytes]) -> "StreamMessage":
         if len(frames) < 2:
             raise ProtocolError(f"stream message has {len(frames)} frame(s), needs topic and header")
-        topic = bytes(frames[0]).decode("utf-8", "replace")
-        header = _unpack(bytes(frames[1]), f"stream {topic!r} header")
+        try:
+            topic = bytes(frames[0]).decode("utf-8")
+        except UnicodeDecodeError:
+            raise ProtocolError(f"stream topic {brief(bytes(frames[0]))} is not UTF-8") from None
+        what = f"stream {brief(topic)}"
+        header = _unpack(bytes(frames[1]), f"{what} header")
         if not isinstance(header, dict):
-            raise ProtocolError(f"stream {topic!r}: header is not a map")
-        check_version(header, f"stream {topic!r}")
+            raise ProtocolError(f"{what}: header is not a map")
+        check_version(header, what)
+        check_plain(header, f"{what} header", MAX_STREAM_DEPTH)
         try:
             specs = header["arrays"]
             src, seq = str(header["src"]), int(header["seq"])
             t_mono, t_wall = float(header["t_mono"]), float(header["t_wall"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ProtocolError(f"stream {topic!r}: header lacks or garbles {exc}") from None
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
+            raise ProtocolError(f"{what}: header lacks or garbles {clip(str(exc))}") from None
         bufs = frames[2:]
         if not isinstance(specs, list) or len(specs) != len(bufs):
             raise ProtocolError(
-                f"stream {topic!r}: header describes {len(specs) if isinstance(specs, list) else '?'}"
+                f"{what}: header describes {len(specs) if isinstance(specs, list) else '?'}"
                 f" arrays, message carries {len(bufs)} buffers"
             )
         arrays = {}
         for spec, buf in zip(specs, bufs):
-            try:
-                name, dt, shape = spec["name"], spec["dtype"], tuple(int(s) for s in spec["shape"])
-            except (KeyError, TypeError, ValueError):
-                raise ProtocolError(f"stream {topic!r}: bad array description {spec!r}") from None
-            if dt not in _WIRE_DTYPES:
-                raise ProtocolError(f"stream {topic!r}: array {name!r} has dtype {dt!r}")
-            dtype = np.dtype(dt)
-            expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-            raw = bytes(buf) if not isinstance(buf, (bytes, memoryview)) else buf
+            name, dtype, shape = _array_spec(spec, what)
+            expected = dtype.itemsize
+            for n in shape:
+                expected *= n  # Python ints: no overflow
+            raw = buf if isinstance(buf, (bytes, memoryview)) else bytes(buf)
             if len(raw) != expected:
                 raise ProtocolError(
-                    f"stream {topic!r}: array {name!r} {shape} {dt} needs {expected} bytes, got {len(raw)}"
+                    f"{what}: array {brief(name)} {shape} {dtype.str} needs {expected} bytes, got {len(raw)}"
                 )
             arrays[name] = np.frombuffer(raw, dtype=dtype).reshape(shape)
         fields = header.get("fields") or {}
         if not isinstance(fields, dict):
-            raise ProtocolError(f"stream {topic!r}: fields is not a map")
+            raise ProtocolError(f"{what}: fields is not a map")
         return cls(topic, src, seq, t_mono, t_wall, arrays, fields)
+
+
+def _array_spec(spec: Any, what: str) -> tuple[str, np.dtype, tuple[int, ...]]:
+    """``(name, dtype, shape)`` of one entry of a header's ``arrays``, checked."""
+    if not isinstance(spec, dict):
+        raise ProtocolError(f"{what}: array description {brief(spec)} is not a map")
+    name, dt, shape = spec.get("name"), spec.get("dtype"), spec.get("shape")
+    if not isinstance(name, str):
+        raise ProtocolError(f"{what}: array name {brief(name)} is not a string")
+    if not isinstance(dt, str) or dt not in _WIRE_DTYPES:
+        raise ProtocolError(f"{what}: array {brief(name)} has dtype {brief(dt)}")
+    if (not isinstance(shape, list) or len(shape) > MAX_ARRAY_DIMS
+            or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)):
+        raise ProtocolError(f"{what}: array {brief(name)} has shape {brief(shape)}"
+                            f" (a list of at most {MAX_ARRAY_DIMS} sizes >= 0)")
+    return name, np.dtype(dt), tuple(shape)
 
 
 def encode_request(req_id: str, cmd: str, args: dict) -> bytes:
@@ -169,16 +198,16 @@ def encode_request(req_id: str, cmd: str, args: dict) -> bytes:
 _PLAIN = (type(None), bool, int, float, str, bytes)
 
 
-def check_plain(value: Any, what: str) -> None:
+def check_plain(value: Any, what: str, max_depth: int = MAX_DEPTH) -> None:
     """Raise ProtocolError unless ``value`` is plain data: numbers, strings, bytes, None,
-    and lists / str-keyed maps of them at most ``MAX_DEPTH`` deep. Iterative: no depth kills it."""
+    and lists / str-keyed maps of them at most ``max_depth`` deep. Iterative: no depth kills it."""
     stack = [(value, 0, what)]
     while stack:
         v, depth, where = stack.pop()
         if isinstance(v, _PLAIN):
             continue
-        if depth >= MAX_DEPTH:
-            raise ProtocolError(f"{where}: nested deeper than {MAX_DEPTH} levels")
+        if depth >= max_depth:
+            raise ProtocolError(f"{where}: nested deeper than {max_depth} levels")
         if isinstance(v, (list, tuple)):
             stack.extend((item, depth + 1, f"{where}[{i}]") for i, item in enumerate(v))
         elif isinstance(v, dict):

@@ -110,8 +110,12 @@ class Recorder:
             self.malformed += 1
             self.last_error = f"{msg.topic} seq {msg.seq} from {msg.src}: missing arrays b/t_mono"
             return
-        self.feed(a["b"], a.get("temp"), a["t_mono"], a.get("t_wall"),
-                  (msg.fields or {}).get("first_index"))
+        first = (msg.fields or {}).get("first_index")
+        if first is not None and (not isinstance(first, int) or isinstance(first, bool)):
+            self.malformed += 1
+            self.last_error = f"{msg.topic} seq {msg.seq} from {msg.src}: first_index {first!r:.40} is not an int"
+            return
+        self.feed(a["b"], a.get("temp"), a["t_mono"], a.get("t_wall"), first)
 
     # ------------------------------------------------------------ thread
 
@@ -134,7 +138,12 @@ class Recorder:
                 time.sleep(0.05)
                 continue
             if msg is not None:
-                self.feed_message(msg)
+                try:
+                    self.feed_message(msg)
+                except Exception as exc:  # a message we can't use is counted; the thread goes on
+                    self.malformed += 1
+                    self.last_error = (f"{msg.topic} seq {msg.seq} from {msg.src}: "
+                                       f"{exc.__class__.__name__}: {str(exc)[:200]}")
 
     def stop(self) -> None:
         self._stop.set()
