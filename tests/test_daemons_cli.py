@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -115,3 +116,64 @@ def test_sigint_shuts_down_cleanly(tmp_path):
     code, err = d.stop()
     assert code == 0, err
     assert "all daemons stopped" in err
+
+
+# ---- issue 11's command line, tried as a new user would
+
+def piped_into_head(*args, lines=1, timeout=30):
+    """``singulate ARGS | head -LINES``: the reader closes the pipe early."""
+    p = subprocess.Popen([sys.executable, "-m", "station.cli", *args], cwd=REPO,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    head = subprocess.run(["head", f"-{lines}"], stdin=p.stdout, capture_output=True, timeout=timeout)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    return p.wait(timeout), head.stdout.decode(), err
+
+
+@pytest.mark.parametrize("args, lines", [
+    (("tap", "reskin"), 1),
+    (("call", "franka", "status"), 40),
+    (("call", "franka", "help"), 3),
+    (("status",), 1),
+])
+def test_a_closed_pipe_ends_a_verb_quietly(daemons, args, lines):
+    code, out, err = piped_into_head(*args, "--config", str(daemons.config), lines=lines)
+    assert out.strip(), "head got nothing"
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
+    assert code == 0
+
+
+def test_tap_text_prints_values_not_only_shapes(daemons):
+    r = singulate("tap", "reskin", "--config", str(daemons.config), "--count", "1", "--timeout", "10")
+    assert r.returncode == 0, r.stderr
+    line = r.stdout.strip()
+    cfg = load_config(daemons.config, sim=True)
+    with Subscriber(cfg.endpoint("reskin", "pub"), ["reskin"]) as sub:
+        b = sub.recv(timeout=5).arrays["b"]
+    assert "b[" in line and any(f"{v:.1f}"[:4] in line for v in b[-1][:3]), line
+
+
+def test_tap_offers_only_the_streams_of_configured_daemons(tmp_path):
+    cfg = write_sim_config(tmp_path / "c.toml", free_base_port(), extra="[daemons.camera]\nenabled = false\n")
+    r = singulate("tap", "camera", "--config", str(cfg), "--timeout", "1")
+    assert r.returncode == 2
+    assert "camera" not in r.stderr.split("streams:", 1)[1], r.stderr
+    r = singulate("tap", "--help")
+    assert r.returncode == 0
+
+
+def test_call_to_a_port_where_nothing_listens_gives_a_hint_quickly(tmp_path):
+    cfg = write_sim_config(tmp_path / "c.toml", free_base_port())
+    t0 = time.monotonic()
+    r = singulate("call", "franka", "status", "--config", str(cfg))
+    assert time.monotonic() - t0 < 8
+    assert r.returncode != 0
+    last = r.stderr.strip().splitlines()[-1]
+    assert "nothing" in last and "singulate status" in last and "--base-port" in last, last
+
+
+@pytest.mark.parametrize("spelling", ["nan", "NaN", "inf", "-Infinity"])
+def test_call_non_finite_numbers_give_the_same_clear_message(daemons, spelling):
+    r = singulate("call", "franka", "move", f"dz={spelling}", "--config", str(daemons.config))
+    assert r.returncode != 0
+    assert "must be finite" in r.stderr, r.stderr
