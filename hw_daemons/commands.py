@@ -72,6 +72,7 @@ class CommandServer:
         self.remembered_bytes = 0
         self.malformed = 0
         self.dropped = 0
+        self.joined = 0        # retries that arrived while their request ran: one reply answers both
         self.last_error: str | None = None
 
     @property
@@ -106,6 +107,7 @@ class CommandServer:
             return None
         if key is not None and key in self._in_flight:  # a retry of something still running: answer when done
             self._in_flight[key] = envelope
+            self.joined += 1
             return None
         if key is not None:
             self._in_flight[key] = envelope

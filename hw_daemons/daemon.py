@@ -36,7 +36,7 @@ import zmq
 from . import protocol as P
 from .commands import CommandServer
 from .heartbeat import PERIOD_S, topic_for
-from .streams import Publisher, context
+from .streams import SEND_HWM, Publisher, context
 
 _instances = itertools.count()
 
@@ -164,6 +164,7 @@ class Daemon:
     topic = ""                 # the data stream's topic; subclasses set it
     poll_idle_s = 0.005        # sleep between polls when poll() says there was nothing to do
     requests_per_round = 64    # requests handled between two looks at the heartbeat and the replies
+    stream_hwm = SEND_HWM      # messages queued per subscriber that does not read (streams.SEND_HWM)
 
     def __init__(self, name: str, pub_endpoint: str, cmd_endpoint: str, clock=None,
                  device: str = "", heartbeat_period: float = PERIOD_S):
@@ -263,7 +264,7 @@ class Daemon:
     # -- lifecycle
     def start(self) -> None:
         """Bind, open the device and start the threads. Raises OSError / DeviceError."""
-        self.pub = Publisher(self.pub_endpoint, self.name)
+        self.pub = Publisher(self.pub_endpoint, self.name, hwm=self.stream_hwm)
         try:
             self.server = CommandServer(self.cmd_endpoint)
         except OSError:

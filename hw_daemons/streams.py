@@ -13,6 +13,14 @@ from .protocol import ProtocolError, StreamMessage
 HEARTBEAT_PREFIX = "hb."
 _SNDMORE = int(zmq.SNDMORE)
 
+# High-water marks, in messages (docs/architecture.md, "Streams and slow readers"). A
+# publisher queues at most SEND_HWM messages for each subscriber that does not read
+# (5 s of ReSkin batches at 400 Hz, ~1.5 MB) and drops the rest for that subscriber
+# only; the subscriber counts them from the gaps in ``seq`` (``missed``). A daemon
+# with big messages sets a smaller ``Daemon.stream_hwm`` (the camera: 2 s of frames).
+SEND_HWM = 2000
+RECV_HWM = 10_000
+
 
 def context() -> zmq.Context:
     return zmq.Context.instance()
@@ -25,7 +33,7 @@ class Publisher:
     so sends go through a lock: ZeroMQ sockets must not be used concurrently.
     """
 
-    def __init__(self, endpoint: str, src: str, ctx: zmq.Context | None = None, hwm: int = 100_000):
+    def __init__(self, endpoint: str, src: str, ctx: zmq.Context | None = None, hwm: int = SEND_HWM):
         self.endpoint, self.src = endpoint, src
         self._sock = (ctx or context()).socket(zmq.PUB)
         self._sock.setsockopt(zmq.SNDHWM, hwm)
@@ -71,7 +79,7 @@ class Subscriber:
     """
 
     def __init__(self, endpoints: str | Iterable[str], topics: Iterable[str],
-                 ctx: zmq.Context | None = None, prefix_topics: Iterable[str] = (), hwm: int = 100_000):
+                 ctx: zmq.Context | None = None, prefix_topics: Iterable[str] = (), hwm: int = RECV_HWM):
         self._sock = (ctx or context()).socket(zmq.SUB)
         self._sock.setsockopt(zmq.RCVHWM, hwm)
         self._sock.setsockopt(zmq.LINGER, 0)

@@ -51,6 +51,7 @@ class CameraDaemon(Daemon):
     """
 
     topic = "camera"
+    stream_hwm = 60   # frames queued per subscriber that does not read: 2 s at 30 fps, ~55 MB at 640x480
 
     def __init__(self, source, pub_endpoint: str, cmd_endpoint: str, name: str = "camera"):
         if isinstance(source, SimulatedCamera):

@@ -1,0 +1,223 @@
+"""Fuzzed wire (hypothesis): stream and command decoding, and a running daemon's dispatcher.
+
+Never a crash, a hang or unbounded growth: decoding gives a value or a
+``ProtocolError`` with a bounded message; a live daemon answers every fuzzed
+request with a well-formed reply and still answers ``ping`` and ``stop``.
+About 15 s of CI time together (the example counts below).
+"""
+
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hw_daemons import protocol as P
+from hw_daemons.commands import CommandClient
+from hw_daemons.config import load_config
+from hw_daemons.ports import free_base_port
+
+FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1), st.floats(),
+                    st.text(max_size=20), st.binary(max_size=20))
+plain = st.recursive(scalars, lambda inner: st.one_of(
+    st.lists(inner, max_size=4),
+    st.dictionaries(st.one_of(st.text(max_size=8), st.integers(-5, 5), st.binary(max_size=3)), inner, max_size=4)),
+    max_leaves=30)
+
+
+def packb(obj) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True, strict_types=False)
+
+
+def mutated(data: bytes, cuts: list[tuple[int, int]]) -> bytes:
+    """``data`` with bytes overwritten at the given (position, value) pairs."""
+    b = bytearray(data)
+    for pos, val in cuts:
+        if b:
+            b[pos % len(b)] = val
+    return bytes(b)
+
+
+# ---------------------------------------------------------------- streams
+
+dtypes = st.one_of(st.sampled_from(["<f4", "<f8", "|u1", "<i2", "<u8", "|b1", "|O", ">f4", "<c8", "", "f4"]), plain)
+shapes = st.one_of(st.lists(st.integers(-3, 40), max_size=4), st.lists(st.integers(-3, 40), max_size=4), plain)
+specs = st.lists(st.fixed_dictionaries({"name": st.one_of(st.text(max_size=5), plain), "dtype": dtypes,
+                                        "shape": shapes}), max_size=3)
+
+
+def _claimed_bytes(spec) -> int | None:
+    """What a naive reader computes for a spec: |prod(shape)| * itemsize, when that is small."""
+    try:
+        n = abs(int(np.prod([int(x) for x in spec["shape"]]))) * np.dtype(spec["dtype"]).itemsize
+    except Exception:
+        return None
+    return n if n <= 4096 else None
+
+
+@st.composite
+def stream_frames(draw):
+    def mostly(good, bad=plain):  # mostly well-formed, so the fuzz reaches the arrays and fields
+        return draw(st.one_of(good, good, good, bad))
+
+    header = {"v": mostly(st.just(1), st.sampled_from([2, "1", None])), "src": mostly(st.text(max_size=6)),
+              "seq": mostly(st.integers(0, 2**63)), "t_mono": mostly(st.floats()), "t_wall": draw(st.floats()),
+              "arrays": mostly(specs), "fields": mostly(st.dictionaries(st.text(max_size=6), plain, max_size=3))}
+    for key in draw(st.lists(st.sampled_from(list(header)), max_size=1)):
+        header.pop(key, None)
+    bufs = []
+    for spec in header.get("arrays") if isinstance(header.get("arrays"), list) else []:
+        size = _claimed_bytes(spec)  # often the size the header claims, so decoding gets past the length check
+        bufs.append(b"\0" * size if size is not None and draw(st.booleans()) else draw(st.binary(max_size=200)))
+    bufs += draw(st.lists(st.binary(max_size=50), max_size=1))
+    frames = [draw(st.one_of(st.just(b"reskin"), st.binary(max_size=10))), packb(header), *bufs]
+    if draw(st.booleans()):
+        frames[1] = mutated(frames[1], draw(st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)),
+                                                     max_size=3)))
+    return frames
+
+
+@FAST
+@given(stream_frames())
+def test_stream_decoding_gives_a_message_or_a_protocol_error(frames):
+    try:
+        msg = P.StreamMessage.decode(frames)
+    except P.ProtocolError as exc:
+        assert len(str(exc)) < 600
+        return
+    assert isinstance(msg.seq, int) and isinstance(msg.fields, dict)
+    assert all(isinstance(a, np.ndarray) for a in msg.arrays.values())
+
+
+@FAST
+@given(st.lists(st.binary(max_size=64), max_size=5))
+def test_stream_decoding_of_raw_bytes(frames):
+    try:
+        P.StreamMessage.decode(frames)
+    except P.ProtocolError:
+        pass
+
+
+@FAST
+@given(st.floats(allow_nan=False, allow_infinity=False), st.integers(0, 2**62),
+       st.dictionaries(st.text(max_size=6), scalars, max_size=4), st.integers(0, 6))
+def test_what_a_publisher_encodes_decodes_the_same(t, seq, fields, n):
+    b = np.arange(n * 15, dtype=np.float32).reshape(n, 15)
+    msg = P.StreamMessage.decode(P.StreamMessage("reskin", "reskin", seq, t, t, {"b": b}, fields).encode())
+    assert msg.seq == seq and msg.t_mono == t and np.array_equal(msg.arrays["b"], b)
+
+
+# ---------------------------------------------------------------- commands
+
+@st.composite
+def request_bodies(draw):
+    req = {"v": draw(st.sampled_from([1, 1, 1, 0, "1"])), "id": draw(st.one_of(st.text(max_size=10), plain)),
+           "cmd": draw(st.one_of(st.sampled_from(["ping", "status", "move", "stop", "help", "close", "open"]), plain)),
+           "args": draw(st.one_of(st.dictionaries(st.text(max_size=8), plain, max_size=4), plain))}
+    for key in draw(st.lists(st.sampled_from(list(req)), max_size=2)):
+        req.pop(key, None)
+    body = packb(req)
+    if draw(st.booleans()):
+        body = mutated(body, draw(st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), max_size=3)))
+    return body
+
+
+@FAST
+@given(st.one_of(request_bodies(), st.binary(max_size=100)))
+def test_command_decoding_gives_a_checked_request_or_a_protocol_error(body):
+    try:
+        req = P.decode_request(body)
+    except P.ProtocolError as exc:
+        assert len(str(exc)) < 600
+        return
+    assert isinstance(req["cmd"], str) and isinstance(req["id"], str)
+    assert isinstance(req["args"], dict) and all(isinstance(k, str) for k in req["args"])
+    P.check_plain(req["args"], "args")
+
+
+# ---------------------------------------------------------------- a running daemon's dispatcher
+
+@pytest.fixture(scope="module")
+def live_daemons():
+    from hw_daemons.runner import build_daemons, make_world
+
+    cfg = load_config(sim=True)
+    cfg.set("network.base_port", free_base_port())
+    world = make_world(cfg)
+    daemons = [d for d in build_daemons(cfg, world) if d.name in ("franka", "delta", "reskin", "world")]
+    for d in daemons:
+        d.start()
+    yield {d.name: d for d in daemons}
+    for d in daemons:
+        d.stop()
+
+
+KNOWN_CODES = {P.BAD_REQUEST, P.VERSION_MISMATCH, P.UNKNOWN_COMMAND, P.BAD_ARGUMENT, P.BUSY, P.REFUSED,
+               P.DEVICE_ERROR, P.TIMEOUT, P.INTERNAL}
+
+
+@st.composite
+def daemon_requests(draw, commands):
+    """Requests to a real daemon: its own commands with fuzzed arguments, and garbage."""
+    cmd = draw(st.one_of(st.sampled_from(commands), st.text(max_size=6)))
+    args = draw(st.dictionaries(st.one_of(st.sampled_from(["dx", "dy", "dz", "speed", "n", "fingertips", "cloth"]),
+                                          st.text(max_size=4)),
+                                st.one_of(st.floats(-0.01, 0.01), st.integers(-3, 3), plain), max_size=3))
+    if cmd == "tare":  # a real tare of up to 100,000 readings waits 250 s for them: keep it short
+        args["n"] = draw(st.integers(-2, 40))
+    return draw(st.one_of(st.just(packb({"v": 1, "id": draw(st.text(max_size=8)), "cmd": cmd, "args": args})),
+                          request_bodies(), st.binary(max_size=40)))
+
+
+@pytest.mark.parametrize("name", ["franka", "delta", "reskin", "world"])
+def test_a_running_daemon_answers_every_fuzzed_request_and_still_stops(live_daemons, name):
+    d = live_daemons[name]
+    commands = sorted(d.commands)
+    bodies = []
+
+    @settings(max_examples=120, deadline=None, database=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+    @given(daemon_requests(commands))
+    def collect(body):
+        bodies.append(body)
+    collect()
+
+    sock = zmq.Context.instance().socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.connect(d.cmd_endpoint)
+    replies, codes, joined0 = 0, {}, d.server.joined
+    try:
+        for body in bodies:
+            sock.send_multipart([b"", body])
+        deadline = time.monotonic() + 10
+        sent_stop = False
+        while replies < len(bodies) - (d.server.joined - joined0) and time.monotonic() < deadline:
+            if not sock.poll(500):
+                if not sent_stop and "stop" in d.commands:  # a fuzzed motion may run: end it
+                    with CommandClient(d.cmd_endpoint, timeout=2, retries=1) as c:
+                        c.call("stop")
+                    sent_stop = True
+                continue
+            rep = msgpack.unpackb(sock.recv_multipart()[-1], raw=False)
+            replies += 1
+            if not rep["ok"]:
+                codes[rep["error"]["code"]] = codes.get(rep["error"]["code"], 0) + 1
+                assert len(rep["error"]["message"]) < 600
+        # every request answered; a repeated id that came while its first ran shares that reply
+        assert replies == len(bodies) - (d.server.joined - joined0), (replies, len(bodies))
+        assert set(codes) <= KNOWN_CODES
+        assert codes.get(P.INTERNAL, 0) == 0, f"{name}: a handler crashed on a fuzzed request: {codes}"
+    finally:
+        sock.close(0)
+    with CommandClient(d.cmd_endpoint, timeout=2, retries=1) as c:
+        assert c.call("ping")["daemon"] == name
+        if "stop" in d.commands:
+            c.call("stop")
+        if "recover" in d.commands:
+            c.call("recover")
+    assert all(t.is_alive() for t in d._threads) and not d.failed.is_set()
