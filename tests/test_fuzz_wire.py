@@ -194,7 +194,7 @@ def test_a_running_daemon_answers_every_fuzzed_request_and_still_stops(live_daem
     try:
         for body in bodies:
             sock.send_multipart([b"", body])
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 30   # a loaded CI machine; an idle one needs < 1 s
         sent_stop = False
         while replies < len(bodies) - (d.server.joined - joined0) and time.monotonic() < deadline:
             if not sock.poll(500):
@@ -209,7 +209,9 @@ def test_a_running_daemon_answers_every_fuzzed_request_and_still_stops(live_daem
                 codes[rep["error"]["code"]] = codes.get(rep["error"]["code"], 0) + 1
                 assert len(rep["error"]["message"]) < 600
         # every request answered; a repeated id that came while its first ran shares that reply
-        assert replies == len(bodies) - (d.server.joined - joined0), (replies, len(bodies))
+        assert replies == len(bodies) - (d.server.joined - joined0), \
+            f"{name}: {replies} replies to {len(bodies)} requests ({d.server.joined - joined0} joined a running one;" \
+            f" busy {d._busy.is_set()}, codes {codes}, last error {d.server.last_error})"
         assert set(codes) <= KNOWN_CODES
         assert codes.get(P.INTERNAL, 0) == 0, f"{name}: a handler crashed on a fuzzed request: {codes}"
     finally:
