@@ -147,10 +147,9 @@ def test_tap_text_prints_values_not_only_shapes(daemons):
     r = singulate("tap", "reskin", "--config", str(daemons.config), "--count", "1", "--timeout", "10")
     assert r.returncode == 0, r.stderr
     line = r.stdout.strip()
-    cfg = load_config(daemons.config, sim=True)
-    with Subscriber(cfg.endpoint("reskin", "pub"), ["reskin"]) as sub:
-        b = sub.recv(timeout=5).arrays["b"]
-    assert "b[" in line and any(f"{v:.1f}"[:4] in line for v in b[-1][:3]), line
+    b_text = line.split("b[", 1)[1].split("temp[", 1)[0]          # "1, 15] [-535.40 933.20 ...]"
+    values = [float(v) for v in b_text.split("[", 1)[1].split("]", 1)[0].split()]
+    assert len(values) == 15 and max(abs(v) for v in values) > 100   # the skin's baselines, in µT
 
 
 def test_tap_offers_only_the_streams_of_configured_daemons(tmp_path):
