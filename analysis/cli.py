@@ -23,6 +23,8 @@ VERBS = {
     "import-cloth-reskin": "import_cloth_reskin",
     "train": "train",
     "cv": "cv",
+    "train-image": "train_image",
+    "eval-image": "eval_image",
     "tables": "tables",
     "plot": "plot",
 }
@@ -32,6 +34,8 @@ _HELP = {
     "import-cloth-reskin": "convert the original lab's published dataset into session logs",
     "train": "train a tactile classifier from the logs into models/",
     "cv": "episode-grouped cross-validation: confusion matrix, balanced accuracy",
+    "train-image": "train the image classifier (ResNet-18) on the episodes' camera frames into models/",
+    "eval-image": "an image model's confusion matrix and balanced accuracy on the logs' episodes",
     "tables": "the paper's Tables II/III from trial records, with intervals and tests",
     "plot": "terminal plots of episodes, confusion matrices and success rates",
 }

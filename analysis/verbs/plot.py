@@ -41,7 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = conf.add_mutually_exclusive_group(required=True)
     src.add_argument("--cv", type=Path, metavar="FILE", help="JSON written by `singulate analysis cv --json`")
     src.add_argument("--model", type=Path, metavar="FILE",
-                     help="model file: its stored CV confusion, else its predictions on the episodes in --logs")
+                     help="model file: its stored CV confusion, else its predictions on the episodes in --logs; "
+                          "an image model (.safetensors): its validation confusion")
     succ = sub.add_parser("success", help="success rate by method, per cloth and k (Wilson 95%% CI)")
     add_trial_filters(succ, non_negative_int)
     for p in (ep, conf, succ):
@@ -105,6 +106,20 @@ def _confusion(args):
             title += f", balanced accuracy {bal['mean']:.2f} +- {bal.get('std') or 0:.2f}"
         fig = plots.confusion_figure(conf, classes, title)
         return fig, {"source": str(args.cv), "classes": classes, "confusion": src["confusion"]}
+    if args.model.suffix == ".safetensors":  # an image model: its stored validation confusion
+        from analysis.image_model import ImageModelError, read_metadata
+
+        try:
+            val = read_metadata(args.model).get("val") or {}
+            conf, classes, _ = _confusion_from_json(val, str(args.model))
+        except ImageModelError as exc:
+            raise PlotError(str(exc)) from None
+        ba = val.get("balanced_accuracy")
+        title = f"validation confusion of {args.model.name} (held-out episodes)"
+        if ba is not None:
+            title += f", balanced accuracy {ba:.2f}"
+        return plots.confusion_figure(conf, classes, title), {"source": str(args.model), "classes": classes,
+                                                               "confusion": val["confusion"]}
     from analysis.classifier import ModelFileError, load_model  # only this path needs the classifier
 
     try:

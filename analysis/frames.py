@@ -1,0 +1,232 @@
+"""Camera frames beside a session log: one file per episode or attempt, referenced by its record.
+
+Frames are too big for the log's JSON lines (0.9 MB a 640 x 480 frame), so
+they go into ``<session>/frames/<name>.npz`` (numpy's zip of raw arrays, no
+pickle: ``frame`` (n, h, w, 3) uint8 RGB and ``t_mono`` (n,) float64,
+deflate-compressed), and the record that owns them (an ``episode``, later an
+``attempt``) carries a reference::
+
+    "frames": {"file": "frames/<name>.npz", "n": 8, "shape": [480, 640, 3], "sha256": "..."}
+
+Crash-safe like the log: :func:`write_frames` writes to a temporary name,
+fsyncs, renames and fsyncs the folder *before* the caller appends the record,
+so a record never points to a file that is not whole on disk. A crash between
+the two leaves an unreferenced file (harmless; ``orphans`` lists them); a
+file that is missing, changed or truncated later is a problem the reader
+names (:class:`FramesError`), never a crash.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import uuid
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["FRAMES_DIR", "FramesError", "write_frames", "read_frames", "orphans",
+           "FrameSet", "load_frame_set"]
+
+FRAMES_DIR = "frames"
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,120}$")
+#: A reference may hold at most this many frames (a 10 s episode at 60 frames/s).
+MAX_FRAMES = 600
+
+
+class FramesError(Exception):
+    """A frames file cannot be written or read as its reference says; one line for the operator."""
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.ndarray,
+                 name: str | None = None) -> dict:
+    """Write frames durably beside the session's log; returns the reference for the record.
+
+    Parameters
+    ----------
+    session_dir : path
+        The session's folder (``logs/<session_id>``).
+    frames : ndarray (n, h, w, 3) uint8, or what ``prepare`` made of them
+    t_mono : ndarray (n,)
+        The camera's timestamps of the frames.
+    name : str, optional
+        File name without ``.npz`` (default: a fresh unique name).
+    """
+    frames = np.asarray(frames)
+    t_mono = np.asarray(t_mono, dtype=np.float64)
+    if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[3] != 3:
+        raise FramesError(f"frames must be (n, h, w, 3) uint8, got {frames.shape} {frames.dtype}")
+    if t_mono.shape != (frames.shape[0],):
+        raise FramesError(f"t_mono has shape {t_mono.shape}, frames {frames.shape[0]}")
+    if not 0 < frames.shape[0] <= MAX_FRAMES:
+        raise FramesError(f"{frames.shape[0]} frames: a reference holds 1..{MAX_FRAMES}")
+    name = name or f"f-{uuid.uuid4().hex[:16]}"
+    if not _NAME.match(name):
+        raise FramesError(f"frames file name {name!r} must be letters, digits, '.', '_' or '-'")
+    folder = Path(session_dir) / FRAMES_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    final = folder / f"{name}.npz"
+    if final.exists():
+        raise FramesError(f"{final} exists already; frames files are never overwritten")
+    tmp = folder / f".{name}.npz.tmp"
+    try:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, frame=frames, t_mono=t_mono)
+            f.flush()
+            os.fsync(f.fileno())
+        digest = _sha256(tmp)
+        os.replace(tmp, final)
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise FramesError(f"cannot write frames to {final}: {exc.strerror or exc}") from None
+    return {"file": f"{FRAMES_DIR}/{final.name}", "n": int(frames.shape[0]),
+            "shape": [int(s) for s in frames.shape[1:]], "sha256": digest}
+
+
+def _resolve(session_dir: Path, ref) -> Path:
+    if not isinstance(ref, dict) or not isinstance(ref.get("file"), str):
+        raise FramesError(f"{session_dir}: frames reference {ref!r} has no 'file'")
+    rel = Path(ref["file"])
+    if rel.is_absolute() or ".." in rel.parts or len(rel.parts) != 2 or rel.parts[0] != FRAMES_DIR:
+        raise FramesError(f"{session_dir}: frames reference {ref['file']!r} is not frames/<name>.npz")
+    return session_dir / rel
+
+
+def read_frames(session_dir: str | os.PathLike, ref: dict, verify: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The frames a record refers to: ``(frames (n, h, w, 3) uint8, t_mono (n,))``.
+
+    Raises :class:`FramesError` naming the file when it is missing, its
+    checksum (``verify``) or its arrays do not match the reference.
+    """
+    session_dir = Path(session_dir)
+    path = _resolve(session_dir, ref)
+    if not path.is_file():
+        raise FramesError(f"{path}: frames file missing")
+    if verify and ref.get("sha256") and _sha256(path) != ref["sha256"]:
+        raise FramesError(f"{path}: checksum differs from the log's (file changed or damaged)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            frames, t_mono = z["frame"], z["t_mono"]
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise FramesError(f"{path}: not a frames file ({exc.__class__.__name__}: {exc})") from None
+    n, shape = ref.get("n"), ref.get("shape")
+    if (frames.dtype != np.uint8 or frames.ndim != 4 or (n is not None and frames.shape[0] != n)
+            or (shape is not None and list(frames.shape[1:]) != list(shape)) or t_mono.shape != frames.shape[:1]):
+        raise FramesError(f"{path}: holds {frames.shape} {frames.dtype}, the log says n={n} shape={shape}")
+    return frames, t_mono
+
+
+def orphans(session_dir: str | os.PathLike, records) -> list[Path]:
+    """Frames files in the session no record refers to (left by a crash before the record)."""
+    session_dir = Path(session_dir)
+    used = {str(r["frames"]["file"]) for r in records
+            if isinstance(r, dict) and isinstance(r.get("frames"), dict) and "file" in r["frames"]}
+    folder = session_dir / FRAMES_DIR
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.glob("*.npz") if f"{FRAMES_DIR}/{p.name}" not in used)
+
+
+# ---------------------------------------------------------------- training sets
+
+@dataclass
+class FrameSet:
+    """Labelled frames of the logs' episodes, for the image classifier.
+
+    Attributes
+    ----------
+    frames : ndarray (n, h, w, 3) uint8, or what ``prepare`` made of them
+    labels : ndarray (n,) int64
+        The episode's effective label (layers pinched), per frame.
+    groups : ndarray (n,) int64
+        Index of the frame's episode in ``episode_keys`` (splits go by episode).
+    episode_keys, episode_cloths : list of str
+    episode_labels : ndarray (n_episodes,)
+    problems : list of str
+        Episodes left out, and why (a frames file missing or damaged).
+    """
+
+    frames: np.ndarray
+    labels: np.ndarray
+    groups: np.ndarray
+    episode_keys: list[str]
+    episode_cloths: list[str]
+    episode_labels: np.ndarray
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.episode_keys)
+
+    def summary(self) -> dict:
+        per = {int(c): int((self.episode_labels == c).sum()) for c in np.unique(self.episode_labels)}
+        return {"episodes": self.n_episodes, "frames": int(len(self.labels)), "episodes_per_class": per,
+                "cloths": sorted(set(self.episode_cloths)),
+                "frame_shape": [int(s) for s in self.frames.shape[1:]]}
+
+
+def load_frame_set(logs_dir: str | os.PathLike, cloth: str | None = None, every: int = 1,
+                   prepare=None) -> FrameSet:
+    """Every labelled, kept episode in ``logs_dir`` that has frames (``cloth``: only that cloth's).
+
+    ``every`` keeps every n-th frame of an episode (neighbouring frames of a
+    still grasp are nearly the same picture). ``prepare(frames) -> array`` is
+    applied to each episode's frames as they are read (e.g. the image model's
+    crop and resize), so a large set never sits in memory at full size.
+    Raises ``FramesError`` when no episode has frames.
+    """
+    from analysis.logs import read_logs
+
+    logs_dir = Path(logs_dir)
+    if not logs_dir.exists():
+        raise FramesError(f"log folder {logs_dir} does not exist")
+    logs = read_logs(logs_dir)
+    parts, labels, groups, keys, cloths, ep_labels, problems = [], [], [], [], [], [], []
+    shape = None
+    for ep in logs.episodes():
+        ref = ep.record.get("frames")
+        if ref is None or ep.label is None or (cloth is not None and ep.cloth != cloth):
+            continue
+        session = logs.session(ep.session_id)
+        try:
+            frames, _ = read_frames(session.path, ref)
+        except FramesError as exc:
+            problems.append(f"episode {ep.key}: {exc}")
+            continue
+        frames = frames[::max(1, int(every))]
+        if prepare is not None:
+            frames = np.asarray(prepare(frames))
+        if shape is None:
+            shape = frames.shape[1:]
+        elif frames.shape[1:] != shape:
+            problems.append(f"episode {ep.key}: frames {frames.shape[1:]} differ from the first episode's {shape}")
+            continue
+        g = len(keys)
+        keys.append(ep.key)
+        cloths.append(ep.cloth or "")
+        ep_labels.append(int(ep.label))
+        parts.append(frames)
+        labels.append(np.full(len(frames), int(ep.label), np.int64))
+        groups.append(np.full(len(frames), g, np.int64))
+    if not parts:
+        what = f" of cloth {cloth}" if cloth else ""
+        raise FramesError(f"no labelled episodes{what} with camera frames in {logs_dir}"
+                          + (f" ({len(problems)} left out; first: {problems[0]})" if problems else ""))
+    return FrameSet(np.concatenate(parts), np.concatenate(labels), np.concatenate(groups), keys, cloths,
+                    np.asarray(ep_labels, np.int64), problems)

@@ -1,0 +1,576 @@
+"""The image classifier (the paper's baseline): ResNet-18 with a 4-class head on webcam frames.
+
+As in the paper's appendix: a square crop around the sensor (360 x 360 px of
+the camera's frame), resized, then random 224 x 224 crops and horizontal flips
+for training and the centre crop for testing; Adam, learning rate 1e-3, batch
+64, 30 epochs; 11,178,564 trainable parameters. The two sentences of the
+paper ("resized to 224 x 224" and "random 224 x 224 crops within the 360 x
+360 image") leave no room to crop when read together; we resize the crop to
+256 and cut 224 from it, torchvision's recipe for the ImageNet-trained
+ResNets the paper fine-tuned (``ImageConfig``; a model file records what it used).
+
+A model owns its preprocessing: :class:`ImageModel` takes raw camera frames
+((n, h, w, 3) uint8 RGB) and returns classes, the same way in training,
+evaluation and the station. Its file is a safetensors file (tensors and a
+JSON metadata string, no pickle: loading it runs no code; docs/classifiers.md).
+
+torch and torchvision are imported inside the functions, so importing this
+module (and everything tactile) stays light.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from analysis.classifier import Decision, software_version
+
+__all__ = ["ImageConfig", "PAPER", "SMALL", "ImageModel", "ImageModelError", "load_image_model",
+           "train_image_model", "WindowDecider", "N_PARAMETERS", "resnet18_4"]
+
+LAYER_CLASSES = (0, 1, 2, 3)
+#: Trainable parameters of ResNet-18 with a 4-class head (the paper's count).
+N_PARAMETERS = 11_178_564
+#: ImageNet's channel means and stds: what the pretrained weights expect.
+MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
+MODEL_KIND = "resnet18"
+FORMAT = "singulate-image-model/1"
+
+
+class ImageModelError(Exception):
+    """A model file or a weights file cannot be used; one line naming the file."""
+
+
+@dataclass(frozen=True)
+class ImageConfig:
+    """Preprocessing and training settings (defaults: the paper's).
+
+    Parameters
+    ----------
+    crop : int
+        Side (px of the camera frame) of the square around the sensor; smaller
+        frames use their shorter side.
+    centre : (u, v) or None
+        Pixel of the frame the crop is centred on (None: the frame's centre,
+        where the simulated camera is aimed at the sensor).
+    resize : int
+        The crop is resized to ``resize`` x ``resize`` ...
+    size : int
+        ... and the network sees ``size`` x ``size`` of it: a random crop in
+        training, the centre in testing.
+    flip : bool
+        Random horizontal flips in training.
+    epochs, batch, lr : int, int, float
+        Adam with learning rate ``lr``.
+    val_fraction : float
+        Episodes of each class held out for validation (the split is by episode).
+    seed : int
+        Seeds the split, the initial weights and the augmentation.
+    threads : int
+        CPU threads torch may use (the lab's machines are shared).
+    """
+
+    crop: int = 360
+    centre: tuple[int, int] | None = None
+    resize: int = 256
+    size: int = 224
+    flip: bool = True
+    epochs: int = 30
+    batch: int = 64
+    lr: float = 1e-3
+    val_fraction: float = 0.2
+    seed: int = 0
+    threads: int = 2
+
+    def check(self) -> "ImageConfig":
+        if not 0 < self.size <= self.resize:
+            raise ValueError(f"image size {self.size} must be in 1..resize ({self.resize})")
+        if self.crop < 16 or self.resize < 16:
+            raise ValueError(f"crop {self.crop} and resize {self.resize} must be >= 16 px")
+        for name in ("epochs", "batch", "threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if not 0 <= self.val_fraction < 1:
+            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        return self
+
+    def preprocessing(self) -> dict:
+        """What a model file records: everything that turns a frame into the network's input."""
+        return {"crop": self.crop, "centre": None if self.centre is None else list(self.centre),
+                "resize": self.resize, "size": self.size, "mean": list(MEAN), "std": list(STD)}
+
+
+#: The paper's settings.
+PAPER = ImageConfig()
+#: A small configuration for tests and quick tries: 64 px input, 3 epochs, batch 16.
+SMALL = ImageConfig(resize=72, size=64, epochs=3, batch=16)
+
+
+def resnet18_4():
+    """torchvision's ResNet-18, its last layer replaced by 4 outputs (0-3 layers)."""
+    import torch.nn as nn
+    from torchvision.models import resnet18
+
+    net = resnet18(weights=None)
+    net.fc = nn.Linear(net.fc.in_features, len(LAYER_CLASSES))
+    return net
+
+
+def _device(device: str | None):
+    import torch
+
+    if device in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(device)
+    except RuntimeError as exc:
+        raise ValueError(f"device {device!r}: {exc}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: no CUDA GPU here")
+    return dev
+
+
+class ImageModel:
+    """A trained image classifier: raw frames in, layer counts out.
+
+    Build it with :func:`train_image_model` or :func:`load_image_model`.
+    ``predict(frames)`` gives one class per frame, ``decide(frames)`` the
+    window decision (the mode, ties to the fewest layers, as the tactile
+    model's), ``window()`` a :class:`WindowDecider` that classifies frames
+    as they arrive.
+    """
+
+    kind = MODEL_KIND
+
+    def __init__(self, net, config: ImageConfig, metadata: dict | None = None, device: str | None = None):
+        import torch
+
+        self.config = config.check()
+        self.metadata = dict(metadata or {})
+        self.device = _device(device)
+        torch.set_num_threads(self.config.threads)
+        self.net = net.to(self.device).eval()
+        self.classes = np.asarray(LAYER_CLASSES, np.int64)
+        self._lock = threading.Lock()
+
+    @property
+    def n_parameters(self) -> int:
+        return int(sum(p.numel() for p in self.net.parameters() if p.requires_grad))
+
+    # -------------------------------------------------------------- preprocessing
+    def prepare(self, frames) -> np.ndarray:
+        """Crop around the sensor and resize: (n, h, w, 3) uint8 frames -> (n, 3, resize, resize) uint8."""
+        return prepare_frames(frames, self.config)
+
+    def _input(self, prepared, train: bool = False, generator=None):
+        """The network's input from prepared frames: a random (train) or the centre crop, normalized."""
+        return network_input(prepared, self.config, self.device, train, generator)
+
+    # -------------------------------------------------------------- prediction
+    def predict(self, frames, batch: int = 32) -> np.ndarray:
+        """Class (layers pinched) of each frame in ``frames`` (n, h, w, 3) uint8."""
+        prepared = self.prepare(frames)
+        return self.predict_prepared(prepared, batch)
+
+    def predict_prepared(self, prepared: np.ndarray, batch: int = 32) -> np.ndarray:
+        import torch
+
+        out = np.empty(len(prepared), np.int64)
+        with self._lock, torch.inference_mode():
+            for i in range(0, len(prepared), batch):
+                logits = self.net(self._input(prepared[i:i + batch]))
+                out[i:i + batch] = logits.argmax(1).cpu().numpy()
+        return self.classes[out]
+
+    def decide(self, frames) -> Decision:
+        """The window decision: mode of the per-frame predictions (ties: fewest layers)."""
+        pred = self.predict(frames)
+        if pred.size == 0:
+            raise ValueError("decide: the window holds no frames")
+        return _decision(pred)
+
+    def window(self, max_batch: int = 4) -> "WindowDecider":
+        """A decider that classifies frames while the window is still open (see :class:`WindowDecider`)."""
+        return WindowDecider(self, max_batch)
+
+    # -------------------------------------------------------------- file
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the model as safetensors: the network's state dict plus JSON metadata."""
+        from safetensors.torch import save_file
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {**self.metadata, "format": FORMAT, "kind": self.kind, "classes": list(LAYER_CLASSES),
+                "preprocessing": self.config.preprocessing(), "n_parameters": self.n_parameters}
+        state = {k: v.detach().to("cpu").contiguous() for k, v in self.net.state_dict().items()}
+        tmp = path.with_name(path.name + ".tmp")
+        save_file(state, str(tmp), metadata={"singulate": json.dumps(meta, sort_keys=True)})
+        os.replace(tmp, path)  # readers never see a half-written model
+        self.metadata = meta
+        return path
+
+
+def _decision(pred: np.ndarray) -> Decision:
+    counts = np.bincount(pred, minlength=len(LAYER_CLASSES))
+    return Decision(int(np.argmax(counts)), tuple(int(c) for c in counts), pred)
+
+
+def prepare_frames(frames, config: ImageConfig) -> np.ndarray:
+    """The deterministic part of the preprocessing (crop around the sensor, resize), uint8 in and out."""
+    import torch
+    from torchvision.transforms.v2 import functional as F
+
+    frames = np.asarray(frames)
+    if frames.ndim == 3:
+        frames = frames[None]
+    if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[3] != 3:
+        raise ValueError(f"frames must be (n, h, w, 3) uint8 RGB, got {frames.shape} {frames.dtype}")
+    n, h, w, _ = frames.shape
+    side = min(config.crop, h, w)
+    cu, cv = (w // 2, h // 2) if config.centre is None else config.centre
+    left = int(np.clip(cu - side // 2, 0, w - side))
+    top = int(np.clip(cv - side // 2, 0, h - side))
+    x = torch.from_numpy(np.ascontiguousarray(frames[:, top:top + side, left:left + side])).permute(0, 3, 1, 2)
+    x = F.resize(x, [config.resize, config.resize], antialias=True)
+    return x.contiguous().numpy()
+
+
+def network_input(prepared, config: ImageConfig, device, train: bool = False, generator=None):
+    """Float input (n, 3, size, size) on ``device``: random crops and flips in training, else the centre."""
+    import torch
+    from torchvision.transforms.v2 import functional as F
+
+    x = torch.as_tensor(np.asarray(prepared))
+    s, r = config.size, config.resize
+    if train:
+        # per frame its own crop and flip (transforms.v2's RandomCrop / RandomHorizontalFlip, drawn
+        # from our generator so a seed repeats a training run)
+        offs = torch.randint(0, r - s + 1, (len(x), 2), generator=generator)
+        flips = torch.rand(len(x), generator=generator) < 0.5 if config.flip else torch.zeros(len(x), dtype=torch.bool)
+        parts = []
+        for i in range(len(x)):
+            t, left = int(offs[i, 0]), int(offs[i, 1])
+            img = x[i, :, t:t + s, left:left + s]
+            parts.append(F.horizontal_flip(img) if flips[i] else img)
+        x = torch.stack(parts)
+    else:
+        x = F.center_crop(x, [s, s])
+    x = F.to_dtype(x.to(device), torch.float32, scale=True)
+    return F.normalize(x, list(MEAN), list(STD))
+
+
+# ---------------------------------------------------------------- the window, frame by frame
+
+class WindowDecider:
+    """Classifies a decision window's frames as they arrive, on a worker thread.
+
+    ``add(frames)`` while the window is open; ``decide()`` after it closed waits
+    only for the frames not yet classified (the last one or two when the
+    classifier keeps up) and returns the mode over all of them. One window per
+    decider; ``close()`` (or ``decide``) ends the worker.
+    """
+
+    def __init__(self, model: ImageModel, max_batch: int = 4):
+        self.model, self.max_batch = model, int(max_batch)
+        self._pending: list[np.ndarray] = []
+        self._preds: list[np.ndarray] = []
+        self._cv = threading.Condition()
+        self._closed = False
+        self._busy = False
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._work, name="image-window", daemon=True)
+        self._thread.start()
+
+    def add(self, frames) -> None:
+        frames = np.asarray(frames)
+        if frames.ndim == 3:
+            frames = frames[None]
+        with self._cv:
+            if self._closed:
+                raise RuntimeError("this window is decided already")
+            self._pending.extend(frames)
+            self._cv.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._cv:
+                while not self._pending and not self._closed:
+                    self._cv.wait()
+                if not self._pending and self._closed:
+                    return
+                take = self._pending[:self.max_batch]
+                del self._pending[:self.max_batch]
+                self._busy = True
+            try:
+                pred = self.model.predict(np.stack(take))
+            except BaseException as exc:  # handed to decide()
+                pred = None
+                self.error = exc
+            with self._cv:
+                if pred is not None:
+                    self._preds.append(pred)
+                self._busy = False
+                self._cv.notify_all()
+
+    def decide(self, timeout: float | None = None) -> Decision:
+        """The mode over every frame added; waits for the backlog (``TimeoutError`` after ``timeout`` s)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+            while (self._pending or self._busy) and self.error is None:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    raise TimeoutError(f"{len(self._pending)} frames still unclassified")
+                self._cv.wait(left)
+            if self.error is not None:
+                raise self.error
+            pred = np.concatenate(self._preds) if self._preds else np.empty(0, np.int64)
+        if pred.size == 0:
+            raise ValueError("decide: the window holds no frames")
+        return _decision(pred)
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._pending.clear()
+            self._cv.notify_all()
+
+
+# ---------------------------------------------------------------- files
+
+def read_metadata(path: str | os.PathLike) -> dict:
+    """A model file's metadata (training, validation confusion) without torch or the weights."""
+    from safetensors import SafetensorError, safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise ImageModelError(f"{path}: no such model file")
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            raw = (f.metadata() or {}).get("singulate")
+        meta = json.loads(raw)
+    except (SafetensorError, OSError, TypeError, ValueError) as exc:
+        raise ImageModelError(f"{path}: not an image model file ({exc.__class__.__name__})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ImageModelError(f"{path}: not a {FORMAT} file")
+    return meta
+
+
+def load_image_model(path: str | os.PathLike, device: str | None = None) -> ImageModel:
+    """Load a model file written by :meth:`ImageModel.save` (safetensors: no code runs)."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file, safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise ImageModelError(f"{path}: no such model file")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            raw = (f.metadata() or {}).get("singulate")
+        state = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise ImageModelError(f"{path}: not an image model file ({exc})") from None
+    try:
+        meta = json.loads(raw)
+    except (TypeError, ValueError):
+        raise ImageModelError(f"{path}: safetensors file without singulate metadata") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("kind") != MODEL_KIND:
+        raise ImageModelError(f"{path}: format {meta.get('format') if isinstance(meta, dict) else None!r}, "
+                              f"expected {FORMAT!r}")
+    pre = meta.get("preprocessing") or {}
+    try:
+        centre = pre.get("centre")
+        config = ImageConfig(crop=int(pre["crop"]), centre=None if centre is None else tuple(int(v) for v in centre),
+                             resize=int(pre["resize"]), size=int(pre["size"])).check()
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ImageModelError(f"{path}: bad preprocessing metadata ({exc})") from None
+    net = resnet18_4()
+    try:
+        net.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise ImageModelError(f"{path}: weights do not fit ResNet-18 with 4 classes ({first})") from None
+    return ImageModel(net, config, meta, device)
+
+
+def load_pretrained(net, path: str | os.PathLike) -> dict:
+    """ImageNet weights from a local file in torchvision's format (``resnet18-f37072fd.pth``).
+
+    Every layer but the last is taken; the 1000-class ``fc`` is left out (the
+    head is new). Loaded with ``torch.load(weights_only=True)``: tensors only,
+    no code. Returns what was loaded.
+    """
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise ImageModelError(f"--pretrained {path}: no such file (nothing is downloaded; give torchvision's "
+                              "resnet18-f37072fd.pth)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several unrelated types for a bad file
+        raise ImageModelError(f"--pretrained {path}: not a torch weights file ({exc.__class__.__name__})") from None
+    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
+        state = state["state_dict"]
+    if not isinstance(state, dict):
+        raise ImageModelError(f"--pretrained {path}: holds a {type(state).__name__}, not a state dict")
+    body = {k: v for k, v in state.items() if not k.startswith("fc.")}
+    own = {k for k in net.state_dict() if not k.startswith("fc.")}
+    missing, unexpected = sorted(own - set(body)), sorted(set(body) - own)
+    if missing or unexpected:
+        raise ImageModelError(f"--pretrained {path}: not ResNet-18 weights (missing {missing[:3]}, "
+                              f"unexpected {unexpected[:3]})")
+    try:
+        net.load_state_dict(body, strict=False)
+    except RuntimeError as exc:
+        raise ImageModelError(f"--pretrained {path}: {str(exc).splitlines()[0]}") from None
+    return {"file": str(path), "layers": len(body)}
+
+
+# ---------------------------------------------------------------- training
+
+@dataclass
+class TrainReport:
+    """What :func:`train_image_model` did: the split, each epoch's losses, the validation result."""
+
+    train_episodes: list[str]
+    val_episodes: list[str]
+    history: list[dict] = field(default_factory=list)
+    val_confusion: list | None = None
+    val_balanced_accuracy: float | None = None
+    pretrained: dict | None = None
+    device: str = "cpu"
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def split_episodes(episode_labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+    """Validation episodes: ``fraction`` of each class's (at least one of a class with two or more)."""
+    rng = np.random.default_rng(seed)
+    val = []
+    for c in np.unique(episode_labels):
+        eps = np.flatnonzero(episode_labels == c)
+        k = int(round(fraction * len(eps)))
+        if fraction > 0 and len(eps) >= 2:
+            k = min(max(k, 1), len(eps) - 1)
+        val.extend(rng.permutation(eps)[:k].tolist())
+    return np.sort(np.asarray(val, np.int64))
+
+
+def confusion(y_true: np.ndarray, y_pred: np.ndarray) -> np.ndarray:
+    """Row-normalized confusion (rows true 0-3, columns predicted); NaN rows for absent classes."""
+    m = np.zeros((len(LAYER_CLASSES), len(LAYER_CLASSES)))
+    np.add.at(m, (y_true, y_pred), 1)
+    with np.errstate(invalid="ignore"):
+        return m / m.sum(axis=1, keepdims=True)
+
+
+def balanced_accuracy(conf: np.ndarray) -> float:
+    return float(np.nanmean(np.diagonal(conf)))
+
+
+def train_image_model(frame_set, config: ImageConfig = PAPER, pretrained: str | os.PathLike | None = None,
+                      device: str | None = None, progress: Callable[[dict], None] | None = None,
+                      stop: threading.Event | None = None) -> tuple[ImageModel, TrainReport]:
+    """Train ResNet-18 on a :class:`analysis.frames.FrameSet` whose frames are already ``prepare``-d.
+
+    The validation episodes (``config.val_fraction`` of each class) are never
+    trained on; after each epoch ``progress`` gets ``{"epoch", "train_loss",
+    "val_loss", "val_balanced_accuracy", "seconds"}``. ``stop`` (set from
+    another thread) ends training after the current batch; the model as it is
+    then is returned.
+    """
+    import torch
+    import torch.nn.functional as nnF
+
+    config = config.check()
+    torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    gen = torch.Generator().manual_seed(config.seed)
+    dev = _device(device)
+    x_all = np.asarray(frame_set.frames)
+    if x_all.ndim != 4 or x_all.shape[1] != 3 or x_all.shape[2] != config.resize:
+        raise ValueError(f"frames must be prepared to (n, 3, {config.resize}, {config.resize}), got {x_all.shape}")
+    val_eps = split_episodes(frame_set.episode_labels, config.val_fraction, config.seed)
+    is_val = np.isin(frame_set.groups, val_eps)
+    tr, va = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    if tr.size == 0:
+        raise ValueError("no training frames left after the validation split")
+    net = resnet18_4()
+    loaded = load_pretrained(net, pretrained) if pretrained is not None else None
+    model = ImageModel(net, config, device=str(dev))
+    opt = torch.optim.Adam(model.net.parameters(), lr=config.lr)
+    labels = torch.as_tensor(frame_set.labels)
+    report = TrainReport([frame_set.episode_keys[i] for i in np.setdiff1d(np.arange(frame_set.n_episodes), val_eps)],
+                         [frame_set.episode_keys[i] for i in val_eps], pretrained=loaded, device=str(dev))
+    t_start = time.monotonic()
+    for epoch in range(1, config.epochs + 1):
+        t0 = time.monotonic()
+        model.net.train()
+        order = tr[torch.randperm(len(tr), generator=gen).numpy()]
+        loss_sum, seen = 0.0, 0
+        for i in range(0, len(order), config.batch):
+            if stop is not None and stop.is_set():
+                break
+            idx = order[i:i + config.batch]
+            x = model._input(x_all[idx], train=True, generator=gen)
+            loss = nnF.cross_entropy(model.net(x), labels[idx].to(dev))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            loss_sum, seen = loss_sum + float(loss.detach()) * len(idx), seen + len(idx)
+        model.net.eval()
+        row = {"epoch": epoch, "train_loss": loss_sum / max(1, seen),
+               "val_loss": None, "val_balanced_accuracy": None}
+        if va.size:
+            vl, pred = _evaluate(model, x_all[va], labels[va])
+            conf = confusion(frame_set.labels[va], pred)
+            row.update(val_loss=vl, val_balanced_accuracy=balanced_accuracy(conf))
+            report.val_confusion = [[None if v != v else float(v) for v in r] for r in conf]
+            report.val_balanced_accuracy = row["val_balanced_accuracy"]
+        row["seconds"] = time.monotonic() - t0
+        report.history.append(row)
+        if progress is not None:
+            progress(row)
+        if stop is not None and stop.is_set():
+            break
+    report.seconds = time.monotonic() - t_start
+    model.metadata = {"software_version": software_version(), "created": time.time(),
+                      "training": {**frame_set.summary(), "train_episodes": report.train_episodes,
+                                   "val_episodes": report.val_episodes, "epochs": len(report.history),
+                                   "batch": config.batch, "lr": config.lr, "flip": config.flip,
+                                   "seed": config.seed, "pretrained": loaded, "seconds": round(report.seconds, 1),
+                                   "history": report.history},
+                      "val": {"confusion": report.val_confusion, "classes": list(LAYER_CLASSES),
+                              "balanced_accuracy": report.val_balanced_accuracy}}
+    return model, report
+
+
+def _evaluate(model: ImageModel, prepared: np.ndarray, labels, batch: int = 64) -> tuple[float, np.ndarray]:
+    import torch
+    import torch.nn.functional as nnF
+
+    total, preds = 0.0, []
+    with torch.inference_mode():
+        for i in range(0, len(prepared), batch):
+            logits = model.net(model._input(prepared[i:i + batch]))
+            total += float(nnF.cross_entropy(logits, labels[i:i + batch].to(model.device), reduction="sum"))
+            preds.append(logits.argmax(1).cpu().numpy())
+    return total / len(prepared), np.concatenate(preds)
+
+
+def with_overrides(config: ImageConfig, **kw) -> ImageConfig:
+    """``config`` with the given settings changed (``None`` keeps the setting)."""
+    return replace(config, **{k: v for k, v in kw.items() if v is not None}).check()

@@ -1,0 +1,200 @@
+"""The image classifier: ResNet-18's size, its preprocessing, training, its file, its window decision.
+
+Everything runs on the CPU in the small configuration (64 px input) on a few
+simulated episodes, so the module takes seconds, not the paper's hours.
+"""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="the image path needs torch: pip install -e '.[test]'")
+
+from analysis.frames import FramesError, load_frame_set, orphans, read_frames, write_frames  # noqa: E402
+from analysis.image_model import (N_PARAMETERS, SMALL, ImageModelError,  # noqa: E402
+                                  load_image_model, load_pretrained, network_input, prepare_frames,
+                                  resnet18_4, train_image_model)
+from tests.helpers import REPO  # noqa: E402
+
+TINY = replace(SMALL, epochs=6, batch=8, val_fraction=0.0, threads=2)
+
+
+@pytest.fixture(scope="module")
+def sim_logs(tmp_path_factory):
+    """Two simulated episodes per intended label, 3 frames each, 160 x 120 frames."""
+    from station.sim_episodes import record_episodes
+
+    logs = tmp_path_factory.mktemp("sim-images")
+    record_episodes(logs, "gray_towel", per_label=2, seed=4, frames_per_episode=3, width=160, height=120)
+    return logs
+
+
+@pytest.fixture(scope="module")
+def trained(sim_logs):
+    fs = load_frame_set(sim_logs, prepare=lambda f: prepare_frames(f, TINY))
+    model, report = train_image_model(fs, TINY)
+    return fs, model, report
+
+
+def test_resnet18_with_a_four_class_head_has_the_papers_parameter_count():
+    net = resnet18_4()
+    assert sum(p.numel() for p in net.parameters() if p.requires_grad) == N_PARAMETERS == 11_178_564
+    assert net.fc.out_features == 4
+
+
+def test_a_forward_and_backward_pass_gives_four_logits_and_gradients():
+    net = resnet18_4()
+    x = torch.randn(2, 3, 64, 64)
+    logits = net(x)
+    assert logits.shape == (2, 4)
+    torch.nn.functional.cross_entropy(logits, torch.tensor([0, 3])).backward()
+    assert net.conv1.weight.grad is not None and net.conv1.weight.grad.abs().sum() > 0
+    assert net.fc.weight.grad.abs().sum() > 0
+
+
+def test_preprocessing_crops_around_the_sensor_resizes_and_crops_or_flips():
+    frames = np.zeros((3, 480, 640, 3), np.uint8)
+    frames[:, 240, 320] = 255                       # the frame's centre: where the sensor is
+    frames[:, 60:420, 140:150] = 100                # the crop's left edge (u 140..499), not its right
+    cfg = replace(SMALL, crop=360, resize=72, size=64)
+    p = prepare_frames(frames, cfg)
+    assert p.shape == (3, 3, 72, 72) and p.dtype == np.uint8
+    assert p[0, :, :, :3].mean() > 60 and p[0, :, :, -3:].mean() < 1   # left band in, right side empty
+    test = network_input(p, cfg, "cpu", train=False)
+    assert test.shape == (3, 3, 64, 64) and torch.equal(test[0], network_input(p, cfg, "cpu")[0])
+    gen = torch.Generator().manual_seed(0)
+    train = network_input(np.repeat(p[:1], 16, 0), cfg, "cpu", train=True, generator=gen)
+    assert train.shape == (16, 3, 64, 64)
+    left_heavy = (train[:, :, :, :8].mean(dim=(1, 2, 3)) > train[:, :, :, -8:].mean(dim=(1, 2, 3)))
+    assert 0 < int(left_heavy.sum()) < 16           # some flipped, some not
+    small = prepare_frames(np.zeros((1, 120, 160, 3), np.uint8), cfg)   # frame smaller than the crop
+    assert small.shape == (1, 3, 72, 72)
+
+
+def test_training_on_a_tiny_simulated_set_lowers_the_loss(trained):
+    fs, model, report = trained
+    assert fs.n_episodes == 8 and len(fs.labels) == 24
+    losses = [row["train_loss"] for row in report.history]
+    assert len(losses) == TINY.epochs and losses[-1] < 0.7 * losses[0]
+
+
+def test_the_model_file_round_trips_and_loads_no_code(trained, sim_logs, tmp_path):
+    fs, model, _ = trained
+    path = model.save(tmp_path / "image.safetensors")
+    assert path.read_bytes()[:8] and b"singulate-image-model/1" in path.read_bytes()[:20000]
+    back = load_image_model(path)
+    frames, _ = read_frames(next(p for p in sim_logs.iterdir() if p.is_dir()),
+                            next(iter(_episode_refs(sim_logs))))
+    assert np.array_equal(back.predict(frames), model.predict(frames))
+    assert back.config.preprocessing() == model.config.preprocessing()
+    assert back.metadata["training"]["episodes"] == 8 and back.n_parameters == N_PARAMETERS
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{not json")
+    with pytest.raises(ImageModelError, match="bad.safetensors"):
+        load_image_model(bad)
+    from safetensors.torch import save_file
+    save_file({"w": torch.zeros(2)}, str(tmp_path / "other.safetensors"))
+    with pytest.raises(ImageModelError, match="without singulate metadata"):
+        load_image_model(tmp_path / "other.safetensors")
+
+
+def _episode_refs(logs):
+    from analysis.logs import read_logs
+    return [ep.record["frames"] for ep in read_logs(logs).episodes()]
+
+
+def test_decide_is_the_mode_and_the_window_decider_agrees(trained, sim_logs):
+    fs, model, _ = trained
+    session = next(p for p in sim_logs.iterdir() if p.is_dir())
+    frames = np.concatenate([read_frames(session, r)[0] for r in _episode_refs(sim_logs)[:3]])
+    whole = model.decide(frames)
+    assert sum(whole.counts) == len(frames) and whole.counts[whole.mode] == max(whole.counts)
+    w = model.window(max_batch=2)
+    for i in range(0, len(frames), 2):
+        w.add(frames[i:i + 2])
+    d = w.decide(timeout=60)
+    assert d.mode == whole.mode and d.counts == whole.counts
+    with pytest.raises(ValueError, match="no frames"):
+        model.window().decide(timeout=5)
+
+
+def test_pretrained_weights_come_from_a_local_torchvision_file(tmp_path):
+    from torchvision.models import resnet18
+
+    imagenet_like = resnet18(weights=None)              # 1000 classes, torchvision's layout
+    path = tmp_path / "resnet18-f37072fd.pth"
+    torch.save(imagenet_like.state_dict(), path)
+    net = resnet18_4()
+    got = load_pretrained(net, path)
+    assert got["layers"] == len([k for k in imagenet_like.state_dict() if not k.startswith("fc.")])
+    assert torch.equal(net.conv1.weight, imagenet_like.conv1.weight) and net.fc.out_features == 4
+    with pytest.raises(ImageModelError, match="no such file.*nothing is downloaded"):
+        load_pretrained(resnet18_4(), tmp_path / "missing.pth")
+    torch.save({"conv9.weight": torch.zeros(1)}, tmp_path / "junk.pth")
+    with pytest.raises(ImageModelError, match="not ResNet-18 weights"):
+        load_pretrained(resnet18_4(), tmp_path / "junk.pth")
+
+
+def test_frames_files_round_trip_and_damage_is_named(tmp_path):
+    frames = np.random.default_rng(0).integers(0, 256, (4, 12, 16, 3), dtype=np.uint8)
+    ref = write_frames(tmp_path, frames, np.arange(4) * 0.02)
+    assert ref["file"].startswith("frames/") and ref["n"] == 4 and ref["shape"] == [12, 16, 3]
+    got, t = read_frames(tmp_path, ref)
+    assert np.array_equal(got, frames) and np.allclose(t, np.arange(4) * 0.02)
+    assert orphans(tmp_path, [{"type": "episode", "frames": ref}]) == []
+    assert len(orphans(tmp_path, [])) == 1               # written, its record never was (a crash)
+    path = tmp_path / ref["file"]
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(FramesError, match="checksum"):
+        read_frames(tmp_path, ref)
+    path.unlink()
+    with pytest.raises(FramesError, match="missing"):
+        read_frames(tmp_path, ref)
+    with pytest.raises(FramesError, match="not frames/<name>.npz"):
+        read_frames(tmp_path, {**ref, "file": "../../etc/passwd"})
+    with pytest.raises(FramesError, match=r"\(n, h, w, 3\) uint8"):
+        write_frames(tmp_path, frames.astype(np.float32), np.arange(4))
+
+
+def test_a_damaged_episode_is_left_out_and_named(sim_logs, tmp_path):
+    import shutil
+
+    logs = tmp_path / "logs"
+    shutil.copytree(sim_logs, logs)
+    session = next(p for p in logs.iterdir() if p.is_dir())
+    first = _episode_refs(logs)[0]
+    (session / first["file"]).unlink()
+    fs = load_frame_set(logs, prepare=lambda f: prepare_frames(f, TINY))
+    assert fs.n_episodes == 7 and len(fs.problems) == 1 and "missing" in fs.problems[0]
+
+
+def singulate(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "station.cli", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_train_image_and_eval_image_from_the_command_line(sim_logs, tmp_path):
+    out = tmp_path / "m.safetensors"
+    r = singulate("analysis", "train-image", "--logs", str(sim_logs), "--small", "--epochs", "1",
+                  "--out", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["n_parameters"] == N_PARAMETERS and report["training"]["epochs"] == 1
+    assert report["training"]["pretrained"] is None and out.is_file() and "from scratch" in r.stderr
+    ev = singulate("analysis", "eval-image", "--model", str(out), "--logs", str(sim_logs), "--json")
+    assert ev.returncode == 0, ev.stderr
+    res = json.loads(ev.stdout)
+    assert res["classes"] == [0, 1, 2, 3] and len(res["confusion"]) == 4
+    assert res["episodes"] == len(report["training"]["val_episodes"])   # the training episodes left out
+    fig = tmp_path / "confusion.txt"
+    pl = singulate("analysis", "plot", "confusion", "--model", str(out), "--save", str(fig))
+    assert pl.returncode == 0, pl.stderr
+    assert fig.is_file() and "validation confusion" in fig.read_text()
+    none = singulate("analysis", "train-image", "--logs", str(tmp_path / "empty"), "--small")
+    assert none.returncode == 1 and none.stderr.count("\n") == 1 and "does not exist" in none.stderr
