@@ -273,10 +273,15 @@ def network_input(prepared, config: ImageConfig, device, train: bool = False, ge
 class WindowDecider:
     """Classifies a decision window's frames as they arrive, on a worker thread.
 
-    ``add(frames)`` while the window is open; ``decide()`` after it closed waits
-    only for the frames not yet classified (the last one or two when the
-    classifier keeps up) and returns the mode over all of them. One window per
-    decider; ``close()`` (or ``decide``) ends the worker.
+    ``add(frames)`` while the window is open; ``decide()`` after it closed
+    returns the mode over the frames classified. A classifier that keeps up
+    with the camera has at most the last frame or two left then. One that
+    cannot (ResNet-18 at 224 px on two busy CPU cores against 50 frames/s)
+    would make the decision wait for its backlog, so by default ``decide``
+    drops the backlog but the newest frame (``skipped`` counts them) and waits
+    only for the batch in flight and that frame; ``decide(keep_all=True)``
+    waits for every frame. One window per decider; ``close()`` (or
+    ``decide``) ends the worker.
     """
 
     def __init__(self, model: ImageModel, max_batch: int = 4):
@@ -286,6 +291,7 @@ class WindowDecider:
         self._cv = threading.Condition()
         self._closed = False
         self._busy = False
+        self.skipped = 0
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._work, name="image-window", daemon=True)
         self._thread.start()
@@ -321,11 +327,14 @@ class WindowDecider:
                 self._busy = False
                 self._cv.notify_all()
 
-    def decide(self, timeout: float | None = None) -> Decision:
-        """The mode over every frame added; waits for the backlog (``TimeoutError`` after ``timeout`` s)."""
+    def decide(self, timeout: float | None = None, keep_all: bool = False) -> Decision:
+        """The mode over the frames classified (all of them with ``keep_all``); ``TimeoutError`` after ``timeout`` s."""
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._cv:
             self._closed = True
+            if not keep_all and len(self._pending) > 1:
+                self.skipped += len(self._pending) - 1
+                del self._pending[:-1]
             self._cv.notify_all()
             while (self._pending or self._busy) and self.error is None:
                 left = None if deadline is None else deadline - time.monotonic()

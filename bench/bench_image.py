@@ -10,7 +10,9 @@ input size (224 = the paper's) on 640 x 480 simulated frames:
 3. ``WindowDecider``: the window's frames fed as a camera delivers them (one
    every 20 ms), classified on a worker thread while the window is open; the
    latency from the window's last frame to the decision (median and max over
-   ``--windows`` windows), and how many frames were still unclassified then;
+   ``--windows`` windows), how many frames were still waiting then, and how
+   many were classified -- waiting for every frame, and dropping the backlog
+   but the newest (the default);
 4. training: one pass of ``--train-frames`` frames (batch 32, random crops and
    flips, Adam), ms per frame, and the epoch time this means for the
    simulated training set (``--set-frames``, default 800 = 200 episodes x 4).
@@ -86,21 +88,24 @@ def main(argv=None) -> int:
         ts.append(time.perf_counter() - t)
     print(f"decide({WINDOW_FRAMES} frames) after the window:  {med(ts):8.1f} ms")
 
-    lat, left = [], []
-    for _ in range(args.windows):
-        w = model.window(max_batch=4)
-        t_next = time.perf_counter()
-        for f in frames:
-            t_next += FRAME_PERIOD_S
-            time.sleep(max(0.0, t_next - time.perf_counter()))
-            w.add(f)
-        t_end = time.perf_counter()
-        left.append(len(w._pending) + (4 if w._busy else 0))
-        w.decide(timeout=60)
-        lat.append(time.perf_counter() - t_end)
-    print(f"WindowDecider, frames every {1000 * FRAME_PERIOD_S:.0f} ms: latency from the last frame to the decision "
-          f"median {med(lat):.1f} ms, max {1000 * max(lat):.1f} ms; frames unclassified at the window's end "
-          f"(at most) median {statistics.median(left):.0f}")
+    for keep_all in (True, False):
+        lat, left, skipped = [], [], []
+        for _ in range(args.windows):
+            w = model.window(max_batch=2)
+            t_next = time.perf_counter()
+            for f in frames:
+                t_next += FRAME_PERIOD_S
+                time.sleep(max(0.0, t_next - time.perf_counter()))
+                w.add(f)
+            t_end = time.perf_counter()
+            left.append(len(w._pending))
+            w.decide(timeout=60, keep_all=keep_all)
+            lat.append(time.perf_counter() - t_end)
+            skipped.append(w.skipped)
+        print(f"WindowDecider ({'every frame' if keep_all else 'backlog dropped'}), a frame every "
+              f"{1000 * FRAME_PERIOD_S:.0f} ms: window end -> decision median {med(lat):.1f} ms, "
+              f"max {1000 * max(lat):.1f} ms; waiting at the end: median {statistics.median(left):.0f} frames; "
+              f"classified median {WINDOW_FRAMES - statistics.median(skipped):.0f} of {WINDOW_FRAMES}")
 
     x = model.prepare(sim_frames(min(args.train_frames, 16)))
     x = np.concatenate([x] * int(np.ceil(args.train_frames / len(x))))[:args.train_frames]

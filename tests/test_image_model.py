@@ -116,8 +116,12 @@ def test_decide_is_the_mode_and_the_window_decider_agrees(trained, sim_logs):
     w = model.window(max_batch=2)
     for i in range(0, len(frames), 2):
         w.add(frames[i:i + 2])
-    d = w.decide(timeout=60)
-    assert d.mode == whole.mode and d.counts == whole.counts
+    d = w.decide(timeout=60, keep_all=True)
+    assert d.mode == whole.mode and d.counts == whole.counts and w.skipped == 0
+    behind = model.window(max_batch=1)
+    behind.add(frames)                       # all at once: more than it can classify before decide()
+    quick = behind.decide(timeout=60)
+    assert sum(quick.counts) + behind.skipped == len(frames) and sum(quick.counts) >= 1
     with pytest.raises(ValueError, match="no frames"):
         model.window().decide(timeout=5)
 
