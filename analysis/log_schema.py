@@ -142,6 +142,18 @@ def readings(v) -> str | None:
     return what if len(lengths) > 1 else None
 
 
+def frames_ref(v) -> str | None:
+    """A reference to camera frames beside the log (``analysis.frames``)."""
+    what = "a frames reference {file: 'frames/<name>.npz', n: int >= 1, shape: [h, w, 3], sha256: hex}"
+    if not isinstance(v, dict) or not isinstance(v.get("file"), str) or not v["file"].startswith("frames/"):
+        return what
+    shape = v.get("shape")
+    if (not _is_int(v.get("n")) or v["n"] < 1 or not isinstance(shape, list) or len(shape) != 3
+            or not all(_is_int(d) and d > 0 for d in shape) or not isinstance(v.get("sha256"), str)):
+        return what
+    return None
+
+
 # ----------------------------------------------------------------- the schemas
 
 
@@ -199,6 +211,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "t_open": opt(nullable(number(finite=False))),
         "gaps": opt(integer(0)),
         "sim_truth": opt(nullable(mapping)),
+        "frames": opt(frames_ref),
         "source": opt(text),
     },
     "label": {**_EPISODE_REF, "label": req(nullable(label)), "by": opt(text), "reason": opt(nullable(text))},

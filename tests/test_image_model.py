@@ -202,3 +202,15 @@ def test_train_image_and_eval_image_from_the_command_line(sim_logs, tmp_path):
     assert fig.is_file() and "validation confusion" in fig.read_text()
     none = singulate("analysis", "train-image", "--logs", str(tmp_path / "empty"), "--small")
     assert none.returncode == 1 and none.stderr.count("\n") == 1 and "does not exist" in none.stderr
+
+
+def test_the_log_refuses_an_episode_whose_frames_reference_is_malformed(tmp_path):
+    from analysis.logs import SessionLog
+
+    log = SessionLog.create(tmp_path, cloth="gray_towel", operator="test")
+    ref = write_frames(log.path, np.zeros((1, 4, 4, 3), np.uint8), np.zeros(1))
+    log.append({"type": "episode", "cloth": "gray_towel", "label": 1, "frames": ref})
+    for bad in ({"file": "/etc/passwd", "n": 1, "shape": [4, 4, 3], "sha256": "x"}, {**ref, "n": 0}, "frames/x.npz"):
+        with pytest.raises(ValueError, match="frames"):
+            log.append({"type": "episode", "cloth": "gray_towel", "label": 1, "frames": bad})
+    log.close()
