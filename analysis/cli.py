@@ -113,7 +113,8 @@ def _load(module: str):
 
 #: Third-party packages the analysis verbs need, and the extra that installs them.
 EXTRA_OF = {"sklearn": "analysis", "scipy": "analysis", "skops": "analysis", "numba": "analysis",
-             "matplotlib": "analysis", "plotext": "analysis", "threadpoolctl": "analysis"}
+             "matplotlib": "analysis", "plotext": "analysis", "threadpoolctl": "analysis",
+             "torch": "image", "torchvision": "image", "safetensors": "image"}
 
 
 def missing_extra(module: str) -> str:

@@ -48,13 +48,8 @@ def evaluate(model, frames) -> dict:
 
 
 def run(args) -> int:
-    try:
-        from analysis.frames import FramesError, FrameSet, load_frame_set
-        from analysis.image_model import ImageModelError, load_image_model
-    except ImportError as exc:
-        print(f"eval-image: needs torch and torchvision ({exc.name} is missing): pip install -e '.[image]'",
-              file=sys.stderr)
-        return 2
+    from analysis.frames import FramesError, FrameSet, load_frame_set
+    from analysis.image_model import ImageModelError, load_image_model
     from analysis.progress import stop_on_interrupt
 
     if args.every < 1:

@@ -62,13 +62,8 @@ def config_from(args):
 
 
 def run(args) -> int:
-    try:
-        from analysis.frames import FramesError, load_frame_set
-        from analysis.image_model import ImageModelError, prepare_frames, train_image_model
-    except ImportError as exc:
-        print(f"train-image: needs torch and torchvision ({exc.name} is missing): pip install -e '.[image]'",
-              file=sys.stderr)
-        return 2
+    from analysis.frames import FramesError, load_frame_set
+    from analysis.image_model import ImageModelError, prepare_frames, train_image_model
     from analysis.progress import stop_on_interrupt
 
     if args.every < 1:
