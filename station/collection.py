@@ -255,30 +255,16 @@ class Collection:
 
     # ------------------------------------------------------------ resume
 
-    def replay(self, rec: dict) -> None:
-        """Fold one logged record of this part into the state (resume)."""
-        kind, rid = rec.get("type"), rec.get("id")
-        if kind == "episode":
-            readings = rec.get("readings") or {}
-            b = readings.get("b")
-            n = int(b.shape[0]) if hasattr(b, "shape") else 0
-            self._episodes[rid] = _Episode(rid, len(self._episodes) + 1, rec.get("cloth", ""),
-                                           int(rec.get("intended_layers", 0)),
-                                           float(rec.get("height_m", math.nan)), n, rec.get("label"),
-                                           truth=rec.get("sim_truth"))
-        elif kind in ("label", "discard", "restore"):
-            ep = self._episodes.get(rec.get("episode"))
-            if ep is None:
-                return
-            undo_of = rec.get("undo_of")
-            if undo_of is not None:
-                if self._undo and self._undo[-1]["id"] == undo_of:
-                    self._undo.pop()
-            else:
-                previous = ep.label if kind == "label" else ep.discarded
-                self._undo.append({"id": rid, "episode": ep.episode_id, "kind": kind,
-                                   "previous": previous})
-            if kind == "label":
-                ep.label = rec.get("label")
-            else:
-                ep.discarded = kind == "discard"
+    def restore(self, state) -> None:
+        """Take the episodes, labels, discards and the undo history of a resumed session
+        from its folded state (``analysis.session_state``)."""
+        with self._lock:
+            for ep in state.episodes:
+                height = ep.height_m
+                self._episodes[ep.id] = _Episode(
+                    ep.id, ep.number, ep.cloth or "", int(ep.intended_layers or 0),
+                    math.nan if height is None else float(height), ep.n_readings, ep.label,
+                    ep.discarded, ep.sim_truth)
+            self._undo = [{"id": step.id, "episode": step.episode.id, "kind": step.kind,
+                           "previous": step.previous}
+                          for step in state.undo if step.episode.id in self._episodes]

@@ -133,13 +133,13 @@ class Engine:
         already started.
         """
         from analysis.logs import SessionLog
+        from analysis.session_state import fold_session
 
         log = SessionLog.open(Path(session_dir))
         engine = cls(rig, log, config=config, model=model, seed=seed, control=control)
-        for rec in log.records:
-            engine.collection.replay(rec)
-            engine.experiments.replay(rec)
-        engine.experiments.close_unfinished("session ended before an outcome was recorded")
+        state = fold_session(log.records, engine.session_id)   # the analysis' own reducer
+        engine.collection.restore(state)
+        engine.experiments.restore(state)
         return engine
 
     # ------------------------------------------------------------ the session

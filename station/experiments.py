@@ -22,6 +22,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
+from analysis.session_state import INTERRUPTED_REASON
 from analysis.vocabulary import check_outcome
 from station.events import (AttemptMade, EngineEvent, ExperimentStarted, OutcomeRecorded, Step,
                             TrialAborted, TrialFinished, TrialInterrupted, TrialStarted)
@@ -141,7 +142,6 @@ class Experiments:
         self._experiments: list[_Experiment] = []
         self._trial: _Trial | None = None          # the current (not yet judged) trial
         self._last_judged: _Trial | None = None    # the trial whose outcome may be corrected
-        self._by_id: dict[str, _Trial] = {}        # every trial of the session, for replay
         self.detach = control.on_emergency_stop(self._on_emergency_stop)
 
     # ------------------------------------------------------------ views
@@ -468,63 +468,55 @@ class Experiments:
 
     # ------------------------------------------------------------ resume
 
-    def replay(self, rec: dict) -> None:
-        """Fold one logged record of this part into the state (resume)."""
-        kind = rec.get("type")
-        if kind == "experiment":
-            methods = tuple(rec["methods"])
-            exp = _Experiment(rec["experiment"], int(rec["target_k"]), rec["cloth"], methods,
-                              int(rec["trials_per_method"]), int(rec["seed"]),
-                              heights_from_record(rec.get("heights"), self.heights),
-                              TrialSchedule(methods, int(rec["trials_per_method"]),
-                                            int(rec["seed"])))
-            self._experiments.append(exp)
-        elif kind == "trial_start":
-            exp = next((e for e in self._experiments if e.experiment_id == rec.get("experiment")),
-                       None)
-            if exp is None:
-                return
-            index = int(rec["index"])
-            trial = _Trial(rec["trial"], exp, index, rec["method"], int(rec.get("block", 0)),
-                           int(rec.get("policy_seed", exp.schedule.trial_seed(index))))
-            exp.trials.append(trial)
-            exp.next_index = max(exp.next_index, index + 1)
-            self._by_id[trial.trial_id] = trial
-            self._trial = trial
-        elif kind in ("attempt", "outcome", "outcome_correction", "trial_aborted",
-                      "trial_interrupted"):
-            t = self._by_id.get(rec.get("trial"))
-            if t is None:
-                return
-            if kind == "attempt":
-                counts = tuple(int(v) for v in (rec.get("counts") or ()))
-                t.attempts.append(AttemptView(int(rec["n"]), float(rec["height_m"]),
-                                              rec.get("decision"), counts, rec.get("action", ""),
-                                              int(rec.get("n_readings", 0))))
-                t.truths.append(rec.get("sim_truth"))
-                if rec.get("action") == "lift":
-                    t.lifted, t.final_truth = True, rec.get("sim_truth_after_lift")
-                t.state = "running"
-            elif kind in ("outcome", "outcome_correction"):
-                t.outcome, t.failure_type = rec.get("outcome"), rec.get("failure_type")
-                t.note = rec.get("note", "")
-                t.state = "done"
-                self._last_judged = t
-            else:
-                t.state = "aborted" if kind == "trial_aborted" else "interrupted"
-
-    def close_unfinished(self, reason: str) -> None:
-        """After replay: every trial started without an outcome gets ``trial_interrupted``."""
-        for exp in self._experiments:
-            for trial in exp.trials:
-                if trial.state in OPEN_STATES:
-                    self._append({"type": "trial_interrupted", "trial": trial.trial_id,
-                                  "reason": reason})
-                    trial.state = "interrupted"
-                    self._emit(TrialInterrupted(trial.view(), reason))
-        self._trial = None
+    def restore(self, state) -> None:
+        """Take the experiments and trials of a resumed session from its folded state
+        (``analysis.session_state``), and log every trial started without an outcome as
+        interrupted (``trial_interrupted``): it does not count, the schedule goes on."""
+        by_id: dict = {}
+        with self._lock:
+            for e in state.experiments:
+                schedule = TrialSchedule(e.methods, e.trials_per_method, e.seed)
+                exp = _Experiment(e.experiment, e.target_k, e.cloth, e.methods,
+                                  e.trials_per_method, e.seed,
+                                  heights_from_record(e.heights, self.heights), schedule,
+                                  next_index=e.next_index)
+                for t in e.trials:
+                    trial = _restored_trial(t, exp)
+                    exp.trials.append(trial)
+                    by_id[t.trial] = trial
+                self._experiments.append(exp)
+            last = state.last_judged
+            self._last_judged = by_id.get(last.trial) if last is not None else None
+            unfinished = [by_id[t.trial] for t in state.unfinished() if t.trial in by_id]
+            for trial in unfinished:
+                self._append({"type": "trial_interrupted", "trial": trial.trial_id,
+                              "reason": INTERRUPTED_REASON})
+                trial.state = "interrupted"
+            self._trial = None
+        for trial in unfinished:
+            self._emit(TrialInterrupted(trial.view(), INTERRUPTED_REASON))
         if self._experiments:
             self._emit(ExperimentStarted(self._experiments[-1].view(), resumed=True))
+
+
+#: The reducer's trial status -> the station's trial state.
+_STATE_OF = {"done": "done", "aborted": "aborted", "interrupted": "interrupted",
+             "awaiting": "awaiting_outcome", "open": "running"}
+
+
+def _restored_trial(t, exp: _Experiment) -> _Trial:
+    """The station's trial from the reducer's (``analysis.session_state.Trial``)."""
+    index = int(t.index if t.index is not None else len(exp.trials))
+    seed = t.policy_seed if t.policy_seed is not None else exp.schedule.trial_seed(index)
+    trial = _Trial(t.trial, exp, index, t.method, int(t.block), int(seed),
+                   state=_STATE_OF[t.status], truths=list(t.truths),
+                   final_truth=t.final_truth, lifted=t.lifted, outcome=t.outcome,
+                   failure_type=t.failure_type, note=t.note or "")
+    trial.attempts = [AttemptView(int(a["n"]), float(a["height_m"]), a.get("decision"),
+                                  tuple(int(v) for v in (a.get("counts") or ())),
+                                  a.get("action", ""), int(a.get("n_readings", 0)))
+                      for a in t.attempts]
+    return trial
 
 
 # ---------------------------------------------------------------- the trial loop

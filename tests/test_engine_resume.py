@@ -98,3 +98,29 @@ def test_resume_restores_undo_history_and_last_outcome(tmp_path):
     assert view.number == 1 and view.method is not None   # judged trials show their method
     assert not [r for r in again.log.records if r["type"] == "trial_interrupted"]
     again.close()
+
+
+def test_resume_folds_the_log_with_the_analysis_reducer(tmp_path):
+    # the station's resume and the analysis read a session by the same rules
+    # (analysis.session_state): a late attempt after the trial was aborted does not reopen
+    # it, and a trial killed before its first attempt is marked interrupted
+    eng = Engine.create(tmp_path, FakeRig(), cloth="gray_towel", operator="t", model=FakeModel(),
+                        session_id="s")
+    trials = eng.experiments
+    trials.start_experiment(1, "gray_towel", TACTILE_METHODS, 2, seed=3)
+    first = trials.begin_trial()
+    trials.abort_trial("cloth fell")
+    eng.log.append({"type": "attempt", "trial": first.trial_id, "n": 1, "height_m": 0.237,
+                    "predictions": [], "counts": [0, 0, 0, 0], "decision": None, "action": "stop",
+                    "n_readings": 0})
+    second = trials.begin_trial()                # killed before its first attempt
+    eng.log.close()
+    again = Engine.resume(tmp_path / "s", FakeRig(), model=FakeModel())
+    ended = [(r["type"], r["trial"]) for r in again.log.records
+             if r["type"] in ("trial_aborted", "trial_interrupted")]
+    assert ended == [("trial_aborted", first.trial_id), ("trial_interrupted", second.trial_id)]
+    views = again.experiments.trials()
+    assert [v.state for v in views] == ["aborted", "interrupted"]
+    assert views[0].attempts == ()
+    assert again.experiments.current.n_started == 2
+    again.close()
