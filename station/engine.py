@@ -97,7 +97,7 @@ class Engine:
         self._lock = threading.Lock()
         self.callback_errors = 0
         self.control = control if control is not None else RunControl(rig)
-        self.steps = GraspSteps(rig, self.heights, self._emit)
+        self.steps = GraspSteps(rig, self.heights, self._emit, self.control)
         self.collection = Collection(self.steps, self.control, self._append, self._emit,
                                      self.heights, self.cloth, random.Random(seed))
         self.experiments = Experiments(self.steps, self.control, self._append,
@@ -179,7 +179,16 @@ class Engine:
                 self.callback_errors += 1
 
     def _append(self, record: dict) -> int:
-        return self.log.append(record)
+        """Write a record. When the log cannot be written (its file vanished, the disk is full or
+        read-only) the log holds the record and the run pauses with the log's message; continuing
+        writes what it holds (``SessionLog.retry``), so nothing is lost."""
+        from analysis.logs import LogWriteError
+
+        try:
+            return self.log.append(record)
+        except LogWriteError as exc:
+            self.control.pause(None, "log", str(exc), retry=self.log.retry)
+            return exc.record_id
 
     def close(self) -> None:
         """Close the log (if it has ``close``); the rig and its control are the caller's."""

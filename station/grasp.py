@@ -13,7 +13,7 @@ from typing import Callable
 from station.events import EngineEvent, Step
 from station.policies import Heights
 from station.rig import NotSimulated, Readings, Rig
-from station.run_control import Run
+from station.run_control import Run, RunControl
 
 #: Durations on the skin's clock (s).
 BASELINE_S = 0.1       # pre-contact readings kept for tare
@@ -35,15 +35,21 @@ class GraspSteps:
         ``d_slide``, ``d_lift`` and ``final_lift`` are read.
     emit : callable
         ``emit(Step(name))`` before each step.
+    control : RunControl
+        A paused run waits before its next step.
     """
 
-    def __init__(self, rig: Rig, heights: Heights, emit: Callable[[EngineEvent], None]):
+    def __init__(self, rig: Rig, heights: Heights, emit: Callable[[EngineEvent], None],
+                 control: RunControl):
         self.rig = rig
         self.heights = heights
         self._emit = emit
+        self.control = control
 
     def step(self, run: Run, name: str, fn: Callable, *args):
-        """One step: checked, announced, given the run's token, checked again."""
+        """One step: held while the run is paused, checked, announced, given the run's token,
+        checked again."""
+        self.control.hold(run)
         run.check()
         self._emit(Step(name))
         result = fn(*args, cancel=run.cancel)

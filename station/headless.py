@@ -237,19 +237,39 @@ def _ask_outcome(ask, view):
 
 
 class _PauseWatcher:
-    """No operator to press 'continue': wait for the daemon to come back, or give up."""
+    """No operator to press 'continue': wait for the daemon to come back, or give up;
+    when the session log cannot be written, try again every ``LOG_RETRY_S`` until it is
+    (giving up would lose the records the log holds)."""
+
+    LOG_RETRY_S = 2.0
 
     def __init__(self, engine, rig, timeout: float, say):
         self.engine, self.rig, self.timeout, self.say = engine, rig, timeout, say
         self.gave_up = False
+        self._retrying = threading.Event()
 
     def __call__(self, event) -> None:
-        from station.events import Paused
+        from station.events import Paused, Resumed
 
+        if isinstance(event, Resumed) and self._retrying.is_set():
+            self.say("the session log is written again: continuing")
         if not isinstance(event, Paused):
+            return
+        if event.source == "log":
+            if not self._retrying.is_set():   # one line, then quiet retries
+                self._retrying.set()
+                self.say(f"PAUSED: {event.message} Retrying every {self.LOG_RETRY_S:g} s.")
+                threading.Thread(target=self._retry_log, daemon=True).start()
             return
         self.say(f"PAUSED: {event.message}")
         threading.Thread(target=self._wait, args=(event.source,), daemon=True).start()
+
+    def _retry_log(self) -> None:
+        control = self.engine.control
+        while control.pause_source == "log":
+            time.sleep(self.LOG_RETRY_S)
+            control.continue_run()
+        self._retrying.clear()
 
     def _wait(self, daemon: str) -> None:
         deadline = time.monotonic() + self.timeout

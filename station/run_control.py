@@ -8,8 +8,9 @@ rig call: ``cancel()`` (abort a trial, stop a batch) and ``emergency_stop()``
 set it from any thread, and the waiting rig call ends with ``RigInterrupted``.
 
 A run pauses (``pause``) when a daemon stops answering or the session log
-cannot be written: nothing moves until the operator continues
-(``continue_run``) or stops. The emergency stop latches until ``clear_stop``,
+cannot be written: its next step waits (``hold``) and nothing moves until
+the operator continues (``continue_run``, which first lets the log write what
+it holds) or stops. The emergency stop latches until ``clear_stop``,
 which recovers the arm.
 
 One ``RunControl`` serves every engine on a rig (the bootstrap's and the
@@ -79,6 +80,7 @@ class RunControl:
         self._run: Run | None = None
         self._stopped: str | None = None
         self._paused: tuple[str, str] | None = None
+        self._retry: Callable[[], object] | None = None   # what continuing does first
         self._continue = threading.Event()
         self._on_stop: list[Callable[[str], None]] = []
         #: Set when the station is going away (a signal: its name): cut-short and
@@ -210,28 +212,52 @@ class RunControl:
             except RigUnavailable as exc:
                 self.pause(run, exc.daemon, exc.message)
 
-    def pause(self, run: Run | None, source: str, reason: str) -> None:
-        """Pause: ``Paused`` is emitted; with a ``run``, block until ``continue_run`` (or raise
-        ``RigInterrupted`` when the run is cut short); without one, return at once (the
-        caller is not the robot's worker) and stay paused until continued."""
+    def pause(self, run: Run | None, source: str, reason: str,
+              retry: Callable[[], object] | None = None) -> None:
+        """Pause: ``Paused`` is emitted and the run's next step waits until ``continue_run``.
+
+        With ``run`` (the robot's worker, e.g. a daemon that stopped
+        answering) this blocks until then, or raises ``RigInterrupted`` when
+        the run is cut short. Without one it returns at once (e.g. the session
+        log could not be written during a label on the UI thread). ``retry``
+        is what continuing does first (the log writes the records it holds);
+        while it fails the pause stays, with its new reason.
+        """
         self._paused = (source, reason)
+        if retry is not None:
+            self._retry = retry
         self._continue.clear()
         self._emit(Paused(source, reason))
-        if run is None:
-            return
-        while not self._continue.wait(0.05):
+        if run is not None:
+            self.hold(run)
+
+    def hold(self, run: Run) -> None:
+        """Wait while the run is paused (nothing moves); ``RigInterrupted`` when it is cut short."""
+        while self._paused is not None:
+            if self._continue.wait(0.05):
+                return
             if run.cancel.is_set():
-                self._paused = None
+                if self._retry is None:   # a daemon's pause ends with the run; the log's stays
+                    self._paused = None
                 run.check()
-        self._paused = None
-        self._emit(Resumed())
 
     def continue_run(self) -> None:
-        """The operator fixed the cause: a waiting run redoes its step from the start pose."""
-        if self._run is None and self._paused is not None:   # nobody waits: end the pause here
-            self._paused = None
-            self._emit(Resumed())
+        """The operator fixed the cause: the retry (if any) runs, then the waiting run goes on
+        (a step cut short by a daemon that stopped answering is redone from the start pose)."""
+        retry, paused = self._retry, self._paused
+        if retry is not None:
+            try:
+                retry()
+            except Exception as exc:   # still failing: stay paused, say why now
+                source = paused[0] if paused else "log"
+                self._paused = (source, str(exc))
+                self._emit(Paused(source, str(exc)))
+                return
+        self._retry = None
+        self._paused = None
         self._continue.set()
+        if paused is not None:
+            self._emit(Resumed())
 
     # ------------------------------------------------------------ emergency stop
 
