@@ -36,7 +36,8 @@ async def test_daemons_gone_mid_trial_pause_the_run_until_back_and_resumed(tmp_p
             await pilot.press("enter")
             await until(pilot, lambda: engine.experiments.current_trial is not None
                         and engine.experiments.current_trial.state == "running", "trial running")
-            daemons.stop()                                       # the robot PC's daemons die
+            daemons.proc.kill()                                  # the robot PC's daemons die
+            daemons.stop()                                       # (a SIGTERM would halt the arm first)
             await until(pilot, lambda: engine.state == "paused", "run paused", limit=6000)
             assert "PAUSED" in str(app.banner.render())
             await pilot.press("r")                               # refused: still gone
