@@ -264,8 +264,8 @@ def test_a_speed_below_the_minimum_is_refused_at_once(arm_daemon):
 
 
 def test_a_move_longer_than_max_move_s_is_stopped_and_reported():
-    # 0.1 m at the slowest factor takes ~6.7 s of simulated time; the limit is 1 s
-    d, client, world, _ = _start(SafetyLimits(max_move_s=1.0), clock=SimClock(speed=10.0))
+    # 0.1 m at the slowest factor takes ~6.9 s of simulated time (1.7 s real); the limit is 1 s
+    d, client, world, _ = _start(SafetyLimits(max_move_s=1.0), clock=SimClock(speed=4.0))
     try:
         z0 = d.backend.pose()[2]
         with pytest.raises(CommandFailed) as err:
