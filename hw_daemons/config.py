@@ -95,6 +95,14 @@ def non_empty(v) -> str | None:
     return None if v.strip() else "must not be empty"
 
 
+def _host(v) -> str | None:
+    if not v.strip():
+        return "must not be empty"
+    if any(c.isspace() for c in v) or "/" in v:
+        return "must be a host name or address (like 127.0.0.1 or 0.0.0.0), no spaces or tcp://"
+    return None
+
+
 def _known_cloth(v) -> str | None:
     from .world.cloth import CLOTHS      # the world's list is the one list of cloths
 
@@ -135,7 +143,7 @@ def _tcp_port(endpoint: str) -> int | None:
 @dataclass(frozen=True)
 class Network:
     host: str = key("127.0.0.1", "bind address of every daemon; loopback unless you mean otherwise",
-                    non_empty)
+                    _host)
     base_port: int = key(5550, "each daemon takes two ports from here: stream (PUB) and commands (ROUTER)",
                          lambda v: None if 1 <= v <= 65535 - max(PORT_OFFSETS.values()) - 1 else
                          f"must be 1-{65535 - max(PORT_OFFSETS.values()) - 1}: the daemons' ports run "

@@ -84,6 +84,7 @@ def test_int_is_accepted_for_a_float_key(tmp_path):
     ("[daemons.franka]\nspeed = 0.5\n", "daemons.franka.speed", "above limits.max_speed_factor"),
     ("[daemons.franka]\npublish_hz = 10\n", "daemons.franka.publish_hz", "must be >= 50"),
     ("[network]\nbase_port = 70000\n", "network.base_port", "must be 1-65526"),
+    ('[network]\nhost = "tcp://10.0.0.2"\n', "network.host", "host name or address"),
     ("[network]\nbase_port = -1\n", "network.base_port", "must be 1-65526"),
     ("[network]\nbase_port = 65530\n", "network.base_port", "at most 65535"),
     ("[limits]\nz_min = -inf\n", "limits.z_min", "finite"),
