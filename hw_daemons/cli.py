@@ -18,6 +18,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
+from .auth import AuthError, client_keys
 from .config import ConfigError, load_config
 from .protocol import to_jsonable
 
@@ -111,7 +112,8 @@ def collect_status(cfg, wait: float) -> list[dict]:
 
     names = cfg.reachable_daemons
     live = Liveness(cfg.daemons)
-    with Subscriber([cfg.endpoint(n, "pub") for n in names], [], prefix_topics=[HEARTBEAT_PREFIX]) as sub:
+    with Subscriber([cfg.endpoint(n, "pub") for n in names], [], prefix_topics=[HEARTBEAT_PREFIX],
+                    keys=client_keys(cfg)) as sub:
         deadline = time.monotonic() + wait
         while (left := deadline - time.monotonic()) > 0:
             msg = sub.recv(timeout=left)
@@ -124,9 +126,9 @@ def collect_status(cfg, wait: float) -> list[dict]:
 def run_status(args) -> int:
     try:
         cfg = config_from(args)
-    except ConfigError as exc:
+        rows = collect_status(cfg, args.wait)
+    except (ConfigError, AuthError) as exc:
         return _fail("status", str(exc), 2)
-    rows = collect_status(cfg, args.wait)
     if args.json:
         print(json.dumps(to_jsonable(rows), indent=2))
     else:
@@ -179,12 +181,17 @@ def run_tap(args) -> int:
 
     try:
         cfg = config_from(args)
-    except ConfigError as exc:
+        keys = client_keys(cfg)
+    except (ConfigError, AuthError) as exc:
         return _fail("tap", str(exc), 2)
     daemon = args.stream[3:] if args.stream.startswith("hb.") else STREAMS.get(args.stream)
     if daemon is None or daemon not in cfg.reachable_daemons:
         return _fail("tap", f"unknown stream '{args.stream}' (streams: {', '.join(streams_of(cfg))}, hb.DAEMON)", 2)
-    with Subscriber(cfg.endpoint(daemon, "pub"), [args.stream]) as sub:
+    try:
+        sub = Subscriber(cfg.endpoint(daemon, "pub"), [args.stream], keys=keys)
+    except AuthError as exc:
+        return _fail("tap", str(exc), 2)
+    with sub:
         try:
             return _tap(args, sub)
         finally:
@@ -280,7 +287,8 @@ def run_call(args) -> int:
     try:
         cfg = config_from(args)
         cmd_args = parse_call_args(args.args)
-    except (ConfigError, ValueError) as exc:
+        keys = client_keys(cfg)
+    except (ConfigError, ValueError) as exc:   # AuthError too
         return _fail("call", str(exc), 2)
     if args.daemon not in cfg.reachable_daemons:
         return _fail("call", f"no daemon '{args.daemon}' (configured: {', '.join(cfg.reachable_daemons)})", 2)
@@ -288,12 +296,17 @@ def run_call(args) -> int:
     if nothing_listens(endpoint):
         return _fail("call", f"nothing listens on {endpoint} for {args.daemon}: are the daemons running"
                              " (singulate status)? Are --config / --base-port the ones they were started with?")
-    with CommandClient(endpoint, timeout=args.timeout, retries=2, name=args.daemon) as c:
+    try:
+        client = CommandClient(endpoint, timeout=args.timeout, retries=2, name=args.daemon, keys=keys)
+    except AuthError as exc:
+        return _fail("call", str(exc), 2)
+    with client as c:
         try:
             result = c.call(args.command, **cmd_args)
         except CommandFailed as exc:
             return _fail("call", str(exc))
         except DaemonUnavailable as exc:
-            return _fail("call", f"{exc} (is it a singulate daemon? singulate status shows which answer)")
+            return _fail("call", f"{exc} (is it a singulate daemon, and are network.client_secret_key / "
+                                 "server_public_key the keys it allows? singulate status shows which answer)")
     print(json.dumps(to_jsonable(result), indent=None if args.json else 2))
     return 0

@@ -55,12 +55,14 @@ class CommandServer:
     TRANSPORT_MAX_BYTES = 64 * 1024 * 1024
 
     def __init__(self, endpoint: str, ctx: zmq.Context | None = None, remember: int = 256,
-                 remember_bytes: int = 1024 * 1024):
+                 remember_bytes: int = 1024 * 1024, keys=None):
         self.endpoint = endpoint
         self._sock = (ctx or context()).socket(zmq.ROUTER)
         self._sock.setsockopt(zmq.LINGER, 0)
         self._sock.setsockopt(zmq.ROUTER_HANDOVER, 1)   # a client's retry socket takes over its routing id
         self._sock.setsockopt(zmq.MAXMSGSIZE, self.TRANSPORT_MAX_BYTES)
+        if keys is not None:          # hw_daemons.auth.ServerKeys: CurveZMQ, allow-listed clients only
+            keys.apply(self._sock)
         try:
             self._sock.bind(endpoint)
         except zmq.ZMQError as exc:
@@ -161,8 +163,12 @@ class CommandClient:
     """
 
     def __init__(self, endpoint: str, timeout: float = 2.0, retries: int = 3, name: str = "",
-                 ctx: zmq.Context | None = None):
+                 ctx: zmq.Context | None = None, keys=None):
+        from .auth import require_keys_off_loopback
+
+        require_keys_off_loopback(endpoint, keys, f"{name or 'command'} client")
         self.endpoint, self.timeout, self.retries = endpoint, timeout, retries
+        self._keys = keys             # hw_daemons.auth.ClientKeys, or None on loopback
         self.name = name or endpoint
         self._ctx = ctx or context()
         self._sock: zmq.Socket | None = None
@@ -176,6 +182,8 @@ class CommandClient:
             self._sock = self._ctx.socket(zmq.REQ)
             self._sock.setsockopt(zmq.LINGER, 0)
             self._sock.setsockopt(zmq.ROUTING_ID, self._routing_id)
+            if self._keys is not None:
+                self._keys.apply(self._sock)
             self._sock.connect(self.endpoint)
         return self._sock
 

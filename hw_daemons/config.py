@@ -148,6 +148,12 @@ class Network:
                          lambda v: None if 1 <= v <= 65535 - max(PORT_OFFSETS.values()) - 1 else
                          f"must be 1-{65535 - max(PORT_OFFSETS.values()) - 1}: the daemons' ports run "
                          f"from base_port to base_port + {max(PORT_OFFSETS.values()) + 1}, at most 65535")
+    # CurveZMQ keys made by `singulate keys` (hw_daemons.auth); paths relative to this file's folder
+    server_secret_key: str = key("", "robot PC: the daemons' key pair (server.key_secret); needed to bind "
+                                 "any host that is not loopback")
+    allowed_clients: str = key("", "robot PC: folder of the client public keys (*.key) allowed in")
+    client_secret_key: str = key("", "client machines: this machine's key pair (client.key_secret)")
+    server_public_key: str = key("", "client machines: the daemons' public key (server.key)")
 
 
 @dataclass(frozen=True)

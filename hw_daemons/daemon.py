@@ -190,6 +190,7 @@ class Daemon:
         self._rate = (0.0, 0, 0.0)  # (clock time, frames, rate_hz) for the heartbeat's rate
         self.pub: Publisher | None = None
         self.server: CommandServer | None = None
+        self.keys = None                  # hw_daemons.auth.ServerKeys: CurveZMQ on both sockets
         self.commands: dict[str, _Command] = {}
         for attr in dir(type(self)):
             fn = getattr(self, attr, None)
@@ -263,10 +264,21 @@ class Daemon:
 
     # -- lifecycle
     def start(self) -> None:
-        """Bind, open the device and start the threads. Raises OSError / DeviceError."""
-        self.pub = Publisher(self.pub_endpoint, self.name, hwm=self.stream_hwm)
+        """Bind, open the device and start the threads. Raises OSError / DeviceError.
+
+        Beyond loopback the daemon needs ``self.keys`` (``hw_daemons.auth.ServerKeys``,
+        set by the runner from the config) and refuses to start without them.
+        """
+        from .auth import AuthError, require_keys_off_loopback
+
         try:
-            self.server = CommandServer(self.cmd_endpoint)
+            for ep in (self.pub_endpoint, self.cmd_endpoint):
+                require_keys_off_loopback(ep, self.keys, self.name)
+        except AuthError as exc:
+            raise DeviceError(str(exc)) from None
+        self.pub = Publisher(self.pub_endpoint, self.name, hwm=self.stream_hwm, keys=self.keys)
+        try:
+            self.server = CommandServer(self.cmd_endpoint, keys=self.keys)
         except OSError:
             self.pub.close()
             raise

@@ -98,12 +98,21 @@ def run(config: Config, stop: threading.Event | None = None, parent_pid: int | N
     if parent_pid is not None and os.getppid() != parent_pid:
         print(f"singulate daemons: the parent process {parent_pid} is already gone", file=sys.stderr)
         return 2
+    from .auth import AuthError, server_keys
+
+    try:
+        keys = server_keys(config)
+    except AuthError as exc:
+        print(f"singulate daemons: {exc}", file=sys.stderr)
+        return 2
     world = make_world(config)
     try:
         daemons = build_daemons(config, world)
     except (DeviceError, ValueError, ImportError) as exc:
         print(f"singulate daemons: {exc}", file=sys.stderr)
         return 2
+    for d in daemons:
+        d.keys = keys
     started = []
     for d in daemons:
         try:

@@ -33,11 +33,14 @@ class Publisher:
     so sends go through a lock: ZeroMQ sockets must not be used concurrently.
     """
 
-    def __init__(self, endpoint: str, src: str, ctx: zmq.Context | None = None, hwm: int = SEND_HWM):
+    def __init__(self, endpoint: str, src: str, ctx: zmq.Context | None = None, hwm: int = SEND_HWM,
+                 keys=None):
         self.endpoint, self.src = endpoint, src
         self._sock = (ctx or context()).socket(zmq.PUB)
         self._sock.setsockopt(zmq.SNDHWM, hwm)
         self._sock.setsockopt(zmq.LINGER, 0)
+        if keys is not None:          # hw_daemons.auth.ServerKeys: CurveZMQ, allow-listed subscribers only
+            keys.apply(self._sock)
         try:
             self._sock.bind(endpoint)
         except zmq.ZMQError as exc:
@@ -70,7 +73,7 @@ class Publisher:
 
 
 class Subscriber:
-    """Subscribes to exact topics on one or more endpoints.
+    """Subscribes to exact topics on one or more endpoints (with ``keys``, a CurveZMQ client).
 
     ZeroMQ filters by prefix, so a subscription to ``reskin`` would also get
     ``reskin.tare``; ``recv`` keeps only the topics asked for. Per (source,
@@ -79,15 +82,23 @@ class Subscriber:
     """
 
     def __init__(self, endpoints: str | Iterable[str], topics: Iterable[str],
-                 ctx: zmq.Context | None = None, prefix_topics: Iterable[str] = (), hwm: int = RECV_HWM):
+                 ctx: zmq.Context | None = None, prefix_topics: Iterable[str] = (), hwm: int = RECV_HWM,
+                 keys=None):
+        from .auth import require_keys_off_loopback
+
+        endpoints = [endpoints] if isinstance(endpoints, str) else list(endpoints)
+        for ep in endpoints:
+            require_keys_off_loopback(ep, keys, "subscriber")
         self._sock = (ctx or context()).socket(zmq.SUB)
         self._sock.setsockopt(zmq.RCVHWM, hwm)
         self._sock.setsockopt(zmq.LINGER, 0)
+        if keys is not None:          # hw_daemons.auth.ClientKeys
+            keys.apply(self._sock)
         self.topics = set(topics)
         self.prefix_topics = tuple(prefix_topics)
         for t in list(self.topics) + list(self.prefix_topics):
             self._sock.setsockopt(zmq.SUBSCRIBE, t.encode())
-        for ep in [endpoints] if isinstance(endpoints, str) else endpoints:
+        for ep in endpoints:
             self._sock.connect(ep)
         self._last_seq: dict[tuple[str, str], int] = {}
         self.received = 0

@@ -103,6 +103,13 @@ def build_parser(chosen: str | None = None) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_, description=help_, parents=[hw.CONFIG])
         add(p)
         p.set_defaults(_run=run)
+    from hw_daemons import auth
+
+    keys = sub.add_parser("keys", help="make CurveZMQ key pairs and the allow-list for links between machines",
+                          description="Make the daemons' key pair, a client key pair and the allow-list of"
+                                      " client keys (see README.md, 'Two machines').")
+    auth.add_keys_arguments(keys)
+    keys.set_defaults(_run=auth.run_keys)
     sub.add_parser("analysis", help="offline analysis: import, train, cv, tables, plot, summary",
                    add_help=False)
     return parser

@@ -46,11 +46,13 @@ class DaemonRig(Rig):
 
     def __init__(self, config, motion_timeout: float = 20.0, stream_timeout: float = 2.0,
                  keep_s: float = 30.0, simulated: bool | None = None):
+        from hw_daemons.auth import client_keys
         from hw_daemons.commands import CommandClient
         from hw_daemons.heartbeat import Liveness
         from hw_daemons.streams import Subscriber
 
         self.config = config
+        keys = client_keys(config)   # CurveZMQ to daemons on another machine (None on loopback)
         self.simulated = _world_answers(config) if simulated is None else bool(simulated)
         self.motion_timeout = motion_timeout
         self.stream_timeout = stream_timeout
@@ -62,13 +64,13 @@ class DaemonRig(Rig):
             raise ValueError(f"DaemonRig needs the {', '.join(missing)} daemon(s); "
                              "they are disabled in the config")
         self.daemons = tuple(names)
-        self._clients = {n: CommandClient(config.endpoint(n, "cmd"), timeout=2.0, retries=2, name=n)
-                         for n in names}
+        self._clients = {n: CommandClient(config.endpoint(n, "cmd"), timeout=2.0, retries=2, name=n,
+                                          keys=keys) for n in names}
         self._stop_clients = {n: CommandClient(config.endpoint(n, "cmd"), timeout=1.0, retries=1,
-                                               name=n) for n in ("franka", "delta")}
+                                               name=n, keys=keys) for n in ("franka", "delta")}
         self.liveness = Liveness(names)
         sub = Subscriber([config.endpoint(n, "pub") for n in names], ["reskin"],
-                         prefix_topics=["hb."])
+                         prefix_topics=["hb."], keys=keys)
         self.recorder = Recorder(keep_s=keep_s, subscriber=sub, liveness=self.liveness).start()
         self._start_z: float | None = None
         self._t_command: float | None = None
@@ -239,11 +241,12 @@ class DaemonRig(Rig):
 
 def _world_answers(config) -> bool:
     """True when the simulator's ``world`` daemon answers (the daemons run with ``--sim``)."""
+    from hw_daemons.auth import client_keys
     from hw_daemons.commands import CommandClient
 
     try:
         with CommandClient(config.endpoint("world", "cmd"), timeout=0.5, retries=1,
-                           name="world") as client:
+                           name="world", keys=client_keys(config)) as client:
             client.call("ping")
         return True
     except Exception:
