@@ -193,7 +193,7 @@ def test_client_times_out_and_retries_against_a_silent_endpoint():
     silent = ctx.socket(zmq.ROUTER)
     silent.setsockopt(zmq.ROUTER_HANDOVER, 1)   # as a CommandServer: each retry's socket takes over
     silent.bind(endpoint)
-    c = CommandClient(endpoint, timeout=0.2, retries=3, name="franka")
+    c = CommandClient(endpoint, timeout=0.5, retries=3, name="franka")  # 0.5 s: a loaded CI connects slowly
     with pytest.raises(DaemonUnavailable, match="franka.*3 tries"):
         c.call("status")
     n = 0
