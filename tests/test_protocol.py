@@ -193,14 +193,18 @@ def test_client_times_out_and_retries_against_a_silent_endpoint():
     silent = ctx.socket(zmq.ROUTER)
     silent.setsockopt(zmq.ROUTER_HANDOVER, 1)   # as a CommandServer: each retry's socket takes over
     silent.bind(endpoint)
-    c = CommandClient(endpoint, timeout=0.5, retries=3, name="franka")  # 0.5 s: a loaded CI connects slowly
+    c = CommandClient(endpoint, timeout=0.3, retries=3, name="franka")
+    t0 = time.monotonic()
     with pytest.raises(DaemonUnavailable, match="franka.*3 tries"):
         c.call("status")
-    n = 0
+    assert time.monotonic() - t0 >= 3 * 0.3   # it waited out every try
+    bodies = []
     while silent.poll(100):
-        silent.recv_multipart()
-        n += 1
-    assert n == 3  # the same request, sent three times
+        bodies.append(silent.recv_multipart()[-1])
+    # The same request each time. A retry's socket takes over the client's routing id, and
+    # ZeroMQ drops what the silent server never read from the socket it replaced: a server
+    # that reads (every CommandServer) gets each try; this one sees one to three of them.
+    assert 1 <= len(bodies) <= 3 and len(set(bodies)) == 1
     silent.close(0)
 
 
