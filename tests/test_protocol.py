@@ -197,7 +197,7 @@ def test_client_times_out_and_retries_against_a_silent_endpoint():
     t0 = time.monotonic()
     with pytest.raises(DaemonUnavailable, match="franka.*3 tries"):
         c.call("status")
-    assert time.monotonic() - t0 >= 3 * 0.3   # it waited out every try
+    assert time.monotonic() - t0 >= 3 * 0.3 - 0.05   # it waited out every try (poll rounds to ms)
     bodies = []
     while silent.poll(100):
         bodies.append(silent.recv_multipart()[-1])
