@@ -378,6 +378,9 @@ class Daemon:
 
     # -- threads
     def _device_loop(self) -> None:
+        if type(self).poll is Daemon.poll:  # no device work (the world daemon): no wake-ups for nothing
+            self._stop.wait()
+            return
         while not self._stop.is_set():
             try:
                 worked = self.poll()

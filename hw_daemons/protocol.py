@@ -213,7 +213,7 @@ def check_plain(value: Any, what: str, max_depth: int = MAX_DEPTH) -> None:
         elif isinstance(v, dict):
             for k, item in v.items():
                 if not isinstance(k, str):
-                    raise ProtocolError(f"{where}: key {brief(k)} is a {type(k).__name__}, keys must be strings")
+                    raise ProtocolError(f"{where}: key {brief(k)} ({type(k).__name__}) is not a string")
                 stack.append((item, depth + 1, f"{where}[{brief(k)}]"))
         else:
             raise ProtocolError(f"{where}: a {type(v).__name__} is not a plain value")
