@@ -417,6 +417,67 @@ class _KnnIndex:
         return knn_vote(d, self.label_idx[nb], self.n_classes, self.weights)
 
 
+class _ForestIndex:
+    """The random forest's trees in flat arrays (from their public ``tree_`` attributes), walked all at once.
+
+    sklearn's own ``predict`` walks the 100 trees one call each (~5 ms for a
+    160-reading window); this walks every (reading, tree) pair together. Same
+    float32 comparisons, same per-leaf normalization, probabilities summed
+    tree by tree in order: the tests prove the predictions equal the pipeline's.
+    Children indices are global (-1 = leaf).
+    """
+
+    def __init__(self, forest):
+        feats, thrs, lefts, rights, probas, roots = [], [], [], [], [], []
+        offset = 0
+        n_cls = len(forest.classes_)
+        for tree in forest.estimators_:
+            t = tree.tree_
+            leaf = t.children_left == -1
+            roots.append(offset)
+            feats.append(np.where(leaf, 0, t.feature))
+            thrs.append(t.threshold)
+            lefts.append(np.where(leaf, -1, t.children_left + offset))
+            rights.append(np.where(leaf, -1, t.children_right + offset))
+            # the same normalization DecisionTreeClassifier.predict_proba applies
+            v = t.value[:, 0, :n_cls].astype(np.float64)
+            norm = v.sum(axis=1)[:, None]
+            norm[norm == 0.0] = 1.0
+            probas.append(v / norm)
+            offset += t.node_count
+        self.feature = np.concatenate(feats).astype(np.int64)
+        self.threshold = np.concatenate(thrs).astype(np.float64)
+        self.left = np.concatenate(lefts).astype(np.int64)
+        self.right = np.concatenate(rights).astype(np.int64)
+        self.proba = np.concatenate(probas)
+        self.roots = np.asarray(roots, dtype=np.int64)
+
+    def leaves(self, Z: np.ndarray) -> np.ndarray:
+        # sklearn's trees compare float32 features against float64 thresholds
+        Xf = np.asarray(Z, dtype=np.float32)
+        n, n_trees = Xf.shape[0], self.roots.size
+        node = np.tile(self.roots, n)                    # (reading, tree) pairs, flat
+        # only the pairs still inside a tree move on, and the list of them shrinks as they reach leaves
+        at = np.flatnonzero(self.left[node] != -1)
+        x_at = Xf.ravel()
+        n_feat = Xf.shape[1]
+        while at.size:
+            nd = node[at]
+            go_left = x_at[(at // n_trees) * n_feat + self.feature[nd]] <= self.threshold[nd]
+            nxt = np.where(go_left, self.left[nd], self.right[nd])
+            node[at] = nxt
+            at = at[self.left[nxt] != -1]
+        return node.reshape(n, n_trees)
+
+    def predict_index(self, Z: np.ndarray) -> np.ndarray:
+        node = self.leaves(Z)
+        acc = np.zeros((Z.shape[0], self.proba.shape[1]))
+        for t in range(node.shape[1]):  # summed tree by tree, in order, as sklearn does
+            acc += self.proba[node[:, t]]
+        acc /= node.shape[1]
+        return np.argmax(acc, axis=1)
+
+
 # --------------------------------------------------------------------------- the model
 
 @dataclass(frozen=True)
@@ -453,6 +514,10 @@ class TactileModel:
         self.classes = np.asarray(pipeline.classes_, dtype=np.int64)
         self._features = pipeline[:-1]          # tare + scale, the pipeline's own fitted steps
         self._knn = knn_index
+        # the window searches proven equal to the pipeline: kNN's (its own copy of the training
+        # set) and the forest's (its trees' public arrays); SVM and LR predict through the pipeline
+        self._index = knn_index if knn_index is not None else \
+            _ForestIndex(pipeline.named_steps["classify"]) if self.kind == "rf" else None
 
     @property
     def params(self) -> dict:
@@ -475,8 +540,8 @@ class TactileModel:
         X = self._inputs(readings, baseline)
         if X.shape[0] == 0:
             return np.empty(0, dtype=np.int64)
-        if self._knn is not None:
-            return self.classes[self._knn.predict_index(self._features.transform(X))]
+        if self._index is not None:
+            return self.classes[self._index.predict_index(self._features.transform(X))]
         return np.asarray(self.pipeline.predict(X), dtype=np.int64)
 
     def decide(self, readings, baseline=None) -> Decision:

@@ -47,9 +47,12 @@ def test_well_separated_classes_are_recognized(kind):
 @pytest.mark.parametrize("kind", MODEL_KINDS)
 def test_predictions_equal_sklearn(kind, overlapping):
     X, y, Xq, _ = overlapping
-    ours = fit_model(X, y, kind).predict(Xq)
+    model = fit_model(X, y, kind)
+    ours = model.predict(Xq)
     theirs = sklearn_predict(kind, X, y, Xq)
     np.testing.assert_array_equal(ours, theirs)
+    np.testing.assert_array_equal(ours, model.pipeline.predict(model_input(Xq)))
+    assert (model._index is not None) == (kind in ("knn", "rf"))      # the index answered for these
 
 
 @pytest.mark.parametrize("weights", ["distance", "uniform"])
@@ -278,3 +281,14 @@ def test_a_forest_with_a_tree_pointing_outside_itself_is_refused(overlapping, tm
     bad = _rewrite(path, tmp_path / "tree.skops", change)
     with pytest.raises(ModelFileError, match="tree.skops: inconsistent rf model: tree node indices"):
         load_model(bad)
+
+
+def test_forest_window_search_equals_sklearn_where_the_trees_tie():
+    # 4 trees on overlapping, coarsely quantized classes: many readings get 2-2 votes, and
+    # equal feature values sit on the thresholds, so the comparisons and the sum order decide
+    rng = np.random.default_rng(12)
+    X = np.round(rng.normal(0, 2, (800, 15)) + np.repeat(rng.integers(0, 3, (8, 15)), 100, axis=0))
+    y = np.repeat(rng.integers(0, 4, 8), 100)
+    Xq = np.round(rng.normal(0, 2, (2000, 15)) + X[rng.integers(0, 800, 2000)])
+    model = fit_model(X, y, "rf", {"n_estimators": 4, "min_samples_leaf": 3})
+    np.testing.assert_array_equal(model.predict(Xq), model.pipeline.predict(model_input(Xq)))
