@@ -125,7 +125,7 @@ def episode_figure(episode) -> LineFigure:
     for a, axis in enumerate(AXES):
         series = [(f"chip {c}", t, b[:, 3 * c + a]) for c in range(5)]
         panels.append(Panel(f"{axis} (µT)", series, ylabel=f"{axis} (µT)"))
-    label = "unlabelled" if episode.label is None else f"{episode.label} layers"
+    label = "unlabelled" if episode.label is None else f"{episode.label} layer{'' if episode.label == 1 else 's'}"
     title = f"episode {episode.key}: {episode.cloth}, {label}, {b.shape[0]} readings"
     return LineFigure(title, panels, xlabel=xlabel)
 
