@@ -61,7 +61,8 @@ def _normal(value):
     if isinstance(value, (list, tuple)):
         return [_normal(v) for v in value]
     if isinstance(value, np.ndarray):
-        return ("array", value.dtype.newbyteorder("=").str, value.shape, value.tobytes())
+        native = value.astype(value.dtype.newbyteorder("="))  # the reader gives native byte order back
+        return ("array", native.dtype.str, native.shape, native.tobytes())
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, float) and value != value:
