@@ -74,7 +74,10 @@ class ImageConfig:
     seed : int
         Seeds the split, the initial weights and the augmentation.
     threads : int
-        CPU threads torch may use (the lab's machines are shared).
+        CPU threads torch may use. One by default: on a shared machine two
+        threads wait for each other at every layer (one frame at 112 px took
+        a median 293 ms with two threads and 53 ms with one at load 7; an
+        idle machine gains from two, ``--threads 2``).
     """
 
     crop: int = 360
@@ -87,7 +90,7 @@ class ImageConfig:
     lr: float = 1e-3
     val_fraction: float = 0.2
     seed: int = 0
-    threads: int = 2
+    threads: int = 1
 
     def check(self) -> "ImageConfig":
         if not 0 < self.size <= self.resize:
@@ -151,7 +154,8 @@ class ImageModel:
 
     kind = MODEL_KIND
 
-    def __init__(self, net, config: ImageConfig, metadata: dict | None = None, device: str | None = None):
+    def __init__(self, net, config: ImageConfig, metadata: dict | None = None, device: str | None = None,
+                 bf16: bool = False):
         import torch
 
         self.config = config.check()
@@ -159,6 +163,12 @@ class ImageModel:
         self.device = _device(device)
         torch.set_num_threads(self.config.threads)
         self.net = net.to(self.device).eval()
+        # bf16 predictions: channels-last bfloat16 arithmetic (AMX / AVX-512 BF16 on the CPU, tensor
+        # cores on a GPU), several times faster; the logits round differently, so docs/benchmarks.md
+        # says how often the class changes. Training always runs in float32.
+        self.bf16 = bool(bf16)
+        if self.bf16:
+            self.net = self.net.to(memory_format=torch.channels_last)
         self.classes = np.asarray(LAYER_CLASSES, np.int64)
         self._lock = threading.Lock()
 
@@ -185,10 +195,13 @@ class ImageModel:
         import torch
 
         out = np.empty(len(prepared), np.int64)
-        with self._lock, torch.inference_mode():
+        with self._lock, torch.inference_mode(), torch.autocast(self.device.type, dtype=torch.bfloat16,
+                                                                enabled=self.bf16):
             for i in range(0, len(prepared), batch):
-                logits = self.net(self._input(prepared[i:i + batch]))
-                out[i:i + batch] = logits.argmax(1).cpu().numpy()
+                x = self._input(prepared[i:i + batch])
+                if self.bf16:
+                    x = x.contiguous(memory_format=torch.channels_last)
+                out[i:i + batch] = self.net(x).float().argmax(1).cpu().numpy()
         return self.classes[out]
 
     def decide(self, frames) -> Decision:
@@ -375,8 +388,8 @@ def read_metadata(path: str | os.PathLike) -> dict:
     return meta
 
 
-def load_image_model(path: str | os.PathLike, device: str | None = None) -> ImageModel:
-    """Load a model file written by :meth:`ImageModel.save` (safetensors: no code runs)."""
+def load_image_model(path: str | os.PathLike, device: str | None = None, bf16: bool = False) -> ImageModel:
+    """Load a model file written by :meth:`ImageModel.save` (safetensors: no code runs); ``bf16``: see ImageModel."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file, safe_open
 
@@ -409,7 +422,7 @@ def load_image_model(path: str | os.PathLike, device: str | None = None) -> Imag
     except RuntimeError as exc:
         first = str(exc).splitlines()[0]
         raise ImageModelError(f"{path}: weights do not fit ResNet-18 with 4 classes ({first})") from None
-    return ImageModel(net, config, meta, device)
+    return ImageModel(net, config, meta, device, bf16=bf16)
 
 
 def load_pretrained(net, path: str | os.PathLike) -> dict:

@@ -17,7 +17,7 @@ input size (224 = the paper's) on 640 x 480 simulated frames:
    flips, Adam), ms per frame, and the epoch time this means for the
    simulated training set (``--set-frames``, default 800 = 200 episodes x 4).
 
-Runs torch with 2 threads (the lab's machines are shared).
+Runs torch with ``--threads`` (1 by default: the lab's machines are shared).
 """
 
 from __future__ import annotations
@@ -63,13 +63,33 @@ def main(argv=None) -> int:
     ap.add_argument("--train-frames", type=int, default=64, help="frames in the timed training pass")
     ap.add_argument("--set-frames", type=int, default=800, help="frames of the training set an epoch covers")
     ap.add_argument("--device", default="auto", help="auto (a GPU when present), cpu, cuda")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    ap.add_argument("--bf16", action="store_true", help="bfloat16 predictions (channels last, AMX on the CPU)")
+    ap.add_argument("--model", type=Path, help="a trained model file (default: untrained weights, same speed)")
+    ap.add_argument("--agree-logs", type=Path,
+                    help="with --model: how often bf16 and float32 predictions agree on these logs' frames")
     args = ap.parse_args(argv)
     import torch
 
-    cfg = replace(PAPER, size=args.size, resize=max(args.size, round(args.size * 8 / 7)), threads=2)
-    model = ImageModel(resnet18_4(), cfg, device=args.device)
+    if args.model is not None:
+        from analysis.image_model import load_image_model
+
+        model = load_image_model(args.model, device=args.device, bf16=args.bf16)
+        cfg = model.config
+        if args.agree_logs is not None:
+            from analysis.frames import load_frame_set
+
+            fs = load_frame_set(args.agree_logs, prepare=model.prepare)
+            exact = load_image_model(args.model, device=args.device)
+            same = float(np.mean(model.predict_prepared(fs.frames) == exact.predict_prepared(fs.frames)))
+            print(f"bf16 and float32 predictions agree on {100 * same:.2f} % of {len(fs.labels)} frames")
+    else:
+        cfg = replace(PAPER, size=args.size, resize=max(args.size, round(args.size * 8 / 7)), threads=args.threads)
+        model = ImageModel(resnet18_4(), cfg, device=args.device, bf16=args.bf16)
+    torch.set_num_threads(args.threads)
     print(f"# bench_image  {time.strftime('%Y-%m-%d %H:%M')}  load {os.getloadavg()[0]:.2f}  "
-          f"device {model.device}  input {cfg.size} px (crop {cfg.crop} -> {cfg.resize})  torch {torch.__version__}")
+          f"device {model.device}  input {cfg.size} px (crop {cfg.crop} -> {cfg.resize})  "
+          f"{'bf16' if model.bf16 else 'float32'}  {args.threads} thread(s)  torch {torch.__version__}")
     frames = sim_frames(WINDOW_FRAMES)
     model.predict(frames[:4])  # warm up
 

@@ -36,15 +36,19 @@ def tactile_scores(train_logs, test_logs, cloths):
     from analysis.dataset import load_dataset
     from analysis.image_model import balanced_accuracy, confusion
 
-    train = load_dataset(train_logs, cloth="gray_towel", tare=True)
-    model = fit_model(train.X, train.y, "knn")
+    train = load_dataset(train_logs, cloth="gray_towel")
+    model = fit_model(train.X, train.y, "knn", tare=True, baseline=train.episode_baseline[train.groups])
     out = {}
     for cloth in cloths:
-        ds = load_dataset(test_logs, cloth=cloth, tare=True)
-        pred = model.predict(ds.X)
-        per_reading = balanced_accuracy(confusion(ds.y, pred))
-        modes = np.array([np.bincount(pred[ds.groups == g], minlength=4).argmax() for g in range(len(ds.episode_ids))])
-        out[cloth] = (per_reading, balanced_accuracy(confusion(ds.episode_labels, modes)), len(ds.episode_ids))
+        ds = load_dataset(test_logs, cloth=cloth)
+        pred = np.empty(len(ds.y), np.int64)
+        modes = np.empty(len(ds.episode_ids), np.int64)
+        for g in range(len(ds.episode_ids)):   # each episode with its own pre-contact baseline
+            rows = ds.groups == g
+            pred[rows] = model.predict(ds.X[rows], baseline=ds.episode_baseline[g][None])
+            modes[g] = np.bincount(pred[rows], minlength=4).argmax()
+        out[cloth] = (balanced_accuracy(confusion(ds.y, pred)),
+                      balanced_accuracy(confusion(ds.episode_labels, modes)), len(ds.episode_ids))
     return out
 
 

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch", reason="the image path needs torch: pip install -e '.[test]'")
+import torch  # noqa: E402  (the image path is tested, never skipped: the test extra installs torch)
 
 from analysis.frames import FramesError, load_frame_set, orphans, read_frames, write_frames  # noqa: E402
 from analysis.image_model import (N_PARAMETERS, SMALL, ImageModelError,  # noqa: E402

@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cloth", help="only episodes of this cloth")
     parser.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th frame of an episode")
     parser.add_argument("--device", default="auto", help="auto (a GPU when present, else the CPU), cpu, cuda")
-    parser.add_argument("--threads", type=int, metavar="N", help="CPU threads for torch (default: the model's, 2)")
+    parser.add_argument("--threads", type=int, metavar="N", help="CPU threads for torch (default 1)")
 
 
 def evaluate(model, frames) -> dict:

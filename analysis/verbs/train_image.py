@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-fraction", type=float, metavar="F", help="episodes of each class held out (default 0.2)")
     parser.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th frame of an episode (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="seeds the split, the weights and the augmentation")
-    parser.add_argument("--threads", type=int, metavar="N", help="CPU threads for torch (default 2)")
+    parser.add_argument("--threads", type=int, metavar="N", help="CPU threads for torch (default 1; 2 on an idle machine)")
     parser.add_argument("--device", default="auto", help="auto (a GPU when present, else the CPU), cpu, cuda, cuda:1")
 
 
