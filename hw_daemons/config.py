@@ -472,7 +472,7 @@ def _check_across(s: dict[str, Any], where: str) -> None:
         raise ConfigError(f"{where}: daemons.franka.{exc}") from None
     for what, z in s["heights"].all_heights().items():
         if not limits.z_min <= z <= limits.z_max:
-            raise ConfigError(f"{where}: heights.{what} = {z:.4f} m is outside limits.z_min .. z_max = "
+            raise ConfigError(f"{where}: heights.{what} = {z:.4g} m is outside limits.z_min .. z_max = "
                               f"{limits.z_min:g} .. {limits.z_max:g} m: every grasp there would be refused")
     for name in ("reskin", "delta"):
         sect = s["daemons"][name]

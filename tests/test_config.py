@@ -187,3 +187,13 @@ def test_demo_config_is_written_by_a_toml_library_and_reads_back(tmp_path):
     assert cfg.sim.speed == 4.0 and cfg.network.base_port == 41000
     with pytest.raises(ConfigError, match="command line: 'sim.speed'"):
         write_demo_config(tmp_path / "bad.toml", str(user), speed=0.0, base_port=None)
+
+
+def test_a_huge_height_is_named_in_one_short_line(tmp_path):
+    # found by the config fuzz test: the value was printed with all its 220 digits
+    p = tmp_path / "lab.toml"
+    p.write_text("[heights]\nepisode_jitter = 1e221\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(p)
+    msg = str(err.value)
+    assert str(p) in msg and "episode_jitter" in msg and len(msg) - len(str(p)) < 150, msg
