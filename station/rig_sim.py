@@ -4,7 +4,10 @@ No daemons, no sockets, no sleeping: every motion advances a ``ManualClock``
 by the time the real device would take, so large simulation studies run much
 faster than real time. The pieces are the same simulated backends the
 daemons use (``hw_daemons.franka.sim.SimArm``, ``hw_daemons.delta.sim.SimDelta``,
-``hw_daemons.reskin.sim.SimulatedSkin``) sharing one ``hw_daemons.world.World``.
+``hw_daemons.reskin.sim.SimulatedSkin``) sharing one ``hw_daemons.world.World``,
+and the arm is built by the arm daemon's own builder
+(``hw_daemons.franka.daemon.build_arm``): the same ``SafetyLimits``, stop
+latch and longest move hold in a study as over the wire.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import threading
 import numpy as np
 
 from hw_daemons.config import as_config
-from station.rig import DaemonState, Readings, Rig, RigInterrupted
+from station.rig import DaemonState, Readings, Rig, RigInterrupted, RigRefused
 
 # where the readings' wall time starts (an arbitrary fixed epoch keeps runs reproducible)
 _T_WALL0 = 1.7e9
@@ -31,15 +34,20 @@ class SimRig(Rig):
     cloth : str
         The first stack's cloth.
     config : hw_daemons.config.Config or a dict of its sections, optional (default: the defaults)
-        ``[sim] start``, the arm's speed (``daemons.franka.speed``,
-        ``sim_max_velocity``, ``sim_max_acceleration``, ``sim_rate_hz``) and the
-        gripper's (``daemons.delta.sim_actuator_speed_m_s``, ``sim_settle_s``).
+        ``[sim] start``, ``[limits]``, the arm's speed (``daemons.franka.speed``,
+        ``sim_max_velocity``, ``sim_max_acceleration``) and the gripper's
+        (``daemons.delta.sim_actuator_speed_m_s``, ``sim_settle_s``); the arm
+        and gripper are simulated whatever their ``backend`` says.
     board : {1, 2, 3}
         Which real ReSkin board's baselines the skin has.
     arm_rate_hz : float
         Pose updates per simulated second while the arm moves (SimArm's
         minimum, 50, by default: the world interpolates the edge crossing
-        exactly, so more updates only cost time).
+        exactly, so more updates only cost time); replaces ``sim_rate_hz``.
+
+    A motion outside the limits is refused (``RigRefused``, the arm does not
+    move), as the daemon refuses it; after ``stop()`` every motion is refused
+    until ``recover()``.
     """
 
     simulated = True
@@ -48,19 +56,22 @@ class SimRig(Rig):
                  arm_rate_hz: float = 50.0):
         from hw_daemons.delta.kinematics import close_fingertips, inverse, open_fingertips
         from hw_daemons.delta.sim import SimDelta
-        from hw_daemons.franka.sim import SimArm
+        from hw_daemons.franka.daemon import build_arm
         from hw_daemons.reskin.sim import SimulatedSkin
         from hw_daemons.world import ManualClock, World
 
         cfg = as_config(config)      # the defaults live there, once
-        arm_cfg, grip_cfg = cfg.daemon("franka"), cfg.daemon("delta")
+        cfg = as_config(cfg.to_dict())   # a copy: the arm and gripper simulated, the rate ours
+        for key, value in (("daemons.franka.backend", "sim"), ("daemons.delta.backend", "sim"),
+                           ("daemons.franka.sim_rate_hz", float(arm_rate_hz))):
+            cfg.set(key, value, where="SimRig")
+        grip_cfg = cfg.daemon("delta")
         self.seed = int(seed)
         self.clock = ManualClock()
         start = cfg.sim.start
         self.world = World(seed=self.seed, cloth=cloth, clock=self.clock, start=start)
-        self.arm = SimArm(self.world, start=start, max_velocity=arm_cfg.sim_max_velocity,
-                          max_acceleration=arm_cfg.sim_max_acceleration, rate_hz=float(arm_rate_hz))
-        self.speed = arm_cfg.speed
+        # SafeArm: the daemon's limits and stop latch; no watchdog thread on the manual clock
+        self.arm = build_arm(cfg, self.world, watch_s=None)
         self.gripper = SimDelta(self.world, actuator_speed_m_s=grip_cfg.sim_actuator_speed_m_s,
                                 settle_s=grip_cfg.sim_settle_s)
         push, tip_z = grip_cfg.push_cm, grip_cfg.fingertip_z_cm
@@ -68,7 +79,7 @@ class SimRig(Rig):
         self._close_strokes = inverse(close_fingertips(push, tip_z))
         self.skin = SimulatedSkin(seed=self.seed, board=board, contact=self.world.tactile_delta,
                                   clock=self.clock)
-        self.arm.connect()
+        self.arm.backend.connect()
         self.gripper.connect()
         self._start = start
         self._lock = threading.Lock()
@@ -77,10 +88,23 @@ class SimRig(Rig):
     # ------------------------------------------------------------ motion
 
     def start_pose(self, cancel: threading.Event | None = None) -> None:
-        self.arm.move_to_start(self.speed)
+        if not self._arm("start_pose", self.arm.move_to_start):
+            raise RigInterrupted("the arm was stopped on its way to the start pose")
 
     def move(self, dx: float, dy: float, dz: float, cancel: threading.Event | None = None) -> None:
-        self.arm.move_relative(float(dx), float(dy), float(dz), self.speed)
+        if not self._arm("move", lambda: self.arm.move_relative(float(dx), float(dy), float(dz))):
+            raise RigInterrupted("the arm was stopped during the move")
+
+    def _arm(self, cmd: str, motion) -> bool:
+        """Run a SafeArm motion; its refusals and errors as the daemon would reply them."""
+        from hw_daemons.franka.backend import ArmError, LimitViolation
+
+        try:
+            return motion().completed
+        except LimitViolation as exc:
+            raise RigRefused("franka", "refused", f"{cmd}: {exc}") from None
+        except ArmError as exc:
+            raise RigRefused("franka", "device_error", f"{cmd}: {exc}") from None
 
     def close_gripper(self, cancel: threading.Event | None = None) -> None:
         self.gripper.send_strokes(self._close_strokes, pinch=True)

@@ -50,3 +50,19 @@ def test_episodes_and_trials_run_in_process(tmp_path):
     assert all("layers_pinched" in r["sim_truth"] for r in att)
     assert all("layers_held" in r["sim_truth_after_lift"] for r in att)
     eng.close()
+
+
+def test_the_in_process_arm_is_held_to_the_daemons_safety_limits():
+    # the arm is built by the arm daemon's own builder: a study cannot do what the daemon refuses
+    from station.rig import RigRefused
+
+    rig = SimRig(seed=1, config={"limits": {"max_step": 0.01}})   # no single move over 1 cm
+    rig.start_pose()
+    with pytest.raises(RigRefused, match="max_step"):
+        rig.move(0.0, 0.0, 0.237 - rig.start_z())              # down to the 1-layer height
+    assert rig.world.ground_truth()["ee_position"][2] == pytest.approx(rig.start_z())
+    rig.stop()                                                  # the stop latches, as the daemon's
+    with pytest.raises(RigRefused, match="recover"):
+        rig.move(0.0, 0.0, -0.001)
+    rig.recover()
+    rig.move(0.0, 0.0, -0.001)

@@ -198,11 +198,14 @@ def build_backend(config, world=None) -> ArmBackend:
     raise ValueError(f"daemons.franka.backend = {sect.backend!r}: use 'franky' or 'sim'")
 
 
-def build_arm(config, world=None) -> SafeArm:
-    """The arm behind ``[limits]``, as the daemon drives it (for in-process use, e.g. a simulated rig)."""
+def build_arm(config, world=None, watch_s: float | None = 0.01) -> SafeArm:
+    """The arm behind ``[limits]``, as the daemon drives it (for in-process use, e.g. a simulated rig).
+
+    ``watch_s=None`` for a simulated arm on a manual clock (its motions take no
+    real time): the longest move is then checked when a motion returns."""
     backend = build_backend(config, world)
     return SafeArm(backend, config.limits, clock=getattr(backend, "clock", None),
-                   default_speed=config.daemon("franka").speed)
+                   default_speed=config.daemon("franka").speed, watch_s=watch_s)
 
 
 def build(config, world=None) -> FrankaDaemon:

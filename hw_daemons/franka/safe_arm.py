@@ -53,12 +53,15 @@ class SafeArm:
         arm's world clock) or real monotonic time. ``max_move_s`` is in it.
     default_speed : float
         Dynamics factor of a motion that names none; must be within the limits.
-    watch_s : float
-        How often (real seconds) the running motion's duration is checked.
+    watch_s : float or None
+        How often (real seconds) the running motion's duration is checked by
+        a watchdog thread. ``None``: no thread, the duration is checked when
+        the motion returns (a simulated arm on a manual clock, whose motions
+        take no real time: an in-process study).
     """
 
     def __init__(self, backend: ArmBackend, limits: SafetyLimits, clock=None,
-                 default_speed: float = 0.1, watch_s: float = 0.01) -> None:
+                 default_speed: float = 0.1, watch_s: float | None = 0.01) -> None:
         try:
             limits.check_speed(default_speed)
         except LimitViolation as exc:
@@ -167,8 +170,10 @@ class SafeArm:
                     self.backend.stop()
                     return
 
-        watchdog = threading.Thread(target=watch, name="arm-watchdog", daemon=True)
-        watchdog.start()
+        watchdog = None
+        if self.watch_s is not None:
+            watchdog = threading.Thread(target=watch, name="arm-watchdog", daemon=True)
+            watchdog.start()
         try:
             completed = run()
         except ArmError as exc:
@@ -176,7 +181,10 @@ class SafeArm:
             raise
         finally:
             done.set()
-            watchdog.join()
+            if watchdog is not None:
+                watchdog.join()
+            elif self.clock.now() - t0 > self.limits.max_move_s:
+                too_long.set()
             with self._lock:
                 if self.state == "moving":
                     self.state = "idle"
