@@ -214,6 +214,12 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "frames": opt(frames_ref),
         "source": opt(text),
     },
+    "episode_interrupted": {
+        "cloth": opt(nullable(text)),
+        "intended_layers": opt(nullable(label)),
+        "height_m": opt(nullable(number())),
+        "reason": opt(nullable(text)),
+    },
     "label": {**_EPISODE_REF, "label": req(nullable(label)), "by": opt(text), "reason": opt(nullable(text))},
     "discard": {**_EPISODE_REF, "reason": opt(nullable(text))},
     "restore": {**_EPISODE_REF, "reason": opt(nullable(text))},

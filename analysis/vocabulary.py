@@ -105,6 +105,7 @@ RECORD_TYPES = frozenset(
     {
         "session",
         "episode",
+        "episode_interrupted",  # a training episode cut short (E-STOP, a signal): not an episode
         "label",
         "discard",
         "restore",

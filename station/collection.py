@@ -77,19 +77,28 @@ class Collection:
     def collect_episode(self, intended_layers: int, cloth: str | None = None) -> EpisodeView:
         """Record one training episode (the paper's protocol); label stays null.
 
-        Raises ``RigInterrupted`` when an emergency stop or ``stop_collection``
-        cut it short (nothing is logged for it), ``EngineStopped`` while the
-        stop is engaged and ``RigRefused`` when a daemon refused a motion.
+        Raises ``RigInterrupted`` when an emergency stop, a signal or
+        ``stop_collection`` cut it short (an ``episode_interrupted`` record says
+        so; its readings are not logged), ``EngineStopped`` while the stop is
+        engaged and ``RigRefused`` when a daemon refused a motion.
         """
         nominal = self.heights.nominal(int(intended_layers))
         with self.control.running("episode") as run:
             height = round(nominal + self._rng.uniform(-self.heights.episode_jitter,
                                                        self.heights.episode_jitter), 6)
+            cloth = cloth or self.cloth
             try:
                 return self.control.with_pause(
-                    run, lambda: self._episode(run, int(intended_layers), height, cloth or self.cloth))
-            except RigInterrupted:
+                    run, lambda: self._episode(run, int(intended_layers), height, cloth))
+            except RigInterrupted as exc:
                 self.steps.safe_open()
+                # its readings never completed: not an episode, but the log says it happened
+                reason = run.reason or str(exc)
+                if self.control.exiting and self.control.exiting not in reason:
+                    reason = f"{self.control.exiting}: {reason}"
+                self._append({"type": "episode_interrupted", "cloth": cloth,
+                              "intended_layers": int(intended_layers), "height_m": height,
+                              "reason": reason})
                 raise
 
     def _episode(self, run: Run, intended: int, height: float, cloth: str) -> EpisodeView:

@@ -242,7 +242,9 @@ def test_sigterm_to_the_station_stops_the_arm_gives_back_the_terminal_and_exits_
     assert code == 143, err
     assert "stopped by SIGTERM" in err and "Traceback" not in err
     assert _arm_state(cfg) == "stopped"
-    assert _records(session, "episode") == []        # cut short: nothing half-recorded
+    assert _records(session, "episode") == []        # cut short: nothing half-recorded...
+    (cut,) = _records(session, "episode_interrupted")  # ...but the log says it was
+    assert "SIGTERM" in cut["reason"]
     assert bytes(term.output).rfind(b"\x1b[?1049l") > bytes(term.output).rfind(b"\x1b[?1049h")
 
 
@@ -263,6 +265,8 @@ def test_ctrl_c_in_the_station_is_an_emergency_stop_that_asks_before_quitting(
             term.proc.kill()
     assert code == 130, err
     assert bytes(term.output).rfind(b"\x1b[?1049l") > bytes(term.output).rfind(b"\x1b[?1049h")
+    (cut,) = _records(session, "episode_interrupted")
+    assert "emergency stop" in cut["reason"]
 
 
 # ---------------------------------------------------------------- the demo and its daemons

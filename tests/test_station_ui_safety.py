@@ -79,7 +79,9 @@ async def test_escape_during_collection_stops_too(tmp_path):
         await pilot.press("escape")
         await robot_idle(pilot, app)
         assert engine.rig.stops == 1 and engine.state == "stopped"
-        assert records(engine, "episode") == []
+        assert records(engine, "episode") == []          # its readings never completed
+        (cut,) = records(engine, "episode_interrupted")
+        assert "emergency stop" in cut["reason"] and cut["intended_layers"] == 1
 
 
 async def test_a_daemon_that_stops_answering_pauses_until_resumed(tmp_path):
