@@ -434,6 +434,10 @@ class StationApp(App):
         self._station_closing.set()
         for unsubscribe in self._unsubscribe:
             unsubscribe()
+        if self.control is not None:
+            # a robot call still running (or paused) ends with the station: its worker
+            # thread must not be left waiting for a continue that will never come
+            self.control.cancel("the station closed")
 
 
 def make_app(config: Mapping | None = None, *, engine: Engine | None = None, rig=None,

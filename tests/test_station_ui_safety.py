@@ -164,3 +164,21 @@ async def test_a_stop_before_the_session_is_open_recovers_the_arm_when_released(
         await pilot.press("r")
         await until(pilot, lambda: not app.control.stopped and banner_text(app) == "", "released")
         assert rig.calls[-1] == "recover"      # the arm's stop latch is cleared, not only the banner
+
+
+async def test_closing_the_station_ends_a_paused_run_instead_of_waiting_for_it(tmp_path):
+    import time
+
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        engine.rig.fail_next = RigUnavailable("franka", "no reply after 3 tries")
+        await pilot.press("enter")
+        await until(pilot, lambda: engine.state == "paused", "run paused")
+    # the robot worker must not wait for a continue that will never come
+    deadline = time.monotonic() + 5
+    while not records(engine, "trial_aborted") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    (rec,) = records(engine, "trial_aborted")
+    assert "station closed" in rec["reason"]
