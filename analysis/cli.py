@@ -27,6 +27,7 @@ VERBS = {
     "eval-image": "eval_image",
     "tables": "tables",
     "plot": "plot",
+    "verify": "verify",
 }
 
 _HELP = {
@@ -38,6 +39,7 @@ _HELP = {
     "eval-image": "an image model's confusion matrix and balanced accuracy on the logs' episodes",
     "tables": "the paper's Tables II/III from trial records, with intervals and tests",
     "plot": "terminal plots of episodes, confusion matrices and success rates",
+    "verify": "check the sealed allocations: commitments, attempts and the seeded schedule",
 }
 
 

@@ -24,7 +24,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from analysis.vocabulary import ACTIONS, LABELS, METHODS, OUTCOMES, RECORD_TYPES, check_outcome
+from analysis.vocabulary import (ACTIONS, EXPERIMENT_ENDS, LABELS, METHODS, NEXT_STEPS, OUTCOMES,
+                                 RECORD_TYPES, check_outcome)
 
 __all__ = ["RecordError", "Field", "SCHEMAS", "MAX_DEPTH", "check_record", "record_problem"]
 
@@ -231,6 +232,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "trials_per_method": req(integer(1)),
         "seed": req(integer()),
         "heights": opt(nullable(mapping)),
+        "allocation": opt(mapping),   # {scheme, commitment}: the sealed allocation's key, committed
     },
     "trial_start": {
         "trial": opt(ref),  # absent: the record's own id is the trial's
@@ -242,6 +244,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "block": opt(integer(0)),
         "seed": opt(integer()),
         "policy_seed": opt(integer()),
+        "commitment": opt(text),      # sha256(trial | method | secret); no method while sealed
     },
     "attempt": {
         **_TRIAL_REF,
@@ -256,6 +259,8 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "sim_truth": opt(nullable(mapping)),
         "sim_truth_after_lift": opt(nullable(mapping)),
         "final_lift_interrupted": opt(text),
+        "next": opt(one_of(NEXT_STEPS)),
+        "sealed": opt(text),          # the method-telling fields, encrypted until the reveal
     },
     "outcome": {
         **_JUDGED,
@@ -264,6 +269,13 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "judged_by": opt(text),
     },
     "outcome_correction": {**_JUDGED, "reason": opt(nullable(text))},
+    "experiment_end": {
+        "experiment": req(ref),
+        "reason": req(one_of(EXPERIMENT_ENDS)),
+        "key": opt(text),             # the allocation key (hex), revealed
+        "trials": opt(list_of(mapping, "revealed trials (trial, method, secret, block, makeup_of)")),
+        "note": opt(nullable(text)),
+    },
     "trial_interrupted": {**_TRIAL_REF, "reason": opt(nullable(text))},
     "trial_aborted": {**_TRIAL_REF, "reason": opt(nullable(text))},
     "log_repair": {

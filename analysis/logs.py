@@ -975,6 +975,10 @@ class LogSet:
                 return s
         raise KeyError(session_id)
 
+    def folded(self) -> SessionState:
+        """The sessions folded (``analysis.session_state``): experiments, trials, episodes."""
+        return self._state()
+
     # -- episodes
 
     def episodes(self, include_discarded: bool = False) -> list[Episode]:

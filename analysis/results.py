@@ -33,6 +33,8 @@ __all__ = [
 
 REFERENCE_METHOD = FEEDBACK_TACTILE
 FIXED_METHOD = FIXED_OPEN_LOOP
+#: The method column of trials whose experiment has not ended: their methods are sealed.
+SEALED = "(sealed)"
 
 
 @dataclass
@@ -115,7 +117,7 @@ def results_table(
     pending: dict[tuple[str, int | None, str], dict[str, int]] = {}
     not_completed: list[dict] = []
     for t in trials:
-        key = (t.cloth or "?", t.target_k, t.method or "?")
+        key = (t.cloth or "?", t.target_k, t.method or (SEALED if t.sealed else "?"))
         if t.status == "done":
             groups.setdefault(key, []).append(t)
             continue

@@ -53,6 +53,9 @@ INTERRUPTED_REASON = "session ended before an outcome was recorded"
 
 _EPISODE_EVENTS = ("label", "discard", "restore")
 _TRIAL_EVENTS = ("attempt", "outcome", "outcome_correction", "trial_interrupted", "trial_aborted")
+#: What an attempt says about the trial going on, in plain text (``next``) or, in a log
+#: without sealing, its ``action``.
+_FINAL = ("lift", "stop")
 
 
 @dataclass(frozen=True)
@@ -152,6 +155,12 @@ class Trial:
     aborted: dict | None = None
     ended: dict | None = None             # the last trial_aborted / trial_interrupted
     experiment_ref: Any = None            # the experiment it belongs to (None if none)
+    revealed: dict | None = None          # its entry in the experiment_end record
+
+    @property
+    def sealed(self) -> bool:
+        """Its method is committed (``trial_start.commitment``) and not yet revealed."""
+        return self.start.get("commitment") is not None and self.revealed is None
 
     @property
     def key(self) -> str:
@@ -159,7 +168,10 @@ class Trial:
 
     @property
     def method(self) -> str | None:
-        """The method as logged: in ``trial_start``, else revealed in the outcome."""
+        """The method: revealed by the experiment's end (``None`` while sealed); in logs
+        written before sealing, the one in ``trial_start`` or the outcome."""
+        if self.revealed is not None:
+            return self.revealed.get("method")
         return self.start.get("method") or (self.recorded or {}).get("method")
 
     @property
@@ -180,7 +192,14 @@ class Trial:
 
     @property
     def block(self) -> int:
+        if self.revealed is not None and isinstance(self.revealed.get("block"), int):
+            return self.revealed["block"]
         return self.start.get("block", 0)
+
+    @property
+    def makeup_of(self) -> Any:
+        """The trial this one makes up (revealed at the end), else None."""
+        return (self.revealed or {}).get("makeup_of")
 
     @property
     def policy_seed(self) -> int | None:
@@ -237,7 +256,8 @@ class Trial:
             return "done"
         if self.ended is not None:
             return "aborted" if self.ended["type"] == "trial_aborted" else "interrupted"
-        if self.attempts and self.attempts[-1].get("action") in ("lift", "stop"):
+        if self.attempts and (self.attempts[-1].get("next") in _FINAL
+                              or self.attempts[-1].get("action") in _FINAL):
             return "awaiting"
         return "open"
 
@@ -250,6 +270,12 @@ class Experiment:
     experiment: Any
     record: dict
     trials: list[Trial] = field(default_factory=list)
+    ended: dict | None = None             # its experiment_end record (the reveal)
+
+    @property
+    def sealed(self) -> bool:
+        """Its allocation is committed and not yet revealed."""
+        return self.ended is None and bool(self.record.get("allocation"))
 
     @property
     def target_k(self) -> int:
@@ -352,6 +378,8 @@ class _Folder:
             self.experiment(session_id, index, rec)
         elif kind == "trial_start":
             self.trial_start(session_id, index, rec)
+        elif kind == "experiment_end":
+            self.experiment_end(session_id, index, rec)
         elif kind in _EPISODE_EVENTS or kind in _TRIAL_EVENTS:
             target = self.target(session_id, rec)
             if target is None:
@@ -396,6 +424,37 @@ class _Folder:
         exp = Experiment(session_id, rec["experiment"], rec)
         self.state._experiments[key] = exp
         self.state.experiments.append(exp)
+
+    def experiment_end(self, session_id: str, index: int, rec: dict) -> None:
+        """The reveal: each listed trial gets its method, and its attempts are unsealed."""
+        from analysis.allocation import SealError, unseal_attempt
+
+        exp = self.state._experiments.get((session_id, rec["experiment"]))
+        if exp is None:
+            self.note(session_id, index, f"end of experiment {rec['experiment']!r}, which was "
+                      "never started (ignored)")
+            return
+        if exp.ended is not None:
+            self.note(session_id, index, f"experiment {rec['experiment']!r} ended twice "
+                      "(the second is ignored)")
+            return
+        exp.ended = rec
+        by_id = {t.trial: t for t in exp.trials}
+        for entry in rec.get("trials") or ():
+            trial = by_id.get(entry.get("trial")) if isinstance(entry, dict) else None
+            if trial is None:
+                self.note(session_id, index, f"the end of {rec['experiment']!r} reveals a trial "
+                          f"it does not have: {entry!r:.60} (ignored)")
+                continue
+            trial.revealed = entry
+            opened = []
+            for a in trial.attempts:
+                try:
+                    opened.append(unseal_attempt(a, str(entry.get("secret"))))
+                except SealError as exc:
+                    self.note(session_id, index, f"attempt {a['n']} of trial {trial.key}: {exc}")
+                    opened.append(a)
+            trial.attempts = opened
 
     def trial_start(self, session_id: str, index: int, rec: dict) -> None:
         tid = rec.get("trial", rec["id"])

@@ -27,6 +27,8 @@ __all__ = [
     "FIXED",
     "TACTILE_METHODS",
     "ACTIONS",
+    "NEXT_STEPS",
+    "EXPERIMENT_ENDS",
     "RECORD_TYPES",
 ]
 
@@ -100,6 +102,13 @@ TACTILE_METHODS = tuple(m for m in METHODS if m not in IMAGE)
 #: deeper or shallower, a new random height, or attempts exhausted.
 ACTIONS = ("lift", "deeper", "shallower", "redraw", "stop")
 
+#: What an attempt's plain ``next`` says while the method is sealed: the same words for
+#: every method (try again, the final lift, attempts exhausted).
+NEXT_STEPS = ("again", "lift", "stop")
+
+#: How an experiment ended (``experiment_end.reason``): every trial run, or given up.
+EXPERIMENT_ENDS = ("finished", "abandoned")
+
 #: Every record type of the session log (``docs/logs.md`` has one table each).
 RECORD_TYPES = frozenset(
     {
@@ -116,6 +125,7 @@ RECORD_TYPES = frozenset(
         "outcome_correction",
         "trial_interrupted",
         "trial_aborted",
+        "experiment_end",  # the experiment is over: its sealed allocation revealed
         "log_repair",  # written by SessionLog.open when it cut off a torn tail
     }
 )

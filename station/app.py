@@ -365,21 +365,36 @@ class StationApp(App):
         self._show_banner(self._stop_message)
 
     def action_abort(self) -> None:
-        """Abort the current trial, or stop a batch of episodes after the current one."""
+        """Stop a batch of episodes after the current one, or abort the current trial (asks
+        first: the trial will not count; Esc is the key that stops the robot at once)."""
         if self.engine is None:
             return
-        self.collect_pane.stop_batch()
+        if self.collect_pane.batch_running:
+            self.collect_pane.stop_batch()
+            return
         trial = self.engine.experiments.current_trial
         if trial is None:
-            if not self.collect_pane.batch_running:
-                self.notify("Nothing to abort.", severity="warning")
+            self.notify("Nothing to abort.", severity="warning")
             return
-        try:
-            self.engine.experiments.abort_trial("operator")
-        except Exception as exc:
-            self.report_error(str(exc))
-            return
-        self.notify(f"Trial {trial.number} aborted.", title="Abort", severity="warning")
+        what = ("its attempts are done and it waits for its outcome"
+                if trial.state == "awaiting_outcome" else "it is running")
+        question = (f"Abort trial {trial.number}? {what[0].upper() + what[1:]}. An aborted trial "
+                    "does not count; a make-up trial of the same (sealed) method comes later.\n"
+                    "To stop the robot at once, press Esc instead.")
+
+        def answered(yes) -> None:
+            if not yes:
+                return
+            try:
+                self.engine.experiments.abort_trial("operator")
+            except Exception as exc:
+                self.report_error(str(exc))
+                return
+            self.notify(f"Trial {trial.number} aborted; a make-up comes later.", title="Abort",
+                        severity="warning")
+
+        from station.screens.confirm import ConfirmScreen
+        self.push_screen(ConfirmScreen("Abort this trial?", question, "Abort the trial"), answered)
 
     def action_resume(self) -> None:
         """Release the emergency stop, or continue a paused run once its daemon is back."""

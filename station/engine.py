@@ -52,6 +52,7 @@ import threading
 from pathlib import Path
 from typing import Callable, Mapping
 
+from analysis.allocation import KeyStore
 from station.collection import Collection
 from station.events import EngineEvent
 from station.experiments import Experiments
@@ -103,6 +104,12 @@ class Engine:
         self.experiments = Experiments(self.steps, self.control, self._append,
                                        lambda: log.records, self._emit, self.heights, self.cloth,
                                        model)
+        # the sealed allocations' keys: beside the logs folder for a session on disk
+        # (``analysis.allocation.KeyStore``), in memory for a study's
+        folder = getattr(log, "path", None)
+        if folder is not None:
+            self.experiments.keys = KeyStore.beside(Path(folder).parent)
+        self.experiments.session_id = self.session_id
 
     # ------------------------------------------------------------ construction
 

@@ -203,10 +203,11 @@ class TrialInterrupted(EngineEvent):
 
 @dataclass(frozen=True)
 class OutcomeRecorded(EngineEvent):
-    """The outcome was recorded (or ``corrected``); the method is revealed here."""
+    """The outcome was recorded (or ``corrected``). ``method`` is ``None`` while the
+    experiment goes on: methods are revealed when it ends (``ExperimentEnded``)."""
 
     trial: TrialView
-    method: str
+    method: str | None = None
     corrected: bool = False
 
     @property
@@ -214,4 +215,18 @@ class OutcomeRecorded(EngineEvent):
         t = self.trial
         what = f"{t.outcome}" + (f" ({t.failure_type})" if t.failure_type else "")
         return (f"trial {t.number} {'corrected' if self.corrected else 'outcome'}: {what}"
-                f" — method {self.method}")
+                + (f" — method {self.method}" if self.method else ""))
+
+
+@dataclass(frozen=True)
+class ExperimentEnded(EngineEvent):
+    """The experiment ended (``finished``: its last outcome; or ``abandoned``): its sealed
+    allocation is revealed, ``trials`` carry their methods."""
+
+    experiment: ExperimentView
+    reason: str
+    trials: tuple[TrialView, ...] = ()
+
+    @property
+    def message(self) -> str:
+        return f"experiment {self.experiment.experiment_id} {self.reason}: methods revealed"

@@ -1,18 +1,23 @@
 """Experiments and their blinded trials: the schedule, the attempts, the outcomes.
 
 An experiment fixes the target k, the cloth, the methods and the trials per
-method; its permuted-block schedule (``station.schedule``) comes from a seed
-written in the ``experiment`` record, so a resumed session continues it.
+method; its permuted-block schedule (``analysis.schedule``) is seeded by the
+experiment's secret key (``analysis.allocation``), kept in the station's key
+store until the experiment ends, so a resumed session continues it.
 A trial: the operator lays the cloth and confirms (``begin_trial`` draws the
-method, hidden), the attempts run (``run_trial``: the policy chooses each
-height from the classifier's window decision), the operator records the
-outcome (``record_outcome`` reveals the method) and the robot lets go
-(``release``). ``run_experiment`` is that loop for the headless runner and
-the studies.
+method and writes only its commitment), the attempts run (``run_trial``: the
+policy chooses each height from the classifier's window decision; each
+``attempt`` record seals what would tell the method), the operator records the
+outcome, and the robot lets go (``release``). A trial cut short is made up
+later in the schedule. When the last trial has its outcome, or the operator
+abandons the experiment, ``experiment_end`` reveals the key and every trial's
+method (``ExperimentEnded``). ``run_experiment`` is that loop for the headless
+runner and the studies.
 
-Blinding: the method is in the log (``trial_start``) but in nothing the UI
-receives before the outcome: ``TrialView.method`` is ``None`` and no event
-carries it until ``OutcomeRecorded``.
+Blinding: until the experiment ends, no record in plain text, no view and no
+event carries a method or a height: ``TrialView.method`` is ``None`` and an
+``AttemptView`` of a sealed trial has no height and says only again / lift /
+stop (``docs/station.md``, "Blinding").
 """
 
 from __future__ import annotations
@@ -23,15 +28,18 @@ from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
 from analysis.session_state import INTERRUPTED_REASON
+from analysis import allocation as sealing
+from analysis.schedule import Allocation
 from analysis.vocabulary import check_outcome
-from station.events import (AttemptMade, EngineEvent, ExperimentStarted, OutcomeRecorded, Step,
-                            TrialAborted, TrialFinished, TrialInterrupted, TrialStarted)
+from station.events import (AttemptMade, EngineEvent, ExperimentEnded, ExperimentStarted,
+                            OutcomeRecorded, Step, TrialAborted, TrialFinished, TrialInterrupted,
+                            TrialStarted)
 from station.grasp import DECISION_S, GraspSteps
 from station.judge import Judgement, judge
 from station.policies import POLICIES, TACTILE_METHODS, Heights, Policy, make_policy
 from station.rig import NotSimulated, Readings, RigInterrupted, RigUnavailable
 from station.run_control import EngineError, Run, RunControl
-from station.schedule import TrialSchedule
+from analysis.schedule import TrialSchedule
 from station.views import OPEN_STATES, AttemptView, ExperimentView, TrialView
 
 # ---------------------------------------------------------------- state
@@ -46,19 +54,28 @@ class _Experiment:
     trials_per_method: int
     seed: int
     heights: Heights
-    schedule: TrialSchedule
-    next_index: int = 0
+    allocation: Allocation | None          # None: the key is lost (the experiment cannot go on)
+    key: bytes | None
     trials: list["_Trial"] = field(default_factory=list)
+    ended: str | None = None               # "finished" / "abandoned" once revealed
+    n_planned: int = 0                     # trials before make-ups
+
+    @property
+    def next_index(self) -> int:
+        return self.allocation.next_index if self.allocation is not None else len(self.trials)
 
     @property
     def finished(self) -> bool:
-        return self.next_index >= len(self.schedule)
+        return self.ended is not None or self.allocation is None or self.allocation.finished
 
     def view(self) -> ExperimentView:
         done = sum(t.state in ("done", "aborted", "interrupted") for t in self.trials)
+        n_trials = len(self.allocation) if self.allocation is not None else len(self.trials)
         return ExperimentView(self.experiment_id, self.target_k, self.cloth, self.methods,
-                              self.trials_per_method, self.seed, len(self.schedule),
-                              self.next_index, done)
+                              self.trials_per_method, self.seed, n_trials,
+                              self.next_index, done, ended=self.ended,
+                              n_makeups=n_trials - self.n_planned if self.allocation else 0,
+                              n_outcomes=sum(t.state == "done" for t in self.trials))
 
 
 @dataclass
@@ -69,6 +86,7 @@ class _Trial:
     method: str
     block: int
     policy_seed: int
+    makeup_of: str | None = None
     state: str = "ready"
     attempts: list[AttemptView] = field(default_factory=list)
     truths: list[dict | None] = field(default_factory=list)  # ground truth at each close
@@ -78,12 +96,20 @@ class _Trial:
     failure_type: str | None = None
     note: str = ""
 
+    @property
+    def secret(self) -> str:
+        return sealing.trial_secret(self.experiment.key, self.trial_id)
+
     def view(self) -> TrialView:
         exp = self.experiment
-        return TrialView(self.trial_id, exp.experiment_id, self.index + 1, len(exp.schedule),
-                         exp.target_k, exp.cloth, self.state, tuple(self.attempts),
+        revealed = exp.ended is not None
+        attempts = tuple(self.attempts) if revealed else tuple(a.sealed() for a in self.attempts)
+        of = len(exp.allocation) if exp.allocation is not None else len(exp.trials)
+        return TrialView(self.trial_id, exp.experiment_id, self.index + 1, of,
+                         exp.target_k, exp.cloth, self.state, attempts,
                          self.outcome, self.failure_type, self.note,
-                         self.method if self.state == "done" else None)
+                         self.method if revealed else None,
+                         self.makeup_of if revealed else None)
 
 
 # ---------------------------------------------------------------- classifier glue
@@ -138,6 +164,10 @@ class Experiments:
         self.cloth = cloth
         self.model = model
         self._seed_source = random.Random()  # experiment seeds when none given
+        #: where the experiments' allocation keys wait for their reveal (the engine sets the
+        #: station's, beside the logs folder; in memory by default)
+        self.keys = sealing.KeyStore(None)
+        self.session_id = ""
         self._lock = threading.RLock()
         self._experiments: list[_Experiment] = []
         self._trial: _Trial | None = None          # the current (not yet judged) trial
@@ -192,13 +222,16 @@ class Experiments:
 
     def start_experiment(self, target_k: int, cloth: str | None = None,
                          methods: Sequence[str] = TACTILE_METHODS, trials_per_method: int = 10,
-                         seed: int | None = None, experiment_id: str | None = None
-                         ) -> ExperimentView:
+                         seed: int | None = None, experiment_id: str | None = None,
+                         key: bytes | None = None) -> ExperimentView:
         """Begin an experiment: writes the ``experiment`` record.
 
-        The method order is a permuted-block schedule seeded by ``seed``
-        (drawn and logged when not given). ``experiment_id`` defaults to
-        ``exp<n>``; studies merging several logs pass unique ones.
+        The method order is a permuted-block schedule seeded by the experiment's
+        secret ``key`` (a fresh random one unless given: a study passes
+        ``analysis.allocation.study_key(seed)``); the record holds only its commitment and
+        the key goes to ``self.keys`` until the experiment ends. ``seed`` (drawn and
+        logged when not given) seeds the policies' own randomness. ``experiment_id``
+        defaults to ``exp<n>``; studies merging several logs pass unique ones.
         """
         if target_k not in (1, 2):
             raise ValueError(f"target_k must be 1 or 2, got {target_k!r}")
@@ -215,13 +248,18 @@ class Experiments:
             if any(e.experiment_id == exp_id for e in self._experiments):
                 raise EngineError(f"experiment id {exp_id!r} is already used in this session")
             cloth = cloth or self.cloth
+            key = key if key is not None else sealing.new_key()
+            schedule = TrialSchedule(methods, trials_per_method, key)
             exp = _Experiment(exp_id, int(target_k), cloth, tuple(methods),
                               int(trials_per_method), int(seed), self.heights,
-                              TrialSchedule(methods, trials_per_method, seed))
+                              Allocation(schedule, key), key, n_planned=len(schedule))
+            self.keys.put(self.session_id, exp_id, key)    # before the record: never a lost key
             self._append({"type": "experiment", "experiment": exp_id, "target_k": exp.target_k,
                           "cloth": cloth, "methods": list(exp.methods),
                           "trials_per_method": exp.trials_per_method, "seed": exp.seed,
-                          "heights": heights_record(self.heights)})
+                          "heights": heights_record(self.heights),
+                          "allocation": {"scheme": sealing.SCHEME,
+                                         "commitment": sealing.key_commitment(key)}})
             self._experiments.append(exp)
             self._trial = None
         self._emit(ExperimentStarted(exp.view()))
@@ -244,19 +282,24 @@ class Experiments:
                 if self._trial is not None and self._trial.state in OPEN_STATES:
                     raise EngineError(f"trial {self._trial.index + 1} is not finished: "
                                       "record its outcome or abort it")
+                if exp.allocation is None:
+                    raise EngineError(f"experiment {exp.experiment_id} cannot go on: its sealed "
+                                      "allocation key is missing; start a new experiment (ctrl+n)")
                 if exp.finished:
                     raise EngineError(f"experiment {exp.experiment_id} is finished")
             self.steps.rig.operator_set_cloth(exp.cloth, cancel=run.cancel)
             with self._lock:
-                slot = exp.schedule[exp.next_index]
+                slot = exp.allocation.take()
                 trial = _Trial(f"{exp.experiment_id}-t{slot.index + 1}", exp, slot.index,
-                               slot.method, slot.block, exp.schedule.trial_seed(slot.index))
+                               slot.method, slot.block, _policy_seed(exp, slot.index),
+                               slot.makeup_of)
+                # the method only as its commitment: the log tells nobody until the end
                 self._append({"type": "trial_start", "trial": trial.trial_id,
                               "experiment": exp.experiment_id, "index": slot.index,
-                              "target_k": exp.target_k, "cloth": exp.cloth, "method": slot.method,
-                              "block": slot.block, "seed": exp.seed,
-                              "policy_seed": trial.policy_seed})
-                exp.next_index = slot.index + 1
+                              "target_k": exp.target_k, "cloth": exp.cloth, "seed": exp.seed,
+                              "policy_seed": trial.policy_seed,
+                              "commitment": sealing.trial_commitment(trial.trial_id, slot.method,
+                                                                     trial.secret)})
                 exp.trials.append(trial)
                 self._trial = trial
         view = trial.view()
@@ -330,7 +373,7 @@ class Experiments:
                     record["sim_truth_after_lift"] = final_truth
             else:
                 control.with_pause(run, lambda: steps.open(run))
-            self._append(record)
+            self._append(sealing.seal_attempt(record, trial.secret))
             attempt = AttemptView(n, height, decision, counts, action, len(window))
             with self._lock:
                 trial.attempts.append(attempt)
@@ -381,13 +424,20 @@ class Experiments:
             reason = f"{exiting}: {reason}" if exiting not in reason else reason
             self._append({"type": "trial_interrupted", "trial": trial.trial_id, "reason": reason})
             trial.state = "interrupted"
-            event: EngineEvent = TrialInterrupted(trial.view(), reason)
         else:
             self._append({"type": "trial_aborted", "trial": trial.trial_id, "reason": reason})
             trial.state = "aborted"
-            event = TrialAborted(trial.view(), reason)
+        self._make_up(trial)
         self._trial = None
-        self._emit(event)
+        view = trial.view()
+        self._emit(TrialInterrupted(view, reason) if exiting else TrialAborted(view, reason))
+
+    def _make_up(self, trial: _Trial) -> None:
+        """A trial that will not count gets a make-up: the same method, at a later place of the
+        schedule drawn from the key (nobody learns which place, nor the method)."""
+        exp = trial.experiment
+        if exp.allocation is not None and exp.ended is None:
+            exp.allocation.make_up(trial.index, trial.trial_id)
 
     # ------------------------------------------------------------ outcomes
 
@@ -423,8 +473,10 @@ class Experiments:
         raise EngineError(f"no trial {trial.trial_id!r} in this session")
 
     def record_outcome(self, outcome: str, failure_type: str | None = None, note: str = "", *,
-                       judged_by: str = "operator") -> str:
-        """Record the current trial's outcome; returns the revealed method.
+                       judged_by: str = "operator") -> str | None:
+        """Record the current trial's outcome. Returns ``None`` while the experiment goes on;
+        after its last trial, the trial's method (the experiment ends: ``experiment_end``
+        reveals every trial's method, ``ExperimentEnded``).
 
         Parameters
         ----------
@@ -442,14 +494,44 @@ class Experiments:
                 raise EngineError("no trial is waiting for an outcome")
             self._append({"type": "outcome", "trial": trial.trial_id, "outcome": outcome,
                           "failure_type": failure_type, "note": note,
-                          "attempts": len(trial.attempts), "method": trial.method,
-                          "judged_by": judged_by})
+                          "attempts": len(trial.attempts), "judged_by": judged_by})
             trial.outcome, trial.failure_type, trial.note = outcome, failure_type, note
             trial.state = "done"
             self._trial = None
             self._last_judged = trial
-        self._emit(OutcomeRecorded(trial.view(), trial.method))
-        return trial.method
+            exp = trial.experiment
+            last = exp.allocation is not None and exp.allocation.finished
+        self._emit(OutcomeRecorded(trial.view(), None))
+        if last:
+            self._end_experiment(exp, "finished")
+            return trial.method
+        return None
+
+    def abandon_experiment(self, note: str = "") -> ExperimentView:
+        """Give up the current experiment before its last trial: ``experiment_end`` with
+        reason ``abandoned`` reveals its allocation (the trials run so far keep their outcomes)."""
+        with self._lock:
+            if not self._experiments or self._experiments[-1].ended is not None:
+                raise EngineError("no experiment is running")
+            if self._trial is not None and self._trial.state in OPEN_STATES:
+                raise EngineError("finish or abort the current trial first")
+            exp = self._experiments[-1]
+        self._end_experiment(exp, "abandoned", note)
+        return exp.view()
+
+    def _end_experiment(self, exp: _Experiment, reason: str, note: str = "") -> None:
+        if exp.key is None:
+            raise EngineError(f"experiment {exp.experiment_id}: its sealed allocation key is "
+                              "missing, so it cannot be revealed")
+        entries = sealing.reveal_entries(
+            ((t.trial_id, t.method, t.block, t.makeup_of) for t in exp.trials), exp.key)
+        with self._lock:
+            self._append({"type": "experiment_end", "experiment": exp.experiment_id,
+                          "reason": reason, "key": exp.key.hex(), "trials": entries,
+                          "note": note or None})
+            exp.ended = reason
+        self._emit(ExperimentEnded(exp.view(), reason,
+                                   tuple(t.view() for t in exp.trials)))
 
     def correct_outcome(self, outcome: str, failure_type: str | None = None, note: str = ""
                         ) -> TrialView:
@@ -463,7 +545,7 @@ class Experiments:
                           "outcome": outcome, "failure_type": failure_type, "note": note})
             trial.outcome, trial.failure_type, trial.note = outcome, failure_type, note
         view = trial.view()
-        self._emit(OutcomeRecorded(view, trial.method, corrected=True))
+        self._emit(OutcomeRecorded(view, view.method, corrected=True))
         return view
 
     # ------------------------------------------------------------ resume
@@ -471,32 +553,72 @@ class Experiments:
     def restore(self, state) -> None:
         """Take the experiments and trials of a resumed session from its folded state
         (``analysis.session_state``), and log every trial started without an outcome as
-        interrupted (``trial_interrupted``): it does not count, the schedule goes on."""
+        interrupted (``trial_interrupted``): it does not count, and is made up.
+
+        A sealed experiment's methods come from its key in ``self.keys`` (the schedule
+        re-run over the trials so far, ``analysis.allocation.replay``); without its key it
+        cannot go on (the operator is told; nothing recorded is lost)."""
         by_id: dict = {}
+        unfinished = {t.trial for t in state.unfinished()}
         with self._lock:
             for e in state.experiments:
-                schedule = TrialSchedule(e.methods, e.trials_per_method, e.seed)
-                exp = _Experiment(e.experiment, e.target_k, e.cloth, e.methods,
-                                  e.trials_per_method, e.seed,
-                                  heights_from_record(e.heights, self.heights), schedule,
-                                  next_index=e.next_index)
-                for t in e.trials:
-                    trial = _restored_trial(t, exp)
-                    exp.trials.append(trial)
-                    by_id[t.trial] = trial
+                exp = self._restored_experiment(e, unfinished)
                 self._experiments.append(exp)
+                by_id.update({t.trial_id: t for t in exp.trials})
             last = state.last_judged
             self._last_judged = by_id.get(last.trial) if last is not None else None
-            unfinished = [by_id[t.trial] for t in state.unfinished() if t.trial in by_id]
-            for trial in unfinished:
+            cut = [by_id[tid] for tid in by_id if tid in unfinished]
+            for trial in cut:
                 self._append({"type": "trial_interrupted", "trial": trial.trial_id,
                               "reason": INTERRUPTED_REASON})
                 trial.state = "interrupted"
             self._trial = None
-        for trial in unfinished:
+        for trial in cut:
             self._emit(TrialInterrupted(trial.view(), INTERRUPTED_REASON))
         if self._experiments:
             self._emit(ExperimentStarted(self._experiments[-1].view(), resumed=True))
+
+    def _restored_experiment(self, e, unfinished: set) -> _Experiment:
+        heights = heights_from_record(e.heights, self.heights)
+        exp = _Experiment(e.experiment, e.target_k, e.cloth, e.methods, e.trials_per_method,
+                          e.seed, heights, None, None,
+                          n_planned=len(e.methods) * e.trials_per_method)
+        key = None
+        if e.ended is not None:
+            exp.ended = e.ended.get("reason", "finished")
+            key = bytes.fromhex(str(e.ended.get("key") or ""))
+        elif e.record.get("allocation"):
+            key = self.keys.get(self.session_id, e.experiment)
+            if key is not None and sealing.key_commitment(key) != e.record["allocation"].get("commitment"):
+                key = None          # not this experiment's key: as good as lost
+        slots: dict = {}
+        if key is not None:
+            exp.key = key
+            exp.allocation, slots = sealing.replay(e, key, cut_short=unfinished)
+        for t in e.trials:
+            slot = slots.get(t.trial)
+            method = slot.method if slot is not None else t.method
+            index = int(t.index if t.index is not None else len(exp.trials))
+            seed = t.policy_seed if t.policy_seed is not None else _policy_seed(exp, index)
+            attempts = t.attempts
+            if key is not None and e.ended is None:      # sealed: the station opens its own
+                attempts = [sealing.unseal_attempt(a, sealing.trial_secret(key, t.trial))
+                            for a in attempts]
+            trial = _Trial(t.trial, exp, index, method or "?",
+                           slot.block if slot is not None else int(t.block), int(seed),
+                           slot.makeup_of if slot is not None else t.makeup_of,
+                           state=_STATE_OF[t.status], outcome=t.outcome,
+                           failure_type=t.failure_type, note=t.note or "")
+            trial.attempts = [AttemptView(int(a["n"]), a.get("height_m"), a.get("decision"),
+                                          tuple(int(v) for v in (a.get("counts") or ())),
+                                          a.get("action") or a.get("next", ""),
+                                          int(a.get("n_readings", 0))) for a in attempts]
+            trial.truths = [a.get("sim_truth") for a in attempts]
+            lifts = [a for a in attempts if a.get("action", a.get("next")) == "lift"]
+            trial.lifted = bool(lifts)
+            trial.final_truth = lifts[-1].get("sim_truth_after_lift") if lifts else None
+            exp.trials.append(trial)
+        return exp
 
 
 #: The reducer's trial status -> the station's trial state.
@@ -504,19 +626,10 @@ _STATE_OF = {"done": "done", "aborted": "aborted", "interrupted": "interrupted",
              "awaiting": "awaiting_outcome", "open": "running"}
 
 
-def _restored_trial(t, exp: _Experiment) -> _Trial:
-    """The station's trial from the reducer's (``analysis.session_state.Trial``)."""
-    index = int(t.index if t.index is not None else len(exp.trials))
-    seed = t.policy_seed if t.policy_seed is not None else exp.schedule.trial_seed(index)
-    trial = _Trial(t.trial, exp, index, t.method, int(t.block), int(seed),
-                   state=_STATE_OF[t.status], truths=list(t.truths),
-                   final_truth=t.final_truth, lifted=t.lifted, outcome=t.outcome,
-                   failure_type=t.failure_type, note=t.note or "")
-    trial.attempts = [AttemptView(int(a["n"]), float(a["height_m"]), a.get("decision"),
-                                  tuple(int(v) for v in (a.get("counts") or ())),
-                                  a.get("action", ""), int(a.get("n_readings", 0)))
-                      for a in t.attempts]
-    return trial
+def _policy_seed(exp: _Experiment, index: int) -> int:
+    """Seed for the policy's own randomness in trial ``index`` (from the experiment's public
+    seed: it tells nothing of the method)."""
+    return random.Random(f"trial:{exp.seed}:{index}").getrandbits(32)
 
 
 # ---------------------------------------------------------------- the trial loop

@@ -198,11 +198,19 @@ def _run_experiments(engine, rig, target_ks, cloths, methods, trials_per_method,
 
     def after(view, method, answer):
         if answer is None:
-            say(f"trial {view.number}: {view.state}")
+            say(f"trial {view.number}: {view.state}; a make-up trial comes later")
             return
         outcome, ftype = answer[0], answer[1]
         say(f"trial {view.number}/{view.of}: {len(view.attempts)} attempt(s), {outcome}"
-            + (f" ({ftype})" if ftype else "") + f"  [{method}]")
+            + (f" ({ftype})" if ftype else ""))
+
+    def revealed(event):
+        # the methods only once the experiment is over (blinding: docs/station.md)
+        from station.events import ExperimentEnded
+        if isinstance(event, ExperimentEnded):
+            say(f"experiment {event.experiment.experiment_id} {event.reason}; methods: "
+                + ", ".join(f"{t.number} {t.method}" for t in event.trials))
+    engine.subscribe(revealed)
 
     try:
         for i, cond in enumerate(plan):

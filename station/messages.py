@@ -88,6 +88,10 @@ class OutcomeRecorded(EngineMessage):
     event: events.OutcomeRecorded
 
 
+class ExperimentEnded(EngineMessage):
+    event: events.ExperimentEnded
+
+
 #: The message class of each event class.
 MESSAGE_OF: dict[type, type[EngineMessage]] = {
     getattr(events, cls.__name__): cls for cls in EngineMessage.__subclasses__()}

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
+from analysis.allocation import study_key
 from analysis.logs import MemoryLog
 from station.engine import Engine, config_dict
 from station.experiments import run_experiment
@@ -111,8 +112,9 @@ def run_condition(model, cloth: str, k: int, methods: Sequence[str], trials_per_
     rig = SimRig(seed=seed, cloth=cloth, config=config)
     engine = Engine(rig, _memory_log(cloth, config), config=config, model=model, seed=seed)
     trials = engine.experiments
+    # a study has no operator to blind: its key comes from its seed, so it is reproducible
     trials.start_experiment(k, cloth, methods, trials_per_method, seed=seed,
-                            experiment_id=f"{cloth}-k{k}-s{seed}")
+                            experiment_id=f"{cloth}-k{k}-s{seed}", key=study_key(seed))
 
     def auto(view):
         j = trials.auto_judge()

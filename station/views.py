@@ -1,8 +1,9 @@
 """What the screens may read of the session: frozen views of episodes, attempts, trials, experiments.
 
 The engine's parts keep their own state and hand out these copies, so a
-screen never holds anything the engine still changes. Blinding: a
-``TrialView`` carries no method until its outcome is recorded.
+screen never holds anything the engine still changes. Blinding: until the
+experiment ends, a ``TrialView`` carries no method and its attempts no heights
+(``AttemptView.sealed``).
 """
 
 from __future__ import annotations
@@ -33,14 +34,24 @@ class EpisodeView:
 
 @dataclass(frozen=True)
 class AttemptView:
-    """One grasp attempt: height, the classifier's window decision, the action taken."""
+    """One grasp attempt: height, the classifier's window decision, the action taken.
+
+    Sealed (``sealed()``, while the experiment runs): no height, the action only as
+    ``again`` / ``lift`` / ``stop``, and a lift without its decision or votes (Fixed-Open-Loop
+    lifts whatever the classifier says; the tactile methods only when it says k)."""
 
     n: int
-    height_m: float
+    height_m: float | None
     decision: int | None
     counts: tuple[int, ...]   # readings predicted 0, 1, 2, 3 layers
     action: str
     n_readings: int
+
+    def sealed(self) -> "AttemptView":
+        step = self.action if self.action in ("lift", "stop") else "again"
+        if step == "lift":
+            return AttemptView(self.n, None, None, (), step, self.n_readings)
+        return AttemptView(self.n, None, self.decision, self.counts, step, self.n_readings)
 
 
 @dataclass(frozen=True)
@@ -49,7 +60,7 @@ class TrialView:
 
     ``state``: ``"ready"`` (method drawn, not run), ``"running"``,
     ``"paused"``, ``"awaiting_outcome"``, ``"done"``, ``"aborted"``,
-    ``"interrupted"``. ``method`` stays ``None`` until ``state == "done"``.
+    ``"interrupted"``. ``method`` stays ``None`` until the experiment ends.
     """
 
     trial_id: str
@@ -64,6 +75,7 @@ class TrialView:
     failure_type: str | None = None
     note: str = ""
     method: str | None = None
+    makeup_of: str | None = None   # revealed with the method
 
     @property
     def open(self) -> bool:
@@ -81,10 +93,13 @@ class ExperimentView:
     methods: tuple[str, ...]
     trials_per_method: int
     seed: int
-    n_trials: int
+    n_trials: int          # with the make-ups so far
     n_started: int
-    n_done: int
+    n_done: int            # ended: with an outcome, aborted or interrupted
+    ended: str | None = None     # "finished" / "abandoned": the methods are revealed
+    n_makeups: int = 0
+    n_outcomes: int = 0
 
     @property
     def finished(self) -> bool:
-        return self.n_started >= self.n_trials
+        return self.ended is not None or self.n_started >= self.n_trials

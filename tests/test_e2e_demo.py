@@ -85,8 +85,7 @@ async def test_demo_reaches_trials_and_the_tables_verb_shows_them(tmp_path, sim_
     assert out.returncode == 0, out.stderr
     table = json.loads(out.stdout)
     rows = {r["method"]: r for r in table["rows"]}
-    assert set(rows) == {r["method"] for r in outcomes}
-    assert set(rows) == {"Fixed-Open-Loop", "Feedback-Tactile"}
+    assert set(rows) == {"Fixed-Open-Loop", "Feedback-Tactile"}   # revealed at the end
     assert sum(r["n"] for r in rows.values()) == 2
     assert sum(r["successes"] for r in rows.values()) == 1
     assert sum(r["grasp_failures"] for r in rows.values()) == 1

@@ -13,7 +13,7 @@ from pathlib import Path
 from analysis.logs import read_logs
 from station.engine import Engine
 from station.policies import TACTILE_METHODS
-from station.schedule import TrialSchedule
+from analysis.schedule import TrialSchedule
 from tests.test_engine_fakes import FakeModel, FakeRig
 
 REPO = Path(__file__).resolve().parents[1]
@@ -65,18 +65,31 @@ def test_sigkill_mid_trial_then_resume(tmp_path):
     assert len(interrupted) == 1
     assert interrupted[0]["trial"] == [r for r in recs if r["type"] == "trial_start"][2]["trial"]
     exp = eng.experiments.current
-    assert (exp.seed, exp.n_started, exp.n_trials) == (42, 3, 9)
-    # the schedule continues at trial 4 with the method the seed put there
+    # 9 planned and one make-up for the interrupted trial
+    assert (exp.seed, exp.n_started, exp.n_trials, exp.n_makeups) == (42, 3, 10, 1)
+    # the schedule continues at trial 4 with the method the key put there; run it to the end
     view = eng.experiments.begin_trial()
     assert view.number == 4 and view.method is None
     eng.experiments.run_trial()
     j = eng.experiments.auto_judge()
-    method = eng.experiments.record_outcome(j.outcome, j.failure_type)
-    assert method == TrialSchedule(TACTILE_METHODS, 3, 42)[3].method
+    eng.experiments.record_outcome(j.outcome, j.failure_type)
+    eng.experiments.release()
+    from station.experiments import run_experiment
+
+    def auto(view):
+        j = eng.experiments.auto_judge()
+        return j.outcome, j.failure_type, "", "auto"
+    assert run_experiment(eng.experiments, auto)
     eng.close()
-    # the analysis reader sees the interrupted trial as not completed, the others as judged
-    statuses = sorted(t.status for t in read_logs(tmp_path).trials())
-    assert statuses.count("done") == 3 and len(statuses) == 4
+    logs = read_logs(tmp_path)
+    # every method reached its 3; the reveal checks out against the key's schedule
+    done = [t for t in logs.trials() if t.status == "done"]
+    assert sorted(t.method for t in done) == sorted(TACTILE_METHODS * 3)
+    from analysis.allocation import verify_experiment
+    assert verify_experiment(logs.folded().experiments[0]) == ("verified", [])
+    interrupted = [t for t in logs.trials() if t.status == "interrupted"]
+    (makeup,) = [t for t in done if t.makeup_of is not None]
+    assert makeup.makeup_of == interrupted[0].trial and makeup.method == interrupted[0].method
 
 
 def test_resume_restores_undo_history_and_last_outcome(tmp_path):
@@ -95,7 +108,7 @@ def test_resume_restores_undo_history_and_last_outcome(tmp_path):
     assert again.collection.episodes()[0].label == 2
     assert again.collection.undo().label is None           # the remaining history: the first label
     view = again.experiments.correct_outcome("grasp_failure", "slipped")
-    assert view.number == 1 and view.method is not None   # judged trials show their method
+    assert view.number == 1 and view.method is None   # sealed until the experiment ends
     assert not [r for r in again.log.records if r["type"] == "trial_interrupted"]
     again.close()
 

@@ -5,7 +5,7 @@ from collections import Counter
 import pytest
 
 from station.policies import TACTILE_METHODS
-from station.schedule import TrialSchedule
+from analysis.schedule import TrialSchedule
 
 
 def test_each_block_is_one_shuffled_copy_of_the_methods():

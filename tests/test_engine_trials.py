@@ -100,36 +100,49 @@ def run_experiment(engine, k=1, n=2, seed=11):
     return events, revealed
 
 
-def test_no_view_or_event_names_the_method_before_the_outcome(engine):
+def test_no_view_or_event_names_the_method_before_the_experiment_ends(engine):
     events, revealed = run_experiment(engine)
-    assert sorted(revealed) == sorted(TACTILE_METHODS * 2)
-    in_trial = [e for e in events if not isinstance(e, (ev.ExperimentStarted, ev.OutcomeRecorded))]
+    # every outcome but the last keeps the method sealed; the last ends the experiment
+    assert revealed[:-1] == [None] * 5 and revealed[-1] in TACTILE_METHODS
+    in_trial = [e for e in events if not isinstance(e, (ev.ExperimentStarted, ev.ExperimentEnded))]
     assert {type(e) for e in in_trial} >= {ev.TrialStarted, ev.Step, ev.AttemptMade, ev.TrialFinished}
     for e in in_trial:  # the experiment's own method list is not a draw
         text = repr(e) + e.message
         for m in TACTILE_METHODS:
             assert m not in text, text
-    outcome_events = [e for e in events if isinstance(e, ev.OutcomeRecorded)]
-    assert [e.method for e in outcome_events] == revealed
-    # the log holds the method from trial_start on
+    (end,) = [e for e in events if isinstance(e, ev.ExperimentEnded)]
+    assert end.reason == "finished"
+    assert sorted(t.method for t in end.trials) == sorted(TACTILE_METHODS * 2)
+    assert end.trials[-1].method == revealed[-1]
+    # the log holds only commitments until the end, which reveals each method and block
     starts = records(engine, "trial_start")
-    assert [r["method"] for r in starts] == revealed
-    assert [r["block"] for r in starts] == [0, 0, 0, 1, 1, 1]
+    assert all("method" not in r and "block" not in r and r["commitment"] for r in starts)
+    (rec,) = records(engine, "experiment_end")
+    assert [t["method"] for t in rec["trials"]] == [t.method for t in end.trials]
+    assert [t["block"] for t in rec["trials"]] == [0, 0, 0, 1, 1, 1]
 
 
 def test_trial_records_attempts_with_decisions_and_actions(engine):
     engine.experiments.start_experiment(2, "gray_towel", [FEEDBACK_TACTILE], 1, seed=0)
     engine.experiments.begin_trial()
     view = engine.experiments.run_trial()
-    assert [a.height_m for a in view.attempts] == [0.239, 0.237, 0.235]
-    assert [a.decision for a in view.attempts] == [1, 1, 2]
-    assert [a.action for a in view.attempts] == ["deeper", "deeper", "lift"]
+    # sealed while the experiment runs: no heights, again / lift, a lift without its decision
+    assert [a.height_m for a in view.attempts] == [None, None, None]
+    assert [a.decision for a in view.attempts] == [1, 1, None]
+    assert [a.action for a in view.attempts] == ["again", "again", "lift"]
     att = records(engine, "attempt")
-    assert [r["n"] for r in att] == [1, 2, 3]
-    assert att[0]["counts"] == [0, 180, 0, 0] and len(att[0]["predictions"]) == 180
+    assert [r["n"] for r in att] == [1, 2, 3] and [r["next"] for r in att] == ["again", "again", "lift"]
+    assert not {"height_m", "counts", "decision", "action", "predictions"} & set(att[0])
     assert engine.experiments.auto_judge().outcome == "success"
-    assert engine.experiments.record_outcome("success") == FEEDBACK_TACTILE
+    assert engine.experiments.record_outcome("success") == FEEDBACK_TACTILE   # the last: revealed
     assert records(engine, "outcome")[0]["attempts"] == 3
+    (shown,) = engine.experiments.trials()
+    assert [a.height_m for a in shown.attempts] == [0.239, 0.237, 0.235]
+    assert [a.action for a in shown.attempts] == ["deeper", "deeper", "lift"]
+    from analysis.session_state import fold_session
+    (trial,) = fold_session(engine.log.records).trials
+    assert trial.method == FEEDBACK_TACTILE and trial.attempts[0]["counts"] == [0, 180, 0, 0]
+    assert len(trial.attempts[0]["predictions"]) == 180 and trial.attempts[2]["decision"] == 2
 
 
 def test_each_outcome_type_and_a_correction(engine):
@@ -137,10 +150,11 @@ def test_each_outcome_type_and_a_correction(engine):
     cases = [("success", None), ("prediction_failure", "premature"),
              ("prediction_failure", "exhausted"), ("grasp_failure", "wrong_layers"),
              ("grasp_failure", "slipped")]
-    for outcome, ftype in cases:
+    for i, (outcome, ftype) in enumerate(cases):
         engine.experiments.begin_trial()
         engine.experiments.run_trial()
-        assert engine.experiments.record_outcome(outcome, ftype, note=f"n {ftype}") == FIXED_OPEN_LOOP
+        revealed = engine.experiments.record_outcome(outcome, ftype, note=f"n {ftype}")
+        assert revealed == (FIXED_OPEN_LOOP if i == 4 else None)
     assert [(r["outcome"], r["failure_type"]) for r in records(engine, "outcome")] == cases
     view = engine.experiments.correct_outcome("success", None, "looked again")
     assert view.outcome == "success" and view.number == 5
@@ -166,8 +180,8 @@ def test_live_results_do_not_name_the_running_trials_method(engine):
     engine.experiments.run_trial()
     live = engine.experiments.results().to_dict()
     assert live["rows"] == [] and live["not_completed"] == []  # the row would name the method
-    method = engine.experiments.record_outcome("success")
-    assert [r.method for r in engine.experiments.results().rows] == [method]
+    assert engine.experiments.record_outcome("success") is None
+    assert [r.method for r in engine.experiments.results().rows] == ["(sealed)"]
 
 
 def test_outcome_needs_a_finished_trial_and_method_needs_a_model(tmp_path):

@@ -50,8 +50,8 @@ async def test_a_trial_shows_each_attempt_and_waits_for_the_outcome(tmp_path):
         table = app.trials_pane.query_one("#trial-attempts", DataTable)
         assert table.row_count == len(trial.attempts) >= 1
         last = table.get_row_at(table.row_count - 1)
-        assert last[1] == f"{trial.attempts[-1].height_m * 1000:.1f}"
-        assert last[4] in ("lift 4 cm (end)", "stop: attempts exhausted")
+        assert last[4] == "sealed"                   # heights are shown after the reveal
+        assert last[3] in ("lift 4 cm (end)", "stop: attempts exhausted")
         assert "Record the outcome" in str(app.trials_pane.query_one("#trial-prompt").render())
 
 
@@ -62,7 +62,8 @@ async def test_a_trial_shows_each_attempt_and_waits_for_the_outcome(tmp_path):
     ("w", "grasp_failure", "wrong_layers"),
     ("l", "grasp_failure", "slipped"),
 ])
-async def test_each_outcome_key_records_it_and_reveals_the_method(tmp_path, key, outcome, failure):
+async def test_each_outcome_key_records_it_and_the_end_reveals_the_method(tmp_path, key, outcome,
+                                                                          failure):
     engine = fake_engine(tmp_path)
     app = station(engine)
     async with app.run_test(size=SIZE) as pilot:
@@ -73,7 +74,16 @@ async def test_each_outcome_key_records_it_and_reveals_the_method(tmp_path, key,
         (rec,) = records(engine, "outcome")
         assert (rec["outcome"], rec["failure_type"]) == (outcome, failure)
         reveal = str(app.trials_pane.query_one("#method-reveal").render())
-        assert f"method was: {rec['method']}" in reveal
+        assert "sealed until the experiment ends" in reveal and "method was" not in reveal
+        for _ in range(2):                          # the last trial's outcome ends it: revealed
+            await run_trial(pilot, app)
+            await pilot.press(key)
+            await pilot.pause()
+        await until(pilot, lambda: records(engine, "experiment_end"), "the reveal")
+        await pilot.pause()
+        (end,) = records(engine, "experiment_end")
+        reveal = str(app.trials_pane.query_one("#method-reveal").render())
+        assert f"method was: {end['trials'][-1]['method']}" in reveal
 
 
 async def test_note_then_outcome_then_correction_of_the_last_outcome(tmp_path):
@@ -119,13 +129,20 @@ async def test_next_trial_after_the_outcome_and_results_tab_counts_it(tmp_path):
             await pilot.pause()
         await show_tab(pilot, app, "f3")
         table = app.results_pane.query_one("#results-table", DataTable)
-        methods = {records(engine, "outcome")[i]["method"] for i in range(2)}
+        assert [table.get_row_at(i)[2:4] for i in range(table.row_count)] == [["(sealed)", "2/2"]]
+        progress = app.results_pane.query_one("#method-progress", DataTable)
+        assert progress.get_row("_sealed")[1] == "2/3"
+        await show_tab(pilot, app, "f2")
+        await run_trial(pilot, app)
+        await pilot.press("s")
+        await until(pilot, lambda: records(engine, "experiment_end"), "the reveal")
+        await show_tab(pilot, app, "f3")
+        await pilot.pause()
+        methods = {t["method"] for t in records(engine, "experiment_end")[0]["trials"]}
         shown = {table.get_row_at(i)[2] for i in range(table.row_count)}
         assert shown == methods
         assert all(table.get_row_at(i)[3] == "1/1" for i in range(table.row_count))
-        progress = app.results_pane.query_one("#method-progress", DataTable)
-        done = {progress.get_row(m)[1] for m in methods}
-        assert done == {"1/1"}
+        assert {progress.get_row(m)[1] for m in methods} == {"1/1"}
 
 
 async def test_without_a_classifier_the_setup_dialog_offers_the_methods_that_can_run(tmp_path):

@@ -46,7 +46,7 @@ def summarize(logs: LogSet) -> dict:
     corrected = 0
     for t in logs.trials():
         key = t.outcome if t.status == "done" else t.status
-        row = trials.setdefault(t.method or "?", {})
+        row = trials.setdefault(t.method or ("(sealed)" if t.sealed else "?"), {})
         row[key] = row.get(key, 0) + 1
         corrected += t.corrected
     return {

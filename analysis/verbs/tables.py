@@ -56,7 +56,13 @@ def run(args) -> int:
         print(f"tables: {nothing}", file=sys.stderr)
         return 1
     table = results_table(trials, reference=args.reference)
-    if table.rows and not any(r.method == args.reference and r.n for r in table.rows):
+    from analysis.results import SEALED
+
+    sealed = any(r.method == SEALED for r in table.rows)
+    if sealed:
+        print("tables: an experiment is still running: its trials' methods stay sealed until it "
+              "ends", file=sys.stderr)
+    elif table.rows and not any(r.method == args.reference and r.n for r in table.rows):
         print(f"tables: no completed trials of the reference method {args.reference!r}; no p-values",
               file=sys.stderr)
     if args.json:

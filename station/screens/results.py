@@ -1,7 +1,8 @@
 """The Results tab: progress per method and the live results table.
 
-Hidden while a trial is open: per-method numbers next to a running trial
-would tell the operator which method was drawn (blinding).
+Blinding: while an experiment runs its trials count under "(sealed)" (no
+per-method numbers, which would tell which method each trial had), and the
+tab shows nothing while a trial is open; the methods appear when it ends.
 """
 
 from __future__ import annotations
@@ -88,6 +89,9 @@ class ResultsPane(StationPane):
     def on_experiment_started(self, message: messages.ExperimentStarted) -> None:
         self._changed()
 
+    def on_experiment_ended(self, message: messages.ExperimentEnded) -> None:
+        self._changed()
+
     def _changed(self) -> None:
         self._dirty = True
         self.refresh_results()
@@ -121,7 +125,15 @@ class ResultsPane(StationPane):
         note.update(f"Session {getattr(self.app, 'session_id', '')}")
         progress.clear()
         exp = self.engine.experiments.current
-        if exp is not None:
+        if exp is not None and not exp.ended:
+            # sealed: per-method numbers would tell which method each trial had
+            trials = self.engine.experiments.trials()
+            planned = exp.trials_per_method * len(exp.methods)
+            success = sum(t.state == "done" and t.outcome == "success" for t in trials)
+            progress.add_row("(sealed until the end)", f"{exp.n_outcomes}/{planned}", str(success),
+                             str(sum(t.state in ("aborted", "interrupted") for t in trials)),
+                             key="_sealed")
+        elif exp is not None:
             trials = self.engine.experiments.trials()
             for method in exp.methods:
                 mine = [t for t in trials if t.method == method]

@@ -1,10 +1,12 @@
 """The Trials tab: blinded trials, the policy's progress, outcomes with single keys.
 
-Blinding: nothing on this pane depends on the drawn method until its outcome
-is recorded. Attempts are described in method-neutral words ("again, 1.3 mm
-deeper"), never by the policy's own action names ("redraw", "shallower"),
-which would tell Random-* from Feedback-*; the experiment line counts the
-methods without naming them while a trial is open.
+Blinding: nothing on this pane depends on a drawn method until the
+experiment ends (``docs/station.md``, "Blinding"). While it runs, an attempt's
+line says its number, the decision and again / lift / stop — no height, no step
+size, none of the policy's own words ("redraw", "shallower") — and a lift hides
+its decision (Fixed-Open-Loop lifts whatever the classifier says); the
+experiment line counts the methods without naming them. When the experiment
+ends the methods, heights and decisions are shown.
 """
 
 from __future__ import annotations
@@ -26,11 +28,14 @@ from station.views import OPEN_STATES
 
 
 def describe_next(attempt, next_height_m: float | None) -> str:
-    """The next action in words that are the same for every method."""
+    """The next action in words that are the same for every method (with the step size only
+    once the experiment ended and the heights are shown)."""
     if attempt.action == "lift":
         return "lift 4 cm (end)"
-    if attempt.action == "stop" or next_height_m is None:
-        return "stop: attempts exhausted" if attempt.action == "stop" else "open, try again"
+    if attempt.action == "stop":
+        return "stop: attempts exhausted"
+    if next_height_m is None or attempt.height_m is None:
+        return "open, try again"
     diff_mm = (next_height_m - attempt.height_m) * 1000.0
     if abs(diff_mm) < 0.05:
         return "open, again at the same height"
@@ -75,8 +80,8 @@ class TrialsPane(StationPane, can_focus=True):
 
     def on_mount(self) -> None:
         table = self.query_one("#trial-attempts", DataTable)
-        for key, title in (("n", "attempt"), ("height", "height mm"), ("decision", "decision"),
-                           ("counts", "votes 0/1/2/3"), ("next", "next action")):
+        for key, title in (("n", "attempt"), ("decision", "decision"),
+                           ("counts", "votes 0/1/2/3"), ("next", "next"), ("height", "height mm")):
             table.add_column(title, key=key)
         self._redraw()
 
@@ -117,6 +122,15 @@ class TrialsPane(StationPane, can_focus=True):
         self.trial, self.revealed = message.event.trial, message.event.method
         self._redraw()
 
+    def on_experiment_ended(self, message: messages.ExperimentEnded) -> None:
+        """The reveal: the trial on screen gets its method and its attempts their heights."""
+        shown = self.trial.trial_id if self.trial is not None else None
+        for t in message.event.trials:
+            if t.trial_id == shown:
+                self.trial, self.revealed = t, t.method
+        self._reload_attempts(full=True)
+        self._redraw()
+
     def on_step(self, message: messages.Step) -> None:
         if self.trial is not None and self.trial.state in OPEN_STATES:
             self.query_one("#trial-step", Static).update(f"robot: {message.event.step}")
@@ -144,23 +158,26 @@ class TrialsPane(StationPane, can_focus=True):
 
     # ------------------------------------------------------------ drawing
 
-    def _reload_attempts(self) -> None:
+    def _reload_attempts(self, full: bool = False) -> None:
         table = self.query_one("#trial-attempts", DataTable)
         attempts = tuple(self.trial.attempts) if self.trial is not None else ()
         k = self.trial.target_k if self.trial is not None else None
-        # Attempts only ever get appended: add the new rows, keep the old ones.
-        if table.row_count > len(attempts):
+        # Attempts only ever get appended: add the new rows, keep the old ones (all anew at
+        # the reveal, when heights and the lift's decision appear).
+        if full or table.row_count > len(attempts):
             table.clear()
         for i, a in enumerate(attempts):
             nxt = attempts[i + 1].height_m if i + 1 < len(attempts) else None
-            votes = "/".join(str(v) for v in _votes(a.counts))
-            decision = Text("—") if a.decision is None else Text(
+            sealed_lift = a.action == "lift" and a.height_m is None
+            votes = "sealed" if sealed_lift else "/".join(str(v) for v in _votes(a.counts))
+            decision = Text("—" if not sealed_lift else "sealed") if a.decision is None else Text(
                 f"{a.decision} layer{'s' if a.decision != 1 else ''}",
                 style="bold green" if a.decision == k else "yellow")
-            row = (str(a.n), f"{a.height_m * 1000:.1f}", decision, votes, describe_next(a, nxt))
+            height = "sealed" if a.height_m is None else f"{a.height_m * 1000:.1f}"
+            row = (str(a.n), decision, votes, describe_next(a, nxt), height)
             key = str(a.n)
             if key in table.rows:
-                table.update_cell(key, "next", row[-1], update_width=True)
+                table.update_cell(key, "next", row[3], update_width=True)
             else:
                 table.add_row(*row, key=key)
 
@@ -177,51 +194,60 @@ class TrialsPane(StationPane, can_focus=True):
                           "(target k, cloth, methods, trials per method).")
             reveal.update("")
             return
-        blinded = trial is not None and trial.state in OPEN_STATES
-        methods = f"{len(exp.methods)} methods" if blinded else ", ".join(exp.methods)
+        methods = ", ".join(exp.methods) if exp.ended else f"{len(exp.methods)} methods, sealed"
+        makeups = f" + {exp.n_makeups} make-up{'s' if exp.n_makeups != 1 else ''}" \
+            if exp.n_makeups else ""
+        per = f"{exp.trials_per_method} trial{'s' if exp.trials_per_method != 1 else ''} per method"
         info.update(f"Experiment {exp.experiment_id}: k = {exp.target_k}, cloth {exp.cloth}, "
-                    f"{exp.trials_per_method} trials per method ({methods}); "
-                    f"{exp.n_started} of {exp.n_trials} started")
-        note = f"   note: {self.pending_note}" if self.pending_note else ""
-        if trial is None or trial.state in ("done", "aborted", "interrupted"):
-            if exp.finished:
-                text = "This experiment is finished. See Results (F3); ctrl+n for a new experiment."
-            else:
-                text = (f"Trial {exp.n_started + 1} of {exp.n_trials}: lay the {exp.cloth} stack "
-                        f"for k = {exp.target_k}, then press Enter to confirm and run the trial.")
-            if trial is not None and trial.state == "done":
-                text += "   (c corrects the last outcome)"
-            prompt.update(text)
-        elif trial.state in ("ready", "running"):
-            prompt.update(f"Trial {trial.number} of {trial.of} running — method hidden. "
-                          "a: abort   Esc: emergency stop")
-        elif trial.state == "paused":
-            prompt.update(f"Trial {trial.number} paused — press r when the daemon is back.")
-        elif trial.state == "awaiting_outcome":
+                    f"{per} ({methods}); {exp.n_started} of {exp.n_trials} started{makeups}")
+        prompt.update(self._prompt(exp, trial))
+        reveal.update(self._last_word(exp, trial))
+
+    def _prompt(self, exp, trial):
+        """What to do now: one thing."""
+        if trial is not None and trial.state in ("ready", "running"):
+            return (f"Trial {trial.number} of {trial.of} running — method sealed. "
+                    "a: abort   Esc: emergency stop")
+        if trial is not None and trial.state == "paused":
+            return f"Trial {trial.number} paused — press r when the daemon is back."
+        if trial is not None and trial.state == "awaiting_outcome":
+            note = f"   note: {self.pending_note}" if self.pending_note else ""
             seen = ""
             if self.sim_truth:
                 held = self.sim_truth.get("layers_held")
                 seen = (f"\nThe simulator shows (what you would see on the robot): {held} layer"
                         f"{'s' if held != 1 else ''} held, k = {trial.target_k}"
                         + (", layers slipped" if self.sim_truth.get("slipped") else ""))
-            prompt.update(Text.assemble(
+            return Text.assemble(
                 (f"Trial {trial.number}: {len(trial.attempts)} attempt(s) done. Record the outcome:\n",
                  "bold"),
                 *(part for i, (key, pair) in enumerate(OUTCOME_KEYS.items())
                   for part in ((key, "bold"), f" {OUTCOME_WORDS[pair]}" + ("\n" if i == 2 else "     "))),
-                ("n", "bold"), " note first", note, seen))
-        if trial is not None and trial.state == "done" and self.revealed:
-            reveal.update(Text.assemble(
-                ("Outcome recorded: ", "bold"), describe_outcome(trial.outcome, trial.failure_type),
-                ("    method was: ", "bold"), (self.revealed, "bold magenta"),
-                f"   note: {trial.note}" if trial.note else ""))
-        elif trial is not None and trial.state == "aborted":
-            reveal.update("Trial aborted; it will not count. Enter runs the next trial.")
-        elif trial is not None and trial.state == "interrupted":
-            reveal.update("This trial was interrupted (the station stopped before its outcome); "
-                          "it will not count. Enter runs the next trial.")
-        else:
-            reveal.update("")
+                ("n", "bold"), " note first   ", ("a", "bold"), " abort (asks)", note, seen)
+        if exp.ended == "abandoned":
+            return "This experiment was abandoned; its methods are revealed. ctrl+n for a new experiment."
+        if exp.finished:
+            return "This experiment is finished. See Results (F3); ctrl+n for a new experiment."
+        return (f"Trial {exp.n_started + 1} of {exp.n_trials}: lay the {exp.cloth} stack "
+                f"for k = {exp.target_k}, then press Enter to confirm and run the trial.")
+
+    def _last_word(self, exp, trial):
+        """What happened to the trial on screen (never a second instruction)."""
+        if trial is None or trial.state in OPEN_STATES:
+            return ""
+        if trial.state == "done":
+            parts = [("Outcome recorded: ", "bold"), describe_outcome(trial.outcome, trial.failure_type)]
+            if self.revealed:
+                parts += [("    method was: ", "bold"), (self.revealed, "bold magenta")]
+            elif not exp.ended:
+                parts += ["   (methods stay sealed until the experiment ends; c corrects)"]
+            if trial.note:
+                parts += [f"   note: {trial.note}"]
+            return Text.assemble(*parts)
+        what = "aborted" if trial.state == "aborted" else \
+            "interrupted (the station stopped before its outcome)"
+        return (f"Trial {trial.number} was {what}: it does not count; a make-up trial of the "
+                "same sealed method comes later in the schedule.")
 
     # ------------------------------------------------------------ actions
 
@@ -232,6 +258,7 @@ class TrialsPane(StationPane, can_focus=True):
             self.app.report_error("Finish or abort the current trial before a new experiment.")
             return
         methods = self.engine.experiments.methods   # what can run now (tactile needs a classifier)
+        current = self.engine.experiments.current
 
         def started(setup) -> None:
             if setup is None:
@@ -245,8 +272,35 @@ class TrialsPane(StationPane, can_focus=True):
             self.trial, self.revealed = None, None
             self._reload_attempts()
             self._redraw()
+            if len(setup.methods) == 1:
+                self.app.notify("One method only: every trial runs it, so this experiment is not "
+                                "blinded.", title="Not blinded", severity="warning", timeout=10)
 
-        self.app.push_screen(ExperimentSetupScreen(methods, cloth=self.engine.cloth), started)
+        def set_up() -> None:
+            self.app.push_screen(ExperimentSetupScreen(methods, cloth=self.engine.cloth), started)
+
+        if current is None or current.finished:
+            set_up()
+            return
+
+        def abandon(yes) -> None:
+            if not yes:
+                return
+            try:
+                self.engine.experiments.abandon_experiment("operator started a new experiment")
+            except Exception as exc:
+                self.app.report_error(f"Abandon: {exc}")
+                return
+            set_up()
+
+        from station.screens.confirm import ConfirmScreen
+        left = current.n_trials - current.n_started
+        self.app.push_screen(ConfirmScreen(
+            "Abandon this experiment?",
+            f"Experiment {current.experiment_id} has {left} of its {current.n_trials} trials still "
+            f"to run. Abandoning it ends it now (logged as abandoned) and reveals its methods; "
+            "its trials so far keep their outcomes, and a new experiment starts from scratch.",
+            "Abandon it"), abandon)
 
     def action_confirm_cloth(self) -> None:
         """The operator has laid the cloth: draw the method (hidden) and run the trial."""
