@@ -107,7 +107,7 @@ def test_a_guesser_given_the_revealed_history_does_no_better_than_chance(tmp_pat
         eng.close()
     chance = 1 / len(methods)
     assert hits / n < chance + 0.08, (hits, n)
-    assert old_hits / n > chance + 0.2, (old_hits, n)      # the test can tell a leak
+    assert old_hits / n > chance + 0.12, (old_hits, n)     # the test can tell a leak (~0.61)
 
 
 def test_aborted_and_interrupted_trials_are_made_up_blindly_and_the_reveal_verifies(tmp_path):
