@@ -94,7 +94,9 @@ class StationApp(App):
         Binding("f1", "show_tab('collect')", "Collect", show=False),
         Binding("f2", "show_tab('trials')", "Trials", show=False),
         Binding("f3", "show_tab('results')", "Results", show=False),
-        Binding("ctrl+q", "quit", "Quit", show=False),
+        # Quit answers on every screen and dialog, also while a text field has the keyboard.
+        Binding("ctrl+q", "quit", "Quit", show=False, priority=True),
+        Binding("ctrl+o", "choose_model", "Classifier", show=False),
     ]
 
     def __init__(self, engine: Engine | None = None, config: Mapping | None = None,
@@ -395,6 +397,16 @@ class StationApp(App):
 
         from station.screens.confirm import ConfirmScreen
         self.push_screen(ConfirmScreen("Abort this trial?", question, "Abort the trial"), answered)
+
+    #: Set by the start-up (``launch.StationStartup.choose_model``): the classifier dialog.
+    choose_model = None
+
+    def action_choose_model(self) -> None:
+        """ctrl+o: which classifier is loaded; load another, or bootstrap one (simulator)."""
+        if self.choose_model is None:
+            self.notify("The classifier is chosen at start-up here (--model).", severity="warning")
+            return
+        self.choose_model()
 
     def action_resume(self) -> None:
         """Release the emergency stop, or continue a paused run once its daemon is back."""

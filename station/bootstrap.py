@@ -49,23 +49,52 @@ class BootstrapReport:
     message: str = ""
 
 
-def find_model(models_dir: str | Path) -> Path | None:
-    """``models_dir/tactile_knn.skops`` if it exists, else the newest model file there, else None."""
+def model_files(models_dir: str | Path) -> list[Path]:
+    """The model files in ``models_dir``, newest first (``singulate analysis train`` writes
+    ``knn_all_<time>.skops``, the bootstrap ``tactile_knn.skops``)."""
     from analysis.classifier import MODEL_SUFFIX
 
     models_dir = Path(models_dir)
-    preferred = models_dir / DEFAULT_MODEL_NAME
-    if preferred.is_file():
-        return preferred
-    files = sorted(models_dir.glob(f"*{MODEL_SUFFIX}"), key=lambda p: p.stat().st_mtime, reverse=True)
+    if not models_dir.is_dir():
+        return []
+    return sorted((p for p in models_dir.glob(f"*{MODEL_SUFFIX}") if p.is_file()),
+                  key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def find_model(models_dir: str | Path) -> Path | None:
+    """The newest model file in ``models_dir``, else None (the operator can choose another)."""
+    files = model_files(models_dir)
     return files[0] if files else None
+
+
+def describe_model(path: str | Path, model) -> str:
+    """One line about a model for the operator: file, kind, tare, training data, CV score."""
+    import time
+
+    meta = getattr(model, "metadata", None) or {}
+    training = meta.get("training") or {}
+    per = training.get("episodes_per_class") or {}
+    counts = " ".join(f"{c}:{n}" for c, n in sorted(per.items())) or "?"
+    cloths = ", ".join(training.get("by_cloth") or {}) or training.get("cloth") or "?"
+    score = (training.get("held_out") or {}).get("balanced_accuracy") \
+        if isinstance(training.get("held_out"), dict) else None
+    score = meta.get("cv_balanced_accuracy", score)
+    when = time.strftime("%Y-%m-%d %H:%M", time.localtime(Path(path).stat().st_mtime)) \
+        if Path(path).exists() else "?"
+    return (f"{Path(path).name} ({when}): {meta.get('kind', '?')}, "
+            f"{'tared' if meta.get('tare') else 'not tared'}; trained on "
+            f"{training.get('episodes', '?')} episodes of {cloths} (per label {counts})"
+            + (f" from {training['source']}" if training.get("source") else "")
+            + (f"; CV balanced accuracy {score:.2f}" if isinstance(score, (int, float))
+               else "; no CV score recorded (singulate analysis cv)"))
 
 
 def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                  progress: Callable[[int, int, str], None] | None = None, *,
                  n_per_label: int = 15, cloth: str = "gray_towel", seed: int = 0,
                  operator: str = "bootstrap", tare: bool = True,
-                 control: RunControl | None = None, max_episodes: int | None = None):
+                 control: RunControl | None = None, max_episodes: int | None = None,
+                 retrain: bool = False):
     """Load the classifier, or collect simulated episodes and train one.
 
     Parameters
@@ -82,6 +111,8 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     max_episodes : int, optional
         Stop topping up after this many episodes in all (default: three times
         the planned ``4 * n_per_label``); the report warns about short labels.
+    retrain : bool
+        Collect and train even when a model file exists (the operator asked for a new one).
     tare : bool
         Train a model that tares (it then tares each attempt's window itself
         with the readings just before its close).
@@ -104,7 +135,7 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     from analysis.dataset import load_dataset
 
     say = progress or (lambda done, total, message: None)
-    existing = find_model(models_dir)
+    existing = None if retrain else find_model(models_dir)
     if existing is not None:
         model = load_model(existing)
         say(1, 1, f"loaded the classifier {existing}")

@@ -89,9 +89,17 @@ def _run_station(args) -> int:
     return _launch("run_station", args)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a bad argument reported in one line (the usage is one ``--help`` away);
+    the verbs' parsers are of this class too."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message} (see --help)\n")
+
+
 def build_parser(chosen: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="singulate", description=__doc__.split("\n\n")[0],
-                                     epilog="Each verb has --help.")
+    parser = _Parser(prog="singulate", description=__doc__.split("\n\n")[0],
+                     epilog="Each verb has --help.")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
     _station_parsers(sub, chosen)
     for name, help_, add, run in (

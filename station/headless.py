@@ -37,6 +37,8 @@ def run(args) -> int:
     try:
         from hw_daemons.config import load_config
         config = load_config(args.config)
+        if args.base_port is not None:
+            config.set("network.base_port", args.base_port)
     except Exception as exc:
         print(f"singulate station --headless: {exc}", file=sys.stderr)
         return 2

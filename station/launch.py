@@ -223,9 +223,11 @@ def describe_session(session_dir: Path) -> str:
     session = read_session(session_dir)
     kinds = [r.get("type") for r in session.records]
     first = session.meta
-    return (f"cloth {first.get('cloth', '?')}, operator {first.get('operator', '?') or '?'}: "
-            f"{kinds.count('episode')} episodes, {kinds.count('trial_start')} trials started, "
-            f"{kinds.count('outcome')} with an outcome")
+    def n(count: int, what: str) -> str:
+        return f"{count} {what}" + ("" if count == 1 else "s")
+    who = first.get("operator") or "?"
+    return (f"cloth {first.get('cloth', '?')}, operator: {who}; {n(kinds.count('episode'), 'episode')}, "
+            f"{n(kinds.count('trial_start'), 'trial')} started, {kinds.count('outcome')} with an outcome")
 
 
 class StationStartup:
@@ -245,7 +247,8 @@ class StationStartup:
 
     def __init__(self, rig, config, *, logs_dir: str | Path, models_dir: str | Path,
                  session: str | None = None, cloth: str | None = None, operator: str = "",
-                 n_per_label: int = 8, ready_timeout: float = 20.0):
+                 n_per_label: int = 8, ready_timeout: float = 20.0,
+                 model_path: str | Path | None = None):
         self.rig, self.config = rig, config
         self.logs_dir, self.models_dir = Path(logs_dir), Path(models_dir)
         self.session, self.cloth, self.operator = session, cloth, operator
@@ -253,11 +256,13 @@ class StationStartup:
         self.ready_timeout = ready_timeout
         self.model = None
         self.model_name = ""
+        self.model_path = None if model_path is None else Path(model_path)
         self.engine = None
         self.said: list[str] = []      # what start-up did, in the operator's words
 
     def __call__(self, app) -> None:
         self.app = app
+        app.choose_model = self.choose_model      # ctrl+o, any time after start-up
         self._wait_for_daemons()
 
     def _say(self, text: str, severity: str = "information") -> None:
@@ -283,16 +288,12 @@ class StationStartup:
 
     # 2. classifier -----------------------------------------------------------------
     def _load_model(self) -> None:
-        from analysis.classifier import load_model
         from station.bootstrap import find_model
 
-        found = find_model(self.models_dir)
+        found = self.model_path or find_model(self.models_dir)
         if found is not None:
-            try:
-                self.model, self.model_name = load_model(found), found.name
-                self._say(f"Classifier {found} loaded.")
-            except Exception as exc:
-                self._say(f"Classifier {found} could not be loaded: {exc}", "error")
+            if not self._use_model(found) and self.model_path is not None:
+                self._say("Choose another classifier with ctrl+o.", "warning")
             self._open_session()
             return
         if not getattr(self.rig, "simulated", False):
@@ -303,24 +304,84 @@ class StationStartup:
             return
         from station.screens.bootstrap import BootstrapScreen
 
+        self._bootstrap(then=self._open_session)
+
+    def _bootstrap(self, then=None, retrain: bool = False) -> None:
+        from station.screens.bootstrap import BootstrapScreen
+
         def run(progress):
             from station.bootstrap import ensure_model
             return ensure_model(self.rig, self.logs_dir, self.models_dir, progress,
-                                n_per_label=self.n_per_label, control=self.app.control)
+                                n_per_label=self.n_per_label, control=self.app.control,
+                                retrain=retrain)
 
         def finished(model) -> None:
             screen_report = getattr(self, "_bootstrap_screen", None)
             report = getattr(screen_report, "report", None)
             if model is not None:
-                self.model = model
-                self.model_name = Path(getattr(report, "model_path", "") or "").name or "bootstrap"
+                self._set_model(model, Path(getattr(report, "model_path", "") or "").name
+                                or "bootstrap")
                 self._say(getattr(report, "message", "") or "Classifier trained.")
             else:
-                self._say("No classifier: Collect works; the tactile methods need one.", "warning")
-            self._open_session()
+                self._say("No classifier: Collect works; the tactile methods need one "
+                          "(ctrl+o loads a model or bootstraps again).", "warning")
+            if then is not None:
+                then()
 
         self._bootstrap_screen = BootstrapScreen(run, str(self.models_dir), self.n_per_label)
         self.app.push_screen(self._bootstrap_screen, finished)
+
+    def _use_model(self, path: Path) -> bool:
+        """Load the model file and say which it is; False (and why) when it cannot be loaded."""
+        from analysis.classifier import load_model
+        from station.bootstrap import describe_model
+
+        try:
+            model = load_model(path)
+        except Exception as exc:
+            self._say(f"Classifier {path} could not be loaded: {exc}", "error")
+            return False
+        self._set_model(model, path.name)
+        self._say(f"Classifier loaded: {describe_model(path, model)}")
+        return True
+
+    def _set_model(self, model, name: str) -> None:
+        self.model, self.model_name = model, name
+        self.app.options.classifier = name
+        if self.engine is not None:
+            self.engine.model = model
+
+    def choose_model(self) -> None:
+        """The classifier dialog (ctrl+o): the model files newest first with what they are;
+        load one, or (simulator) bootstrap a new one."""
+        from analysis.classifier import load_model
+        from station.bootstrap import describe_model, model_files
+        from station.screens.model import ModelScreen
+
+        trial = self.engine.experiments.current_trial if self.engine is not None else None
+        if trial is not None:
+            self.app.notify("Finish or abort the current trial before changing the classifier.",
+                            severity="warning")
+            return
+        listed = []
+        for path in model_files(self.models_dir):
+            try:
+                listed.append((path, describe_model(path, load_model(path))))
+            except Exception as exc:
+                listed.append((path, f"{path.name}: cannot be loaded ({exc})"))
+
+        def chosen(answer) -> None:
+            if answer is None:
+                return
+            what, path = answer
+            if what == "load":
+                self._use_model(path)
+            else:
+                self._bootstrap(retrain=True)
+
+        self.app.push_screen(ModelScreen(listed, self.model_name,
+                                         bool(getattr(self.rig, "simulated", False)),
+                                         str(self.models_dir)), chosen)
 
     # 3. session ----------------------------------------------------------------------
     def _open_session(self) -> None:
@@ -377,7 +438,7 @@ def _run_app(config, args, rig, ready_timeout: float, interrupts: Interrupts) ->
 
     startup = StationStartup(rig, config, logs_dir=args.logs, models_dir=args.models,
                              session=args.session, cloth=args.cloth[0], operator=args.operator,
-                             ready_timeout=ready_timeout)
+                             ready_timeout=ready_timeout, model_path=args.model)
     app = make_app(config, rig=rig, log_folder=args.logs, on_start=startup)
 
     def on_signal(name: str) -> None:
@@ -404,6 +465,8 @@ def run_station(args) -> int:
     normalize(args, operator=user_name())
     try:
         config = _load_config(args.config)
+        if args.base_port is not None:
+            config.set("network.base_port", args.base_port)
         rig = DaemonRig(config)
     except (ConfigError, ValueError) as exc:   # ValueError: a daemon disabled in the config
         print(f"singulate station: {exc}", file=sys.stderr)

@@ -23,11 +23,17 @@ def session_options() -> argparse.ArgumentParser:
     g = p.add_argument_group("session")
     g.add_argument("--config", default=None, metavar="TOML",
                    help="config file (defaults for every key in hw_daemons/default_config.toml)")
+    g.add_argument("--base-port", type=_port, default=None, metavar="PORT",
+                   help="first TCP port of the daemons (default: the config's network.base_port; "
+                        "the demo starts its daemons there)")
     g.add_argument("--logs", default=None, metavar="DIR",
                    help="folder of session logs (default: ./logs; a --study stays in memory "
                         "unless given)")
     g.add_argument("--models", default="models", metavar="DIR",
                    help="folder of trained classifiers (default: ./models)")
+    g.add_argument("--model", type=Path, default=None, metavar="FILE",
+                   help="classifier file (default: the newest in --models; in the simulator one is "
+                        "trained on simulated episodes if none exists)")
     g.add_argument("--session", default=None, metavar="NAME",
                    help="resume this session (or start it under this name); without it the "
                         "station offers to resume the last one")
@@ -46,9 +52,6 @@ def demo_options() -> argparse.ArgumentParser:
     g = p.add_argument_group("simulated daemons")
     g.add_argument("--speed", type=float, default=None, metavar="X",
                    help="simulated seconds per real second (default: the config's sim.speed)")
-    g.add_argument("--base-port", type=int, default=None, metavar="PORT",
-                   help="first TCP port of the simulated daemons (default: the config's "
-                        "network.base_port)")
     g.add_argument("--ready-timeout", type=float, default=20.0, metavar="S",
                    help="how long to wait for the daemons to come up (default 20 s)")
     return p
@@ -68,9 +71,6 @@ def experiment_options() -> argparse.ArgumentParser:
                    help="trials per method (default 10 headless, 100 in a study)")
     g.add_argument("--seed", type=int, default=None,
                    help="schedule seed (default: drawn and logged)")
-    g.add_argument("--model", type=Path, default=None,
-                   help="classifier file (default: the newest in --models; in the simulator one is "
-                        "trained on simulated episodes if none exists)")
     g.add_argument("--pause-timeout", type=float, default=30.0,
                    help="seconds to wait for a daemon that stopped answering before giving up")
     g.add_argument("--workers", type=int, default=1,
@@ -79,6 +79,18 @@ def experiment_options() -> argparse.ArgumentParser:
                    help="format of the results table")
     g.add_argument("--json", action="store_true", help="print the results as JSON")
     return p
+
+
+def _port(text: str) -> int:
+    """An argparse ``type``: a TCP port 1-65535 (the daemons use the next 9 too)."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 1 <= port <= 65535 - 9:
+        raise argparse.ArgumentTypeError(f"must be 1..{65535 - 9} (the daemons use it and the "
+                                         f"next 9), got {port}")
+    return port
 
 
 def normalize(args, *, operator: str, logs: Path | None = Path("logs")) -> argparse.Namespace:
@@ -95,4 +107,9 @@ def normalize(args, *, operator: str, logs: Path | None = Path("logs")) -> argpa
 
 def user_name() -> str:
     """The operator's default name in the station: the login name."""
-    return os.environ.get("USER", "operator")
+    import getpass
+
+    try:
+        return os.environ.get("USER") or getpass.getuser()
+    except Exception:     # no name for this uid
+        return "unknown"

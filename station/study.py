@@ -47,7 +47,7 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
               methods: Sequence[str] = TACTILE_METHODS, trials_per_method: int = 100,
               seed: int = 0, config=None, logs_dir: str | Path | None = None,
               progress: Callable[[int, int, str], None] | None = None,
-              workers: int = 1) -> StudyResult:
+              workers: int = 1, session: str | None = None) -> StudyResult:
     """Run one experiment per (cloth, k), each on its own simulated rig, judged from ground truth.
 
     Parameters
@@ -58,7 +58,8 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
         Seeds each condition's world, skin and schedule; a condition's trials
         do not depend on which other conditions run, nor on ``workers``.
     logs_dir : path, optional
-        Afterwards, write the study as a session there (``study``, ``study_2``...).
+        Afterwards, write the study as a session there, named ``session`` (default
+        ``study``; ``study_2``... when taken).
     progress : callable, optional
         ``progress(done, total, message)`` after each trial (``workers=1``) or
         each condition.
@@ -97,7 +98,8 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
         for rec in part:
             merged.append({k: v for k, v in rec.items() if k != "id"})
     records = merged.records
-    session_dir = _save(records, logs_dir, cloths[0]) if logs_dir is not None else None
+    session_dir = _save(records, logs_dir, cloths[0], session or "study") \
+        if logs_dir is not None else None
     n = sum(_n_outcomes(p[0]) for p in parts)
     return StudyResult(records, results_from_records(records), n, elapsed,
                        sum(p[1] for p in parts), session_dir, cpu)
@@ -142,10 +144,10 @@ def _n_outcomes(records: list[dict]) -> int:
     return sum(1 for r in records if r["type"] == "outcome")
 
 
-def _save(records: list[dict], logs_dir, cloth: str) -> Path:
+def _save(records: list[dict], logs_dir, cloth: str, session: str = "study") -> Path:
     from analysis.logs import SessionLog
 
-    log = SessionLog.create(logs_dir, cloth=cloth, operator="study", session_id="study",
+    log = SessionLog.create(logs_dir, cloth=cloth, operator="study", session_id=session,
                             source="station.study (simulated, auto-judged)")
     try:
         for rec in records[1:]:
@@ -177,7 +179,8 @@ def run(args) -> int:
             print(report.message, file=sys.stderr)
         result = run_study(model, target_ks=args.k, cloths=args.cloth, methods=args.methods,
                            trials_per_method=args.trials, seed=args.seed, logs_dir=args.logs,
-                           progress=_progress_printer(), workers=getattr(args, "workers", 1))
+                           progress=_progress_printer(), workers=getattr(args, "workers", 1),
+                           session=args.session)
     except (ModelFileError, ValueError) as exc:
         print(f"singulate station --study: {exc}", file=sys.stderr)
         return 2
@@ -188,6 +191,11 @@ def run(args) -> int:
         print(render(result.table, args.format))
         print(f"{result.n_trials} simulated trials in {result.elapsed_s:.1f} s "
               f"({result.sim_time_s / 60:.0f} simulated minutes)")
+    if result.session_dir is not None:
+        print(f"singulate station --study: the study's log is {result.session_dir}", file=sys.stderr)
+    else:
+        print("singulate station --study: the study stayed in memory (give --logs DIR to keep it "
+              "as a session)", file=sys.stderr)
     return 0
 
 

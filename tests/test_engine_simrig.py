@@ -40,13 +40,16 @@ def test_episodes_and_trials_run_in_process(tmp_path):
     views = list(eng.collection.collect_batch(1, label_from_truth=True))
     assert len(views) == 4 and all(v.n_readings == 400 for v in views)
     eng.experiments.start_experiment(1, methods=[FIXED_OPEN_LOOP], trials_per_method=2, seed=0)
-    for _ in range(2):
+    for i in range(2):
         eng.experiments.begin_trial()
         view = eng.experiments.run_trial()
-        assert len(view.attempts) == 1 and view.attempts[0].height_m == 0.237
+        assert len(view.attempts) == 1 and view.attempts[0].height_m is None   # sealed
         j = eng.experiments.auto_judge()
-        assert eng.experiments.record_outcome(j.outcome, j.failure_type) == FIXED_OPEN_LOOP
-    att = [r for r in eng.log.records if r["type"] == "attempt"]
+        revealed = eng.experiments.record_outcome(j.outcome, j.failure_type)
+        assert revealed == (FIXED_OPEN_LOOP if i == 1 else None)    # the last one ends it
+    assert all(a.height_m == 0.237 for t in eng.experiments.trials() for a in t.attempts)
+    from analysis.session_state import fold_session
+    att = [a for t in fold_session(eng.log.records).trials for a in t.attempts]
     assert all("layers_pinched" in r["sim_truth"] for r in att)
     assert all("layers_held" in r["sim_truth_after_lift"] for r in att)
     eng.close()

@@ -64,7 +64,8 @@ async def test_intended_layers_key_and_a_batch_with_counts(tmp_path):
         await pilot.press("space")
         await robot_idle(pilot, app)
         assert records(engine, "episode")[0]["intended_layers"] == 3
-        app.collect_pane.query_one("#batch-size").value = "1"
+        await pilot.press("minus", "minus")          # 2 -> 1 (and never below 1)
+        assert app.collect_pane.batch_size == 1
         await pilot.press("b")
         await robot_idle(pilot, app)
         assert len(records(engine, "episode")) == 5
@@ -72,7 +73,7 @@ async def test_intended_layers_key_and_a_batch_with_counts(tmp_path):
         assert counts.get_row("gray_towel")[-1] == "5"      # all unlabelled so far
 
 
-async def test_label_without_episodes_and_a_bad_batch_size_say_why(tmp_path):
+async def test_label_without_episodes_says_why_and_the_batch_size_has_no_text_field(tmp_path):
     engine = fake_engine(tmp_path)
     app = station(engine)
     shown = []
@@ -80,9 +81,10 @@ async def test_label_without_episodes_and_a_bad_batch_size_say_why(tmp_path):
     async with app.run_test(size=SIZE) as pilot:
         await keyboard_ready(pilot, app)
         await pilot.press("1")
-        app.collect_pane.query_one("#batch-size").value = "zero"
-        await pilot.press("b")
-        await pilot.pause()
+        await pilot.press("plus", "plus")
+        assert app.collect_pane.batch_size == 4
+        assert "4 episodes per label" in str(app.collect_pane.query_one("#batch-size").render())
+        from textual.widgets import Input
+        assert not app.collect_pane.query(Input)     # nothing to type into, nothing to trap keys
     assert any("No episode to label" in m for m, _ in shown)
-    assert any("Batch size" in m and "'zero'" in m and s == "error" for m, s in shown)
     assert records(engine, "label") == [] and records(engine, "episode") == []

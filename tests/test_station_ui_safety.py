@@ -20,12 +20,17 @@ async def test_abort_key_aborts_a_running_trial_and_logs_it(tmp_path):
         await pilot.press("enter")
         await until(pilot, lambda: engine.experiments.current_trial is not None
                     and engine.experiments.current_trial.state == "running", "trial running")
-        await pilot.press("a")
+        await pilot.press("a")                           # asks first (a sits next to s)
+        await screen_shown(pilot, app, "ConfirmScreen")
+        await pilot.press("y")
         await robot_idle(pilot, app)
         (rec,) = records(engine, "trial_aborted")
         assert "operator" in rec["reason"]
         assert records(engine, "outcome") == []
-        assert "aborted" in str(app.trials_pane.query_one("#method-reveal").render())
+        said = str(app.trials_pane.query_one("#method-reveal").render())
+        assert "aborted" in said and "make-up" in said
+        assert "finished" not in str(app.trials_pane.query_one("#trial-prompt").render())
+        assert engine.experiments.current.n_trials == 4  # 3 planned + its make-up
         await run_trial(pilot, app)                      # the next trial runs normally
         assert engine.experiments.current_trial.state == "awaiting_outcome"
 
@@ -37,6 +42,14 @@ async def test_abort_before_running_aborts_the_waiting_trial_too(tmp_path):
         await start_experiment(pilot, app, trials_per_method=1)
         await run_trial(pilot, app)                      # awaiting its outcome
         await pilot.press("a")
+        await screen_shown(pilot, app, "ConfirmScreen")
+        await pilot.press("n")                           # no: the finished trial stays
+        await pilot.pause()
+        assert records(engine, "trial_aborted") == []
+        assert engine.experiments.current_trial.state == "awaiting_outcome"
+        await pilot.press("a")
+        await screen_shown(pilot, app, "ConfirmScreen")
+        await pilot.press("y")
         await pilot.pause()
         assert len(records(engine, "trial_aborted")) == 1 and engine.experiments.current_trial is None
 
@@ -182,3 +195,56 @@ async def test_closing_the_station_ends_a_paused_run_instead_of_waiting_for_it(t
         time.sleep(0.05)
     (rec,) = records(engine, "trial_aborted")
     assert "station closed" in rec["reason"]
+
+
+async def test_the_stop_can_be_released_from_every_focus_and_tab_never_relabels(tmp_path):
+    """Esc from any tab or dialog; r releases it; Tab and digits never act behind the operator."""
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await keyboard_ready(pilot, app)
+        await pilot.press("space")
+        await robot_idle(pilot, app)
+        await pilot.press("3")                               # label the episode 3
+        for where in ("f1", "f2", "f3"):
+            await show_tab(pilot, app, where)
+            await pilot.press("tab", "tab")                  # wherever the focus went
+            await pilot.press("escape")
+            await until(pilot, lambda: app.control.stopped, "stopped")
+            await pilot.press("r")
+            await robot_idle(pilot, app)
+            assert not app.control.stopped, where
+        # a dialog open: Esc closes it and stops; r then releases
+        await show_tab(pilot, app, "f2")
+        await pilot.press("ctrl+n")
+        await screen_shown(pilot, app, "ExperimentSetupScreen")
+        await pilot.press("tab", "tab", "escape")
+        await until(pilot, lambda: app.control.stopped and len(app.screen_stack) == 1, "stopped")
+        await pilot.press("r")
+        await robot_idle(pilot, app)
+        assert not app.control.stopped
+        await show_tab(pilot, app, "f1")
+        await pilot.press("tab")                             # Tab has nowhere else to go
+        assert app.focused is app.collect_pane.query_one("#episodes")
+        await pilot.press("1")                               # a relabel, and it says so
+        await pilot.pause()
+        assert engine.collection.episodes()[0].label == 1
+        said = [str(n.message) for n in app._notifications]
+        assert any("Episode #1 relabelled: 3 layers → 1 layer (u undoes)" in m for m in said), said
+
+
+async def test_ctrl_q_quits_from_every_dialog(tmp_path):
+    from station.screens.confirm import ConfirmScreen
+    from station.screens.resume import ResumeScreen
+
+    for make in (lambda: ResumeScreen("s", "cloth gray_towel"),
+                 lambda: ConfirmScreen("Abort?", "really?")):
+        engine = fake_engine(tmp_path / str(id(make)))
+        app = station(engine)
+        async with app.run_test(size=(80, 24)) as pilot:
+            await keyboard_ready(pilot, app)
+            app.push_screen(make())
+            await pilot.pause()
+            await pilot.press("ctrl+q")
+            await pilot.pause()
+            assert app.return_code is not None or not app.is_running

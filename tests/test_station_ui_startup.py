@@ -105,7 +105,7 @@ async def test_without_session_option_the_last_session_is_offered(tmp_path):
     app, startup = startup_app(tmp_path, FakeRig())
     async with app.run_test(size=SIZE) as pilot:
         await screen_shown(pilot, app, "ResumeScreen")
-        assert "lab_day" in screen_text(app) and "1 episodes" in screen_text(app)
+        assert "lab_day" in screen_text(app) and "1 episode," in screen_text(app)
         await pilot.press("enter")
         await until(pilot, lambda: app.engine is not None, "engine attached")
         assert app.engine.log.path.name == name

@@ -157,3 +157,34 @@ async def test_without_a_classifier_the_setup_dialog_offers_the_methods_that_can
         await pilot.press("ctrl+s")
         await until(pilot, lambda: engine.experiments.current is not None, "experiment")
     assert records(engine, "experiment")[0]["methods"] == ["Fixed-Open-Loop"]
+
+
+async def test_ctrl_n_on_an_unfinished_experiment_asks_and_abandoning_is_logged(tmp_path):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=2)
+        await run_trial(pilot, app)
+        await pilot.press("s")
+        await pilot.pause()
+        await pilot.press("ctrl+n")
+        await screen_shown(pilot, app, "ConfirmScreen")
+        await pilot.press("n")                               # keep it
+        await until(pilot, lambda: len(app.screen_stack) == 1, "dialog closed")
+        assert records(engine, "experiment_end") == []
+        await pilot.press("ctrl+n")
+        await screen_shown(pilot, app, "ConfirmScreen")
+        await pilot.press("y")
+        await screen_shown(pilot, app, "ExperimentSetupScreen")
+        (end,) = records(engine, "experiment_end")
+        assert end["reason"] == "abandoned" and len(end["trials"]) == 1
+
+
+async def test_a_one_method_experiment_says_it_is_not_blinded(tmp_path):
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1, methods=["Feedback-Tactile"])
+        await pilot.pause()
+        said = " ".join(str(n.message) for n in app._notifications)
+        assert "not blinded" in said

@@ -8,6 +8,7 @@ from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.message import Message
 from textual.screen import ModalScreen
+from rich.text import Text
 from textual.widgets import Button, Label, ProgressBar, Static
 
 
@@ -29,6 +30,9 @@ class BootstrapScreen(ModalScreen[object]):
 
     BINDINGS = [Binding("enter", "accept", "Train one", show=True),
                 Binding("q", "decline", "Not now", show=True)]
+
+    TITLES = {"offer": "No classifier yet", "running": "Collecting a training set…",
+              "done": "Classifier ready", "failed": "No classifier: the bootstrap stopped"}
 
     class Progress(Message):
         def __init__(self, done: int, total: int, text: str) -> None:
@@ -55,14 +59,14 @@ class BootstrapScreen(ModalScreen[object]):
 
     def compose(self) -> ComposeResult:
         with Vertical(classes="dialog", id="bootstrap-dialog"):
-            yield Label("No classifier yet", classes="dialog-title")
+            yield Label(self.TITLES["offer"], classes="dialog-title", id="bootstrap-title")
             yield Static(
                 f"There is no trained tactile classifier in {self.models_dir}/. The station can "
                 f"collect a short simulated training set now ({self.n_per_label} episodes for each "
                 "of 0, 1, 2 and 3 layers on the gray towel, labelled from the simulator's ground "
                 "truth), train a kNN on it and save it, so trials can run.\n\n"
                 "Enter: collect and train    q: not now (training episodes and the "
-                "Fixed-Open-Loop method still work)", id="bootstrap-text")
+                "Fixed-Open-Loop method still work)    ctrl+q: quit", id="bootstrap-text")
             yield ProgressBar(total=4 * n + 1 if (n := self.n_per_label) else 1, id="bootstrap-progress",
                               show_eta=True)
             yield Static("", id="bootstrap-step", classes="hint")
@@ -72,11 +76,13 @@ class BootstrapScreen(ModalScreen[object]):
 
     def action_accept(self) -> None:
         if self.state == "offer":
-            self.state = "running"
+            self._set_state("running")
             self.query_one("#bootstrap-text", Static).update(
-                "Collecting simulated training episodes… the robot moves; Esc stops everything.")
-            self.query_one("#bootstrap-go", Button).disabled = True
-            self.query_one("#bootstrap-no", Button).disabled = True
+                "Collecting simulated training episodes… the robot moves.\n"
+                "Esc: emergency stop (ends the collection)")
+            # nothing to choose while it runs: the offer's buttons go
+            self.query_one("#bootstrap-go", Button).display = False
+            self.query_one("#bootstrap-no", Button).display = False
             self._work()
         elif self.state in ("done", "failed"):
             self.dismiss(self.model)
@@ -109,19 +115,40 @@ class BootstrapScreen(ModalScreen[object]):
         bar.update(total=message.total, progress=message.done)
         self.query_one("#bootstrap-step", Static).update(message.text)
 
+    def _set_state(self, state: str) -> None:
+        self.state = state
+        self.query_one("#bootstrap-title", Label).update(self.TITLES[state])
+
     def on_bootstrap_screen_finished(self, message: Finished) -> None:
+        from station.screens.words import operator_message
+
         text = self.query_one("#bootstrap-text", Static)
         go = self.query_one("#bootstrap-go", Button)
-        go.disabled = False
-        if message.error is not None:
-            self.state = "failed"
-            text.update(f"Training a classifier failed: {message.error}\n\nEnter or q: continue "
-                        "without one.")
-            self.app.notify(f"Bootstrap failed: {message.error}", severity="error")
-            go.label = "Continue (Enter)"
-            return
-        self.state = "done"
-        self.model, self.report = message.model, message.report
-        what = getattr(message.report, "message", "") or "classifier ready"
-        text.update(f"Done: {what}\n\nEnter: continue to the station.")
+        go.display = True
         go.label = "Continue (Enter)"
+        if message.error is not None:
+            self._set_state("failed")
+            why = operator_message(message.error)
+            text.update(f"The bootstrap {why[0].lower() + why[1:]}.\n\nEnter: continue without "
+                        "a classifier. Later, ctrl+o loads a model or bootstraps again.")
+            self.app.notify(f"No classifier: the bootstrap {why[0].lower() + why[1:]}.",
+                            severity="error")
+            return
+        self._set_state("done")
+        self.model, self.report = message.model, message.report
+        text.update(Text.assemble(*self._report_lines(message.report),
+                                  "\n\nEnter: continue to the station."))
+
+    def _report_lines(self, report):
+        """Episodes per recorded label, and a warning for any label short of its count."""
+        per = getattr(report, "episodes_per_label", None) or {}
+        short = getattr(report, "short", None) or {}
+        lines = [("Classifier trained and saved", "bold"),
+                 f" ({getattr(report, 'model_path', '')}).\nEpisodes per label (from the "
+                 "simulator's ground truth): "
+                 + "   ".join(f"{label} layers: {n}" for label, n in sorted(per.items()))]
+        if short:
+            lines.append(("\nWarning: fewer than " + f"{self.n_per_label} episodes of "
+                          + ", ".join(f"{label} layers ({n})" for label, n in sorted(short.items()))
+                          + ": the classifier knows them poorly.", "bold yellow"))
+        return lines

@@ -1,4 +1,9 @@
-"""The Collect tab: run training episodes and label them with one key."""
+"""The Collect tab: run training episodes and label them with one key.
+
+No text field: the batch size changes with + and -, so no key ever lands in a
+box the operator forgot about, or in the episode list when they think they type
+into a box (a digit there relabels the selected episode).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +12,7 @@ import math
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
-from textual.widgets import DataTable, Input, Label, Static
+from textual.widgets import DataTable, Label, Static
 
 from station import messages
 from station.screens.pane import StationPane
@@ -35,11 +40,17 @@ class CollectPane(StationPane):
         Binding("3", "label(3)", "Label 3", show=False),
         Binding("d", "discard", "Discard/restore", show=False),
         Binding("u", "undo", "Undo", show=False),
+        Binding("plus,equals_sign", "batch_size(1)", "Batch +", show=False),
+        Binding("minus", "batch_size(-1)", "Batch -", show=False),
     ]
+
+    #: Episodes per label in a batch: the box's bounds.
+    BATCH_RANGE = (1, 50)
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         self.intended_layers = 1
+        self.batch_size = 2
         self.batch_running = False
         self._batch_stop = False
         self._ids: dict[str, object] = {}   # row key -> the engine's episode id (an int in the log)
@@ -52,8 +63,7 @@ class CollectPane(StationPane):
             with Vertical(id="collect-side"):
                 yield Label("Kept episodes per cloth and label")
                 yield DataTable(id="episode-counts", cursor_type="none", show_cursor=False)
-                yield Label("Batch: episodes per label")
-                yield Input("2", type="integer", id="batch-size")
+                yield Static("", id="batch-size")
                 yield Static("", id="collect-activity")
 
     def on_mount(self) -> None:
@@ -61,11 +71,13 @@ class CollectPane(StationPane):
         for key, title in _EPISODE_COLUMNS:
             table.add_column(title, key=key)
         counts = self.query_one("#episode-counts", DataTable)
+        counts.can_focus = False     # the keyboard stays on the episode list (Tab has nowhere to go)
         counts.add_column("cloth", key="cloth")
         for label in LABEL_COLUMNS:
             counts.add_column(str(label), key=str(label))
         counts.add_column("unlabelled", key="none")
         self._update_hint()
+        self._show_batch_size()
 
     # ------------------------------------------------------------ engine hooks
 
@@ -170,17 +182,20 @@ class CollectPane(StationPane):
                               lambda: self.engine.collection.collect_episode(layers)):
             self.query_one("#collect-activity", Static).update("recording an episode…")
 
+    def _show_batch_size(self) -> None:
+        n = self.batch_size
+        self.query_one("#batch-size", Static).update(
+            f"Batch: {n} episode{'s' if n != 1 else ''} per label ({4 * n} in all); + / - to change")
+
+    def action_batch_size(self, step: int) -> None:
+        low, high = self.BATCH_RANGE
+        self.batch_size = min(high, max(low, self.batch_size + int(step)))
+        self._show_batch_size()
+
     def action_run_batch(self) -> None:
         if self.engine is None:
             return
-        text = self.query_one("#batch-size", Input).value.strip()
-        try:
-            n = int(text)
-            if n < 1:
-                raise ValueError
-        except ValueError:
-            self.app.report_error(f"Batch size: episodes per label must be a whole number ≥ 1, got {text!r}")
-            return
+        n = self.batch_size
         self._batch_stop = False
 
         def batch():
@@ -207,11 +222,16 @@ class CollectPane(StationPane):
             self.app.notify("No episode to label yet: run one with space.", severity="warning")
             return
         try:
-            self.engine.collection.label_episode(episode_id, int(label))
+            before = self.engine.collection.episode(episode_id)
+            after = self.engine.collection.label_episode(episode_id, int(label))
         except Exception as exc:
             self.app.report_error(f"Label: {exc}")
             return
-        # After labelling the newest, stay; after a relabel, the cursor stays too.
+        # After labelling the newest, stay; after a relabel, the cursor stays too. A relabel
+        # is never silent: it says which episode changed, from what, and how to undo it.
+        if before.label is not None and before.label != after.label:
+            self.app.notify(f"Episode #{after.number} relabelled: {_label_text(before.label)} → "
+                            f"{_label_text(after.label)} (u undoes)", title="Relabel")
 
     def action_discard(self) -> None:
         episode_id = self.selected_episode_id()
