@@ -986,7 +986,20 @@ class LogSet:
         return [e for e in self._state().episodes if include_discarded or not e.discarded]
 
     def episode(self, key: str) -> Episode:
-        """Find an episode by ``<session_id>/<id>`` or, if unambiguous, by its id alone."""
+        """Find an episode by ``<session_id>/<id>`` or, if unambiguous, by its id alone; or by
+        the number the station shows in its # column: ``<session_id>/#<n>``, or ``#<n>`` when
+        only one session has it."""
+        key = str(key)
+        session, _, rest = key.rpartition("/")
+        if rest.startswith("#"):
+            found = [e for e in self.episodes(include_discarded=True)
+                     if f"#{e.number}" == rest and (not session or e.session_id == session)]
+            if len(found) == 1:
+                return found[0]
+            if not found:
+                raise KeyError(f"no episode {key!r} (the station's # column)")
+            raise KeyError(f"episode {key!r} is in several sessions; use SESSION/{rest}: "
+                           + ", ".join(f"{e.session_id}/{rest}" for e in found))
         found = [e for e in self.episodes(include_discarded=True) if e.key == key or str(e.id) == key]
         if len(found) == 1:
             return found[0]

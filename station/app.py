@@ -182,10 +182,14 @@ class StationApp(App):
         self._fit_plot(event.size.height)
 
     def _fit_plot(self, screen_height: int) -> None:
-        # Small terminals get the 5-row per-chip plot, so the tabs keep their room.
+        # The tabs keep their room: the full plot from 45 rows, the 5-row per-chip plot from
+        # 30 (120x40 then shows all 10 attempts of a trial), none below (80x24: the status line
+        # still gives the skin's rate).
         plot = getattr(self, "plot", None)
         if plot is not None:
-            plot.styles.height = 16 if screen_height >= 40 else 6
+            plot.styles.height = 16 if screen_height >= 45 else 6
+            plot.display = screen_height >= 30
+        self.set_class(screen_height < 30, "-small")
 
     def _panes(self):
         return [self.collect_pane, self.trials_pane, self.results_pane]
@@ -268,7 +272,9 @@ class StationApp(App):
     def on_robot_finished(self, message: RobotFinished) -> None:
         self.control.release(message.run)
         if message.error is not None and not isinstance(message.error, (KeyboardInterrupt,)):
-            self.report_error(f"{message.what}: {message.error}")
+            from station.screens.words import operator_message
+            self.report_error(f"{message.what[0].upper() + message.what[1:]}: "
+                              f"{operator_message(message.error)}")
         for pane in self._panes():
             pane.robot_finished(message)
 

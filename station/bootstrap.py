@@ -179,6 +179,10 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                                   dataset.n_readings, counts, short, message)
 
 
+def _layers(n) -> str:
+    return f"{n} layer" + ("" if n == 1 else "s")
+
+
 def _collect(engine, cloth: str, n_per_label: int, max_episodes: int, say) -> dict[int, int]:
     """The planned batch, then one episode per short label a round until none is short.
 
@@ -195,7 +199,7 @@ def _collect(engine, cloth: str, n_per_label: int, max_episodes: int, say) -> di
         before = collected
         for view in engine.collection.collect_batch(batch, aim, label_from_truth=True):
             collected += 1
-            say(collected, total, f"episode {collected}: aimed at {view.intended_layers} layers, "
+            say(collected, total, f"episode {collected}: aimed at {_layers(view.intended_layers)}, "
                 f"labelled {view.label} from the simulator's ground truth")
             if collected >= max_episodes:
                 break

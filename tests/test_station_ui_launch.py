@@ -48,4 +48,4 @@ def test_describe_session_counts_episodes_and_trials(tmp_path):
     path = engine.log.path
     engine.close()
     text = describe_session(path)
-    assert text == "cloth gray_towel, operator ana: 2 episodes, 1 trials started, 0 with an outcome"
+    assert text == "cloth gray_towel, operator: ana; 2 episodes, 1 trial started, 0 with an outcome"

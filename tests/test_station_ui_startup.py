@@ -31,6 +31,15 @@ async def test_first_run_offers_the_bootstrap_shows_progress_and_says_what_it_di
         await pilot.press("enter")                       # collect and train
         await until(pilot, lambda: dialog.state == "done", "bootstrap finished", limit=6000)
         assert dialog.query_one("#bootstrap-progress").percentage == 1.0
+        await pilot.pause()
+        text = screen_text(app)
+        # the dialog's title and buttons follow its state; it shows the counts per label
+        assert "Classifier ready" in text and "No classifier yet" not in text
+        assert "Collect and train" not in text and "Not now" not in text
+        per = dialog.report.episodes_per_label
+        said = str(dialog.query_one("#bootstrap-text").render())
+        assert "Episodes per label" in said and f"0 layers: {per[0]}" in said
+        assert f"1 layer: {per[1]}" in said
         await pilot.press("enter")                       # continue to the station
         await until(pilot, lambda: app.engine is not None, "engine attached")
         assert app.engine.model is not None
@@ -136,3 +145,69 @@ async def test_an_arm_stop_latched_from_before_shows_the_stop_until_released(tmp
         await pilot.press("r")
         await until(pilot, lambda: not app.control.stopped, "released")
         assert rig.calls[-1] == "recover"
+
+
+async def test_a_short_label_is_warned_about_and_a_stopped_bootstrap_can_be_redone(tmp_path):
+    from station.bootstrap import BootstrapReport
+    from station.screens.bootstrap import BootstrapScreen
+
+    report = BootstrapReport(tmp_path / "m.skops", True, "s", 31, 100,
+                             {0: 9, 1: 10, 2: 1, 3: 12}, {2: 1})
+    screen = BootstrapScreen(lambda progress: (FakeModel(), report), "models", 8)
+    app, _ = startup_app(tmp_path, FakeRig())
+    async with app.run_test(size=(80, 24)) as pilot:
+        await screen_shown(pilot, app, "BootstrapScreen")
+        app.pop_screen()
+        app.push_screen(screen)
+        await pilot.pause()
+        await pilot.press("enter")
+        await until(pilot, lambda: screen.state == "done", "done")
+        await pilot.pause()
+        text = str(screen.query_one("#bootstrap-text").render())
+        assert "2 layers: 1" in text and "Warning: fewer than 8 episodes of 2 layers (1)" in text
+    # a bootstrap cut short says so in the lab's words, and ctrl+o offers it again
+    from station.rig import RigInterrupted
+
+    def stopped(progress):
+        raise RigInterrupted("delta.close interrupted")
+    app, startup = startup_app(tmp_path / "b", SimRig(seed=0))
+    async with app.run_test(size=(80, 24)) as pilot:
+        dialog = await screen_shown(pilot, app, "BootstrapScreen")
+        dialog._run = stopped
+        await pilot.press("enter")
+        await until(pilot, lambda: dialog.state == "failed", "failed")
+        await pilot.pause()
+        text = screen_text(app) + str(dialog.query_one("#bootstrap-text").render())
+        assert "delta.close" not in text and "emergency stop or abort" in text and "ctrl+o" in text
+        await pilot.press("enter")
+        await until(pilot, lambda: len(app.screen_stack) == 1 or app.engine is not None,
+                    f"bootstrap dialog closed {app.screen_stack}")
+        await until(pilot, lambda: app.engine is not None, f"engine attached {app.screen_stack}")
+        await pilot.press("ctrl+o")
+        chooser = await screen_shown(pilot, app, "ModelScreen")
+        assert "b: collect a simulated training set" in screen_text(app)
+        await pilot.press("b")
+        await screen_shown(pilot, app, "BootstrapScreen")
+
+
+async def test_the_newest_model_is_loaded_and_ctrl_o_lists_them_with_what_they_are(tmp_path):
+    import os
+    import time
+
+    (tmp_path / "models").mkdir()
+    _model_file(tmp_path)
+    newer = tmp_path / "models" / "knn_all_20261215T1200.skops"
+    newer.write_bytes((tmp_path / "models" / "tactile_knn.skops").read_bytes())
+    os.utime(newer, (time.time() + 5, time.time() + 5))
+    app, startup = startup_app(tmp_path, FakeRig())
+    async with app.run_test(size=(120, 40)) as pilot:
+        await until(pilot, lambda: app.engine is not None, "engine attached")
+        assert startup.model_name == newer.name             # analysis train's model is used
+        await pilot.press("ctrl+o")
+        await screen_shown(pilot, app, "ModelScreen")
+        text = screen_text(app)
+        assert newer.name in text and "tactile_knn.skops" in text and "knn" in text
+        assert "per label" in text
+        await pilot.press("down", "enter")                   # the older one
+        await until(pilot, lambda: startup.model_name == "tactile_knn.skops", "loaded")
+        assert app.engine.model is startup.model

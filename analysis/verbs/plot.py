@@ -35,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     sub = parser.add_subparsers(dest="what", metavar="WHAT", required=True)
     ep = sub.add_parser("episode", help="an episode's 15 B channels over time")
-    ep.add_argument("episode", metavar="EPISODE_ID", help="SESSION_ID/ID, or the bare id if only one session has it")
+    ep.add_argument("episode", metavar="EPISODE_ID", help="the station's episode number #N (or SESSION_ID/#N), or SESSION_ID/ID, or the "
+                         "bare id if only one session has it")
     ep.add_argument("--baseline", action="store_true", help="plot the baseline readings instead")
     conf = sub.add_parser("confusion", help="a confusion matrix from a cv --json file or a model")
     src = conf.add_mutually_exclusive_group(required=True)

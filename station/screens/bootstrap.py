@@ -28,7 +28,9 @@ class BootstrapScreen(ModalScreen[object]):
     Dismisses with the model, or ``None`` when the operator declined or it failed.
     """
 
-    BINDINGS = [Binding("enter", "accept", "Train one", show=True),
+    # Enter is the dialog's, whichever button has the focus (a focused button that was
+    # hidden while the collection ran would otherwise swallow it)
+    BINDINGS = [Binding("enter", "accept", "Train one", show=True, priority=True),
                 Binding("q", "decline", "Not now", show=True)]
 
     TITLES = {"offer": "No classifier yet", "running": "Collecting a training set…",
@@ -135,6 +137,7 @@ class BootstrapScreen(ModalScreen[object]):
                             severity="error")
             return
         self._set_state("done")
+        self.query_one("#bootstrap-step", Static).update("")   # the report says it all, once
         self.model, self.report = message.model, message.report
         text.update(Text.assemble(*self._report_lines(message.report),
                                   "\n\nEnter: continue to the station."))
@@ -146,7 +149,8 @@ class BootstrapScreen(ModalScreen[object]):
         lines = [("Classifier trained and saved", "bold"),
                  f" ({getattr(report, 'model_path', '')}).\nEpisodes per label (from the "
                  "simulator's ground truth): "
-                 + "   ".join(f"{label} layers: {n}" for label, n in sorted(per.items()))]
+                 + "   ".join(f"{label} layer{'' if label == 1 else 's'}: {n}"
+                            for label, n in sorted(per.items()))]
         if short:
             lines.append(("\nWarning: fewer than " + f"{self.n_per_label} episodes of "
                           + ", ".join(f"{label} layers ({n})" for label, n in sorted(short.items()))

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding
-from textual.containers import Horizontal, Vertical
+from textual.containers import Horizontal, VerticalScroll
 from textual.screen import ModalScreen
 from textual.widgets import Button, Input, Label, RadioButton, RadioSet, Select, SelectionList
 
@@ -31,7 +31,8 @@ class ExperimentSetupScreen(ModalScreen[ExperimentSetup | None]):
     """
 
     BINDINGS = [Binding("ctrl+s", "start", "Start experiment", show=True),
-                Binding("q", "cancel", "Cancel", show=True)]
+                Binding("ctrl+g", "cancel", "Cancel", show=True),
+                Binding("q", "cancel", "Cancel", show=False)]
 
     def __init__(self, methods: tuple[str, ...], cloth: str = "gray_towel",
                  trials_per_method: int = 10, cloths: tuple[str, ...] = CLOTHS) -> None:
@@ -42,20 +43,23 @@ class ExperimentSetupScreen(ModalScreen[ExperimentSetup | None]):
         self.cloths = tuple(dict.fromkeys((*cloths, cloth)))
 
     def compose(self) -> ComposeResult:
-        with Vertical(id="setup-dialog", classes="dialog"):
+        # scrolls on a small terminal: Tab brings every field and button into view
+        with VerticalScroll(id="setup-dialog", classes="dialog"):
             yield Label("New blinded experiment", classes="dialog-title")
+            yield Label("ctrl+s: start   ctrl+g: cancel   Tab: next field   Esc: emergency stop",
+                        classes="hint")
             yield Label("Target layers k")
             with RadioSet(id="setup-k", classes="horizontal"):
                 yield RadioButton("1 layer", value=True, id="k1")
                 yield RadioButton("2 layers", id="k2")
             yield Label("Cloth")
             yield Select([(c, c) for c in self.cloths], value=self.cloth, allow_blank=False, id="setup-cloth")
-            yield Label("Methods (drawn in random, balanced order; hidden during each trial)")
+            yield Label("Trials per method")
+            yield Input(str(self.trials_per_method), type="integer", id="setup-trials")
+            yield Label("Methods (drawn in random, balanced order; sealed until the experiment ends)")
             methods = SelectionList[str](*[(m, m, True) for m in self.methods], id="setup-methods")
             methods.styles.height = len(self.methods) + 2   # every method visible, no scrolling
             yield methods
-            yield Label("Trials per method")
-            yield Input(str(self.trials_per_method), type="integer", id="setup-trials")
             yield Label("", id="setup-error", classes="error")
             with Horizontal(classes="dialog-buttons"):
                 yield Button("Start (ctrl+s)", variant="primary", id="setup-start")
