@@ -46,7 +46,7 @@ class ExperimentSetupScreen(ModalScreen[ExperimentSetup | None]):
         # scrolls on a small terminal: Tab brings every field and button into view
         with VerticalScroll(id="setup-dialog", classes="dialog"):
             yield Label("New blinded experiment", classes="dialog-title")
-            yield Label("ctrl+s: start   ctrl+g: cancel   Tab: next field   Esc: emergency stop",
+            yield Label("ctrl+s start   ctrl+g cancel   Tab next field   Esc E-STOP",
                         classes="hint")
             yield Label("Target layers k")
             with RadioSet(id="setup-k", classes="horizontal"):

@@ -35,7 +35,7 @@ class ResumeScreen(ModalScreen[bool]):
             yield Label("Resume the last session?", classes="dialog-title")
             yield Static(f"{self.session}\n{self.summary}")
             yield Static("Enter: resume it (its episodes, labels and experiment continue)\n"
-                         "n: start a new session", classes="hint")
+                         "n: start a new session    ctrl+q: quit", classes="hint")
             with Horizontal(classes="dialog-buttons"):
                 yield Button("Resume (Enter)", variant="primary", id="resume-yes")
                 yield Button("New session (n)", id="resume-new")
