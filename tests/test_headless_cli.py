@@ -74,3 +74,26 @@ def test_operator_judged_headless_run_asks_for_each_outcome(tmp_path):
     with pytest.raises(HeadlessError, match="no classifier"):
         run_headless(load_config(None), methods=[FEEDBACK_TACTILE], auto_judge=False,
                      rig=FakeRig(simulated=False), logs_dir=tmp_path, models_dir=tmp_path / "none")
+
+
+def test_headless_names_no_method_until_the_experiment_ends(tmp_path):
+    import numpy as np
+
+    from analysis.classifier import fit_model
+    from hw_daemons.config import load_config
+    from station.headless import run_headless
+    from station.policies import TACTILE_METHODS
+    from tests.test_engine_fakes import FakeRig
+
+    (tmp_path / "m").mkdir()
+    rng = np.random.default_rng(0)   # any model: the fake rig's trials end either way
+    fit_model(rng.normal(size=(40, 15)), np.repeat([0, 1, 2, 3], 10)).save(tmp_path / "m" / "x.skops")
+    said = []
+    run_headless(load_config(None), methods=list(TACTILE_METHODS), trials_per_method=2, seed=0,
+                 auto_judge=True, rig=FakeRig(), logs_dir=tmp_path, models_dir=tmp_path / "m",
+                 session="h", say=said.append)
+    trial_lines = [line for line in said if line.startswith("trial ")]
+    assert len(trial_lines) == 6, said
+    assert not any(m in line for line in trial_lines for m in TACTILE_METHODS)
+    (reveal,) = [line for line in said if "methods:" in line]
+    assert all(m in reveal for m in TACTILE_METHODS) and "finished" in reveal

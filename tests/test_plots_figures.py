@@ -133,3 +133,12 @@ def test_plot_confusion_from_a_model_evaluates_it_on_the_logs(tmp_path, capsys):
     assert plot_verb.run(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["episodes"] == 8 and out["counts"] == (np.eye(4, dtype=int) * 40).tolist()
+
+
+def test_plot_episode_takes_the_number_the_station_shows(tmp_path, capsys):
+    log, eid = _log_with_episode_and_trials(tmp_path)
+    for key in ("#1", f"{log.session_id}/#1"):
+        assert plot_verb.run(_args(tmp_path, "episode", episode=key, baseline=False)) == 0
+        assert f"episode {log.session_id}/{eid}" in capsys.readouterr().out
+    assert plot_verb.run(_args(tmp_path, "episode", episode="#7", baseline=False)) != 0
+    assert "#7" in capsys.readouterr().err
