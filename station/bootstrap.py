@@ -76,17 +76,17 @@ def describe_model(path: str | Path, model) -> str:
     per = training.get("episodes_per_class") or {}
     counts = " ".join(f"{c}:{n}" for c, n in sorted(per.items())) or "?"
     cloths = ", ".join(training.get("by_cloth") or {}) or training.get("cloth") or "?"
-    score = (training.get("held_out") or {}).get("balanced_accuracy") \
-        if isinstance(training.get("held_out"), dict) else None
-    score = meta.get("cv_balanced_accuracy", score)
+    held = training.get("held_out") if isinstance(training.get("held_out"), dict) else {}
+    score = held.get("balanced_accuracy")
     when = time.strftime("%Y-%m-%d %H:%M", time.localtime(Path(path).stat().st_mtime)) \
         if Path(path).exists() else "?"
     return (f"{Path(path).name} ({when}): {meta.get('kind', '?')}, "
             f"{'tared' if meta.get('tare') else 'not tared'}; trained on "
             f"{training.get('episodes', '?')} episodes of {cloths} (per label {counts})"
             + (f" from {training['source']}" if training.get("source") else "")
-            + (f"; CV balanced accuracy {score:.2f}" if isinstance(score, (int, float))
-               else "; no CV score recorded (singulate analysis cv)"))
+            + (f"; held-out balanced accuracy {score:.2f} ({held.get('episodes')} episodes)"
+               if isinstance(score, (int, float))
+               else "; no held-out score recorded (singulate analysis cv scores it)"))
 
 
 def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,

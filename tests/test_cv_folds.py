@@ -203,6 +203,12 @@ def test_train_verb_writes_a_loadable_model(logs, tmp_path, capsys, kind):
     assert tr["by_cloth"]["gray_towel"]["readings"] == {c: 30 * n for c, n in per_class.items()}
     assert tr["readings"] == 19 * 30 and report["held_out"]["episodes"] == 1
     assert tr["data_hash"].startswith("sha256:")
+    # the held-out score is kept in the file, and the station's model line shows it
+    assert tr["held_out"] == report["held_out"]
+    from station.bootstrap import describe_model
+    line = describe_model(out, model)
+    assert f"held-out balanced accuracy {report['held_out']['balanced_accuracy']:.2f}" in line
+    assert kind in line and "per label" in line
 
 
 def test_train_verb_default_name_in_models(logs, tmp_path, capsys, monkeypatch):

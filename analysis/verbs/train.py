@@ -101,6 +101,9 @@ def run(args) -> int:
                                        for e in held])            # rows_of keeps episodes in this order
                 norm = row_normalized(confusion_counts(ds.y[te], pred, np.unique(ds.y)))
                 held_score = float(np.nanmean(np.diagonal(norm)))
+            # kept in the file: the station shows it when the operator chooses a model
+            model.metadata["training"]["held_out"] = {"episodes": int(held.size),
+                                                      "balanced_accuracy": held_score}
             out = args.out or default_out(args.model, args.cloth, args.tare)
             try:
                 model.save(out)
