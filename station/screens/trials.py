@@ -109,9 +109,8 @@ class TrialsPane(StationPane, can_focus=True):
         self._redraw()
 
     def on_trial_aborted(self, message: messages.TrialAborted) -> None:
+        # said once, on the tab (the abort's own notice, or the E-STOP's banner, says why)
         self.trial = message.event.trial
-        self.app.notify(f"Trial {self.trial.number} aborted: {message.event.reason}",
-                        severity="warning")
         self._redraw()
 
     def on_trial_interrupted(self, message: messages.TrialInterrupted) -> None:
