@@ -18,7 +18,6 @@ import json
 import os
 import platform
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -38,15 +37,6 @@ time.sleep(3600)
 """
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def _gone(pid: int) -> bool:
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -57,7 +47,7 @@ def _gone(pid: int) -> bool:
 
 def one_run(work: Path) -> dict:
     from hw_daemons.config import load_config
-    from hw_daemons.ports import free_base_port
+    from hw_daemons.ports import free_base_port, port_free
     from station.rig_daemons import DaemonRig
 
     base = free_base_port()
@@ -81,7 +71,7 @@ def one_run(work: Path) -> dict:
         now = time.monotonic() - t0
         if exited is None and _gone(child):
             exited = now
-        if freed is None and all(_port_free(p) for p in ports):
+        if freed is None and all(port_free(p) for p in ports):
             freed = now
         if exited is not None and freed is not None:
             break

@@ -12,6 +12,16 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def port_free(port: int) -> bool:
+    """Whether TCP ``port`` on 127.0.0.1 can be bound now (no daemon holds it)."""
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
 def free_base_port(span: int = 10) -> int:
     """A base port with ``span`` free ports after it (each daemon takes two from ``network.base_port``)."""
     for _ in range(50):

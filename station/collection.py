@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import random
 import threading
-from dataclasses import dataclass
+from dataclasses import replace
 from typing import Callable, Iterator, Sequence
 
 from analysis.vocabulary import LABELS
@@ -22,23 +22,6 @@ from station.policies import Heights
 from station.rig import NotSimulated, RigInterrupted
 from station.run_control import EngineError, Run, RunControl
 from station.views import EpisodeView
-
-
-@dataclass
-class _Episode:
-    episode_id: int
-    number: int
-    cloth: str
-    intended_layers: int
-    height_m: float
-    n_readings: int
-    label: int | None = None
-    discarded: bool = False
-    truth: dict | None = None
-
-    def view(self) -> EpisodeView:
-        return EpisodeView(self.episode_id, self.number, self.cloth, self.intended_layers,
-                           self.height_m, self.n_readings, self.label, self.discarded)
 
 
 class Collection:
@@ -68,7 +51,8 @@ class Collection:
         self.cloth = cloth
         self._rng = rng
         self._lock = threading.RLock()
-        self._episodes: dict[int, _Episode] = {}
+        self._episodes: dict[int, EpisodeView] = {}   # each as it is now (views are frozen)
+        self._truths: dict[int, dict | None] = {}      # the simulator's ground truth at each close
         self._undo: list[dict] = []   # label/discard/restore actions that can be undone
         self._stop_batch = False
 
@@ -114,10 +98,8 @@ class Collection:
             record["sim_truth"] = truth
         eid = self._append(record)
         with self._lock:
-            ep = _Episode(eid, len(self._episodes) + 1, cloth, intended, height, len(readings),
-                          truth=truth)
-            self._episodes[eid] = ep
-        view = ep.view()
+            view = EpisodeView(eid, len(self._episodes) + 1, cloth, intended, height, len(readings))
+            self._episodes[eid], self._truths[eid] = view, truth
         self._emit(EpisodeRecorded(view))
         return view
 
@@ -151,7 +133,7 @@ class Collection:
                 rig.set_cloth(self.cloth)
             view = self.collect_episode(layers)
             if label_from_truth:
-                truth = self._episodes[view.episode_id].truth or {}
+                truth = self._truths[view.episode_id] or {}
                 pinched = truth.get("layers_pinched", truth.get("layers_held"))
                 if pinched is not None:
                     view = self.label_episode(view.episode_id, min(int(pinched), 3),
@@ -177,8 +159,7 @@ class Collection:
             rid = self._append({"type": "label", "episode": episode_id, "label": label, "by": by})
             self._undo.append({"id": rid, "episode": episode_id, "kind": "label",
                                "previous": ep.label})
-            ep.label = label
-        return self._updated(ep, f"episode {ep.number} labelled {label}")
+        return self._updated(ep, f"episode {ep.number} labelled {label}", label=label)
 
     def discard_episode(self, episode_id: int, reason: str = "") -> EpisodeView:
         """Discard an episode from training (a ``discard`` record; undo restores it)."""
@@ -187,8 +168,7 @@ class Collection:
             rid = self._append({"type": "discard", "episode": episode_id, "reason": reason})
             self._undo.append({"id": rid, "episode": episode_id, "kind": "discard",
                                "previous": ep.discarded})
-            ep.discarded = True
-        return self._updated(ep, f"episode {ep.number} discarded")
+        return self._updated(ep, f"episode {ep.number} discarded", discarded=True)
 
     def restore_episode(self, episode_id: int) -> EpisodeView:
         """Take a discarded episode back (a ``restore`` record)."""
@@ -197,8 +177,7 @@ class Collection:
             rid = self._append({"type": "restore", "episode": episode_id})
             self._undo.append({"id": rid, "episode": episode_id, "kind": "restore",
                                "previous": ep.discarded})
-            ep.discarded = False
-        return self._updated(ep, f"episode {ep.number} restored")
+        return self._updated(ep, f"episode {ep.number} restored", discarded=False)
 
     def undo(self) -> EpisodeView | None:
         """Revert the last label/discard/restore by writing the inverse record.
@@ -213,25 +192,27 @@ class Collection:
             if action["kind"] == "label":
                 self._append({"type": "label", "episode": ep.episode_id,
                               "label": action["previous"], "by": "undo", "undo_of": action["id"]})
-                ep.label = action["previous"]
+                change = {"label": action["previous"]}
             elif action["previous"]:
                 self._append({"type": "discard", "episode": ep.episode_id, "reason": "undo",
                               "undo_of": action["id"]})
-                ep.discarded = True
+                change = {"discarded": True}
             else:
                 self._append({"type": "restore", "episode": ep.episode_id,
                               "undo_of": action["id"]})
-                ep.discarded = False
-        return self._updated(ep, f"undid {action['kind']} of episode {ep.number}")
+                change = {"discarded": False}
+            return self._updated(ep, f"undid {action['kind']} of episode {ep.number}", **change)
 
-    def _get(self, episode_id: int) -> _Episode:
+    def _get(self, episode_id: int) -> EpisodeView:
         try:
             return self._episodes[episode_id]
         except KeyError:
             raise EngineError(f"no episode {episode_id!r} in this session") from None
 
-    def _updated(self, ep: _Episode, change: str) -> EpisodeView:
-        view = ep.view()
+    def _updated(self, ep: EpisodeView, change: str, **now) -> EpisodeView:
+        """Keep the episode as it is ``now`` (a new label, discarded or not); tell the screens."""
+        with self._lock:
+            view = self._episodes[ep.episode_id] = replace(self._episodes[ep.episode_id], **now)
         self._emit(EpisodeUpdated(view, change))
         return view
 
@@ -240,16 +221,17 @@ class Collection:
     def episodes(self) -> list[EpisodeView]:
         """All episodes of the session, in order, with their current labels."""
         with self._lock:
-            return [ep.view() for ep in self._episodes.values()]
+            return list(self._episodes.values())
 
     def episode(self, episode_id: int) -> EpisodeView:
         with self._lock:
-            return self._get(episode_id).view()
+            return self._get(episode_id)
 
     def truth(self, episode_id: int) -> dict | None:
         """The simulator's ground truth at the episode's close (``None`` on a real robot)."""
         with self._lock:
-            return self._get(episode_id).truth
+            self._get(episode_id)
+            return self._truths[episode_id]
 
     def episode_counts(self) -> dict[str, dict]:
         """Kept (not discarded) episodes per cloth and label: ``{cloth: {0: n, ..., None: n}}``."""
@@ -270,10 +252,11 @@ class Collection:
         with self._lock:
             for ep in state.episodes:
                 height = ep.height_m
-                self._episodes[ep.id] = _Episode(
+                self._episodes[ep.id] = EpisodeView(
                     ep.id, ep.number, ep.cloth or "", int(ep.intended_layers or 0),
                     math.nan if height is None else float(height), ep.n_readings, ep.label,
-                    ep.discarded, ep.sim_truth)
+                    ep.discarded)
+                self._truths[ep.id] = ep.sim_truth
             self._undo = [{"id": step.id, "episode": step.episode.id, "kind": step.kind,
                            "previous": step.previous}
                           for step in state.undo if step.episode.id in self._episodes]

@@ -42,19 +42,18 @@ session's events (episodes, trials, steps; the classes in ``station.events``),
 ``engine.control.subscribe`` for the robot's (paused, resumed, emergency
 stop, stop released). Callbacks run in the thread that emitted (a Textual app
 hops to its own thread); their exceptions are swallowed and counted in
-``callback_errors``: a broken display never breaks a trial.
+``subscribers.errors``: a broken display never breaks a trial.
 """
 
 from __future__ import annotations
 
 import random
-import threading
 from pathlib import Path
 from typing import Callable, Mapping
 
 from analysis.allocation import KeyStore
 from station.collection import Collection
-from station.events import EngineEvent
+from station.events import EngineEvent, Subscribers
 from station.experiments import Experiments
 from station.grasp import GraspSteps
 from station.policies import Heights
@@ -94,9 +93,7 @@ class Engine:
         self.heights = Heights.from_config(self.config)
         self.session_id = str(getattr(log, "session_id", "") or "")
         self.cloth = cloth or _session_record(log).get("cloth") or "gray_towel"
-        self._subscribers: list[Callable[[EngineEvent], None]] = []
-        self._lock = threading.Lock()
-        self.callback_errors = 0
+        self.subscribers = Subscribers()
         self.control = control if control is not None else RunControl(rig)
         self.steps = GraspSteps(rig, self.heights, self._emit, self.control)
         self.collection = Collection(self.steps, self.control, self._append, self._emit,
@@ -168,22 +165,11 @@ class Engine:
         return state
 
     def subscribe(self, callback: Callable[[EngineEvent], None]) -> Callable[[], None]:
-        """Call ``callback(event)`` for every event; returns an unsubscribe function."""
-        with self._lock:
-            self._subscribers.append(callback)
-
-        def unsubscribe():
-            with self._lock:
-                if callback in self._subscribers:
-                    self._subscribers.remove(callback)
-        return unsubscribe
+        """Call ``callback(event)`` for every session event; returns an unsubscribe function."""
+        return self.subscribers.add(callback)
 
     def _emit(self, event: EngineEvent) -> None:
-        for callback in list(self._subscribers):
-            try:
-                callback(event)
-            except Exception:  # a broken display must not break a trial
-                self.callback_errors += 1
+        self.subscribers.emit(event)
 
     def _append(self, record: dict) -> int:
         """Write a record. When the log cannot be written (its file vanished, the disk is full or

@@ -11,7 +11,9 @@ recorded; ``OutcomeRecorded`` is the first that does.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
+from typing import Callable
 
 from station.views import AttemptView, EpisodeView, ExperimentView, TrialView
 
@@ -23,6 +25,37 @@ class EngineEvent:
     @property
     def message(self) -> str:
         return ""
+
+
+class Subscribers:
+    """Who hears the events of an engine or a run control; a broken display never breaks a run
+    (its exception is counted in ``errors``)."""
+
+    def __init__(self) -> None:
+        self._callbacks: list[Callable[[EngineEvent], None]] = []
+        self._lock = threading.Lock()
+        self.errors = 0
+
+    def add(self, callback: Callable[[EngineEvent], None]) -> Callable[[], None]:
+        """Call ``callback(event)`` for every event, in the emitting thread; returns the
+        function that takes it off again."""
+        with self._lock:
+            self._callbacks.append(callback)
+
+        def remove() -> None:
+            with self._lock:
+                if callback in self._callbacks:
+                    self._callbacks.remove(callback)
+        return remove
+
+    def emit(self, event: EngineEvent) -> None:
+        with self._lock:
+            callbacks = list(self._callbacks)
+        for callback in callbacks:
+            try:
+                callback(event)
+            except Exception:
+                self.errors += 1
 
 
 # ---------------------------------------------------------------- the robot

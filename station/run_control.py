@@ -24,7 +24,7 @@ import time
 from contextlib import contextmanager
 from typing import Callable, Iterator
 
-from station.events import EmergencyStop, EngineEvent, Paused, Resumed, StopReleased
+from station.events import EmergencyStop, EngineEvent, Paused, Resumed, StopReleased, Subscribers
 from station.rig import Rig, RigInterrupted, RigUnavailable
 
 
@@ -74,8 +74,7 @@ class RunControl:
 
     def __init__(self, rig: Rig):
         self.rig = rig
-        self._subscribers: list[Callable[[EngineEvent], None]] = []
-        self.callback_errors = 0
+        self.subscribers = Subscribers()
         self._lock = threading.Lock()
         self._run: Run | None = None
         self._stopped: str | None = None
@@ -90,8 +89,7 @@ class RunControl:
     def subscribe(self, callback: Callable[[EngineEvent], None]) -> Callable[[], None]:
         """Call ``callback(event)`` for every robot event (in the emitting thread); returns
         the function that unsubscribes it."""
-        self._subscribers.append(callback)
-        return lambda: callback in self._subscribers and self._subscribers.remove(callback)
+        return self.subscribers.add(callback)
 
     def on_emergency_stop(self, callback: Callable[[str], None]) -> Callable[[], None]:
         """Call ``callback(reason)`` after every emergency stop (e.g. to abort a waiting trial);
@@ -100,11 +98,7 @@ class RunControl:
         return lambda: callback in self._on_stop and self._on_stop.remove(callback)
 
     def _emit(self, event: EngineEvent) -> None:
-        for callback in list(self._subscribers):
-            try:
-                callback(event)
-            except Exception:  # a broken display must not break a run
-                self.callback_errors += 1
+        self.subscribers.emit(event)
 
     # ------------------------------------------------------------ state
 

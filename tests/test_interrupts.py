@@ -15,7 +15,6 @@ import json
 import os
 import pty
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -30,6 +29,7 @@ import pytest
 from analysis.logs import read_session
 from hw_daemons.commands import CommandClient
 from hw_daemons.config import load_config
+from hw_daemons.ports import port_free
 from station.bootstrap import ensure_model
 from station.launch import DEMO_DIR_PREFIX, leftover_file
 from station.rig_sim import SimRig
@@ -92,15 +92,6 @@ def _records(session_dir: Path, kind: str) -> list[dict]:
     if not (session_dir / "session.jsonl").exists():
         return []
     return [r for r in read_session(session_dir).records if r["type"] == kind]
-
-
-def _port_free(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
 
 
 def _alive(pid: int) -> bool:
@@ -308,7 +299,7 @@ def test_sigterm_to_the_demo_stops_the_arm_and_its_daemons_and_frees_the_ports(
     assert code == 143, err
     assert "stopped by SIGTERM" in err
     assert not _alive(daemons_pid)
-    assert all(_port_free(p) for p in _ports(base_port))
+    assert all(port_free(p) for p in _ports(base_port))
     assert not list(Path(tempfile.gettempdir()).glob(
         f"{DEMO_DIR_PREFIX}{term.proc.pid}-*"))       # its temporary folder is gone
     assert not leftover_file(base_port).exists()
@@ -323,7 +314,7 @@ def test_the_demos_daemons_follow_a_killed_demo_and_free_their_ports(tmp_path, m
         term.wait()
         # the latency (target 2 s) is measured in bench/bench_interrupts.py, not here
         _until(lambda: not _alive(daemons_pid), "the daemons exit by themselves", limit=20)
-        _until(lambda: all(_port_free(p) for p in _ports(base_port)), "the ports freed", limit=10)
+        _until(lambda: all(port_free(p) for p in _ports(base_port)), "the ports freed", limit=10)
         assert not list(Path(tempfile.gettempdir()).glob(
             f"{DEMO_DIR_PREFIX}{term.proc.pid}-*"))
     finally:
@@ -347,7 +338,7 @@ def test_the_next_demo_stops_daemons_a_killed_demo_left_holding_the_ports(tmp_pa
     stale = Path(tempfile.gettempdir()) / f"{DEMO_DIR_PREFIX}{gone.pid}-stale"
     stale.mkdir(exist_ok=True)
     try:
-        _until(lambda: not _port_free(base_port), "the leftover holds the ports", limit=30)
+        _until(lambda: not port_free(base_port), "the leftover holds the ports", limit=30)
         term = _demo(tmp_path, model_dir, base_port)
         try:
             _demo_up(term, tmp_path, base_port)
