@@ -12,9 +12,8 @@ import argparse
 import os
 from pathlib import Path
 
+from hw_daemons.world.cloth import CLOTHS
 from station.policies import TACTILE_METHODS
-
-CLOTHS = ("gray_towel", "white_towel", "patterned_cloth")
 
 
 def session_options() -> argparse.ArgumentParser:

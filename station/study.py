@@ -27,8 +27,6 @@ from station.options import experiment_options, normalize, session_options
 from station.policies import TACTILE_METHODS
 from station.rig_sim import SimRig
 
-CLOTHS = ("gray_towel", "white_towel", "patterned_cloth")
-
 
 @dataclass
 class StudyResult:

@@ -11,7 +11,9 @@ from textual.containers import Horizontal, VerticalScroll
 from textual.screen import ModalScreen
 from textual.widgets import Button, Input, Label, RadioButton, RadioSet, Select, SelectionList
 
-CLOTHS = ("gray_towel", "white_towel", "patterned_cloth")
+from hw_daemons.world.cloth import CLOTHS as _KNOWN
+
+CLOTHS = tuple(_KNOWN)   # the cloths the lab (and its simulator) knows
 
 
 @dataclass(frozen=True)
