@@ -207,6 +207,19 @@ def test_ascii_first_line_after_joining_is_dropped_not_misread():
     assert out.parse_errors == 0 and out.dropped_runs == 1
 
 
+def test_ascii_holds_no_more_than_a_line_after_a_line_end():
+    # CI's fuzz case: a line end, then 15,000 digits with no line end in one feed.
+    # The tail after the last line end was kept whole, past MAX_LINE_BYTES.
+    dec = AsciiFrameDecoder(skip_first_line=False)
+    out = dec.feed(b"\n" + b"1" * 15_000)
+    assert dec.pending_bytes <= AsciiFrameDecoder.MAX_LINE_BYTES
+    assert dec.totals["dropped_bytes"] + dec.pending_bytes == 15_001
+    assert out.parse_errors == 2   # the empty line and the overlong tail
+    frames = real_frames(10)   # and the stream recovers at the next line
+    out = dec.feed(b"\r\n" + encode_ascii(frames))
+    assert out.frames == 10 and np.abs(out.readings - frames).max() <= 0.0051
+
+
 def test_make_decoder_rejects_unknown_format():
     assert make_decoder("ascii").format == "ascii"
     with pytest.raises(ValueError, match="binary' or 'ascii"):

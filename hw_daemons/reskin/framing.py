@@ -636,12 +636,7 @@ class AsciiFrameDecoder:
         if self._at_start:
             cut = buf.find(b"\n") + 1
             if cut == 0:
-                if len(buf) > self.MAX_LINE_BYTES:  # no line at all: garbage
-                    out.dropped_bytes, out.dropped_runs = len(buf), 1
-                    out.note(f"dropped {len(buf)} bytes at stream byte {self._offset}: no line end")
-                    self._offset += len(buf)
-                    buf = b""
-                self._pending = buf
+                self._hold(buf, out, parse_error=False)  # still no line at all
                 return self._finish(out)
             out.dropped_bytes, out.dropped_runs = cut, 1
             buf = buf[cut:]
@@ -649,16 +644,10 @@ class AsciiFrameDecoder:
             self._at_start = False
         end = buf.rfind(b"\n") + 1
         if end == 0:
-            if len(buf) > self.MAX_LINE_BYTES:
-                out.dropped_bytes, out.dropped_runs, out.parse_errors = len(buf), 1, 1
-                out.note(f"dropped {len(buf)} bytes at stream byte {self._offset}: "
-                         f"no line end within {self.MAX_LINE_BYTES} bytes")
-                self._offset += len(buf)
-                buf = b""
-            self._pending = buf
+            self._hold(buf, out)
             return self._finish(out)
-        self._pending = buf[end:]
         base, self._offset = self._offset, self._offset + end
+        self._hold(buf[end:], out)   # after the offset moved: it is the tail's
         a = np.frombuffer(buf, dtype=np.uint8, count=end)
         nl = np.flatnonzero(a == 10)
         starts = np.concatenate([[0], nl[:-1] + 1])
@@ -699,6 +688,21 @@ class AsciiFrameDecoder:
                 values = values.astype(np.float32)
             out.readings = self._health.check(values, out)
         return self._finish(out)
+
+    def _hold(self, tail: bytes, out: Decoded, parse_error: bool = True) -> None:
+        """Keep ``tail`` (bytes after the last line end) for the next feed, unless it
+        is already longer than any line: then it is garbage, dropped and counted, so
+        the held bytes stay bounded whatever the stream (a line end followed by
+        megabytes of digits included)."""
+        if len(tail) > self.MAX_LINE_BYTES:
+            out.dropped_bytes += len(tail)
+            out.dropped_runs += 1
+            out.parse_errors += int(parse_error)
+            out.note(f"dropped {len(tail)} bytes at stream byte {self._offset}: "
+                     f"no line end within {self.MAX_LINE_BYTES} bytes")
+            self._offset += len(tail)
+            tail = b""
+        self._pending = tail
 
     def _finish(self, out: Decoded) -> Decoded:
         out.frames = len(out.readings)
