@@ -61,6 +61,60 @@ def test_binary_decoder_accounts_for_every_byte_and_lets_only_valid_frames_out(p
     assert dec.pending_bytes <= 9 * FRAME_BYTES + 4096
 
 
+class _GeneralPathOnly(FrameDecoder):
+    """The binary decoder without its 400 Hz shortcut (``_feed_few``): every feed takes the numpy path."""
+
+    def _feed_few(self, buf):
+        return None
+
+
+def _steady_pieces():
+    """What a locked decoder meets at 400 Hz: good frames, repeats (stuck runs), a frame with
+    -0.0 where the last had 0.0, frames a health rule refuses, and now and then a broken one."""
+    frames = real_frames(64) if REAL_DATA.exists() else np.full((64, 20), 20.0, np.float32)
+    zeros = frames[:2].copy()
+    zeros[:, [1, 2, 3, 5, 6]] = 0.0                      # 5 zeros: still good
+    signed = zeros.copy()
+    signed[1, 1] = -0.0                                   # equal to zeros[0]... as floats
+    signed[0] = signed[1]
+    signed[0, 1] = 0.0
+    bad = frames[:4].copy()
+    bad[0, [1, 2, 3, 5, 6, 7]] = 0.0                      # 6 zeros
+    bad[1, 9] = np.nan
+    bad[2, 4] = 41.0                                      # too hot
+    bad[3, 2] = np.inf
+    good = st.integers(0, 60).flatmap(lambda i: st.integers(1, 4).map(lambda k: encode_binary(frames[i:i + k])))
+    return st.one_of(
+        good, good, good,
+        st.integers(0, 63).flatmap(lambda i: st.integers(2, 60).map(
+            lambda k: encode_binary(np.repeat(frames[i:i + 1], k, axis=0)))),
+        st.sampled_from([encode_binary(zeros), encode_binary(signed)]),
+        st.integers(0, 3).map(lambda i: encode_binary(bad[i:i + 1])),
+        good.flatmap(lambda b: st.integers(0, len(b)).map(lambda c: b[:c])),   # a cut frame
+        st.sampled_from([b"\r\n", b"\x00" * 7, b"junk"]),
+    )
+
+
+@needs_data
+@FUZZ
+@given(st.lists(_steady_pieces(), max_size=40),
+       st.lists(st.sampled_from([FRAME_BYTES, FRAME_BYTES, 2 * FRAME_BYTES, 4 * FRAME_BYTES, 41, 1, 123, 700]),
+                max_size=80))
+def test_the_400_hz_shortcut_decodes_exactly_as_the_general_path(pieces, sizes):
+    data = b"".join(pieces)
+    fast, general = FrameDecoder(), _GeneralPathOnly()
+    at = 0
+    for size in sizes + [FRAME_BYTES] * (len(data) // FRAME_BYTES + 1):   # the rest frame by frame, as at 400 Hz
+        chunk, at = data[at:at + size], at + size
+        a, b = fast.feed(chunk), general.feed(chunk)
+        assert np.array_equal(a.readings.view(np.uint32), b.readings.view(np.uint32))
+        assert a.readings.dtype == b.readings.dtype == np.float32 and a.readings.flags.c_contiguous
+        assert (a.frames, a.invalid_frames, a.dropped_runs, a.dropped_bytes, a.parse_errors) == \
+            (b.frames, b.invalid_frames, b.dropped_runs, b.dropped_bytes, b.parse_errors)
+        assert a.health == b.health and a.problems == b.problems
+    assert fast.totals == general.totals and fast.pending_bytes == general.pending_bytes
+
+
 @FUZZ
 @given(st.lists(st.one_of(
     st.binary(max_size=200),

@@ -108,6 +108,41 @@ def test_unplug_and_replug_are_survived_and_counted(board):
     assert drv.decoder.totals["dropped_bytes"] == 40
 
 
+def test_a_real_port_is_read_from_its_descriptor_not_through_pyserial(board, monkeypatch):
+    # pyserial's read (select + ioctl around it) was most of the daemon's CPU at 400 Hz
+    import serial
+
+    def no_pyserial(*args, **kwargs):
+        raise AssertionError("pyserial read used for a device path")
+
+    monkeypatch.setattr(serial.Serial, "read", no_pyserial)
+    monkeypatch.setattr(serial.Serial, "in_waiting", property(no_pyserial))
+    frames = real_frames(500, start=7000)
+    with ReskinSerial(board.port, timeout=0.01) as drv:
+        got = readings_of(pump(drv, board, encode_binary(frames)))
+    assert np.array_equal(bits(got), bits(frames))
+
+
+def test_ready_with_nothing_to_read_is_a_device_gone(board):
+    # a USB serial device unplugged on Linux polls readable and reads empty (pyserial's rule too)
+    import os
+    import select
+
+    drv = ReskinSerial(board.port, timeout=0.01)
+    drv.open()
+    r, w = os.pipe()
+    os.close(w)                                   # a pipe without writer: readable, reads b""
+    drv._fd, drv._poll = r, select.poll()
+    drv._poll.register(r, select.POLLIN)
+    try:
+        assert len(drv.read()) == 0
+        assert drv.state == "device_gone" and drv.disconnects == 1
+        assert "returned no data" in drv.last_error
+    finally:
+        os.close(r)
+        drv.close()
+
+
 def test_loop_url_round_trip():
     frames = real_frames(300, start=40000)
     data = encode_binary(frames)

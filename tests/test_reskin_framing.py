@@ -155,6 +155,46 @@ def test_stuck_stream_is_flagged_and_clears_when_readings_move():
     assert not dec.feed(encode_binary(real_frames(5, start=100))).health["stuck"]
 
 
+@pytest.mark.parametrize("frames_per_feed", [1, 2, 3, 4, 5, 8, 9, 20])
+def test_stuck_turns_on_at_the_same_reading_however_the_stream_is_fed(frames_per_feed):
+    from hw_daemons.reskin.framing import STUCK_FRAMES
+
+    moving = real_frames(7, start=900)
+    frames = np.concatenate([moving[:4], np.repeat(moving[4:5], STUCK_FRAMES + 12, axis=0), moving[5:]])
+    data = encode_binary(frames)
+    for phase in range(frames_per_feed):
+        dec = FrameDecoder()
+        dec.feed(data[: (3 + phase) * FRAME_BYTES])      # locked, some frames in
+        fed = 3 + phase
+        while fed < len(frames):
+            k = min(frames_per_feed, len(frames) - fed)
+            out = dec.feed(data[fed * FRAME_BYTES : (fed + k) * FRAME_BYTES])
+            fed += k
+            run = 1                                     # identical readings at the end of what was fed
+            while run < fed and np.array_equal(frames[fed - 1 - run], frames[fed - 1]):
+                run += 1
+            assert out.health["stuck"] == (run >= STUCK_FRAMES), (phase, fed, run)
+
+
+def test_a_locked_stream_read_frame_by_frame_takes_no_numpy_pass(monkeypatch):
+    # the 400 Hz steady state (one frame per read) is decoded by FrameDecoder._feed_few;
+    # tests/test_fuzz_devices.py proves it decodes exactly as the general path
+    frames = real_frames(200, start=500)
+    data = encode_binary(frames)
+    dec = FrameDecoder()
+    first = dec.feed(data[: 10 * FRAME_BYTES]).readings
+    assert dec.locked
+
+    def general_path(*args):
+        raise AssertionError("a good frame went through the numpy path")
+
+    monkeypatch.setattr(FrameDecoder, "_decode_aligned", staticmethod(general_path))
+    rest = [dec.feed(data[i : i + FRAME_BYTES]) for i in range(10 * FRAME_BYTES, len(data), FRAME_BYTES)]
+    got = np.concatenate([first] + [r.readings for r in rest])
+    assert np.array_equal(bits(got), bits(frames))
+    assert dec.totals["frames"] == 200 and all(r.health == {"stuck": False, "locked": True} for r in rest)
+
+
 def test_reset_counts_held_back_bytes_and_relocks():
     frames = real_frames(20)
     data = encode_binary(frames)

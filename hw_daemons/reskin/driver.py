@@ -12,11 +12,20 @@ together; the driver spreads them back from the arrival time at the nominal
 frame period (``frame_period``, 1/400 s) -- the last frame of the batch gets
 the arrival time -- never earlier than the previous batch's last timestamp,
 so timestamps strictly increase.
+
+Reading: a real port (a device path) is read straight from its file
+descriptor -- ``poll`` with the timeout for the first byte, then one
+``os.read`` of everything waiting -- two system calls a frame.  pyserial's
+own ``read`` costs three times as much (a ``select`` per call, the size
+asked with an ``ioctl`` before and after), which at 400 frames/s was most of
+the daemon's CPU.  pyserial still opens and configures the port, and reads
+its URLs (``loop://``, ``socket://``), which have no such descriptor.
 """
 
 from __future__ import annotations
 
 import os
+import select
 import time
 from dataclasses import dataclass
 
@@ -35,6 +44,9 @@ __all__ = ["ReskinSerial", "ReadingBatch", "PortUnavailable"]
 
 #: what a vanished device raises through pyserial (termios.error is no OSError)
 GONE_ERRORS = (serial.SerialException, OSError, _TermiosError)
+
+#: bytes taken per read: more than a tty ever holds (4 KiB), so one read empties it
+READ_BYTES = 65536
 
 
 class PortUnavailable(OSError):
@@ -108,6 +120,8 @@ class ReskinSerial:
         self.reconnects = 0
         self.bytes_read = 0
         self._ser = None
+        self._fd: int | None = None       # the port's descriptor, read directly (None: through pyserial)
+        self._poll: select.poll | None = None
         self._backoff = self.MIN_BACKOFF_S
         self._next_try = 0.0
         self._last_t = -np.inf
@@ -121,6 +135,12 @@ class ReskinSerial:
         except (*GONE_ERRORS, ValueError) as exc:
             self._ser = None
             raise PortUnavailable(f"reskin: cannot open serial port {self.port}: {exc}") from None
+        if type(self._ser) is serial.Serial and hasattr(select, "poll"):  # a device path on POSIX
+            self._fd = self._ser.fileno()
+            os.set_blocking(self._fd, False)  # pyserial opens it so; reads below rely on it
+            self._poll = select.poll()
+            self._poll.register(self._fd, select.POLLIN)
+            self._poll_ms = max(0, round(self.timeout * 1000))
         self.state = "running"
         self._backoff = self.MIN_BACKOFF_S
 
@@ -131,6 +151,7 @@ class ReskinSerial:
 
     def _release(self) -> None:
         """Let go of the serial port; a port already gone may fail to close, which is fine."""
+        self._fd = self._poll = None
         if self._ser is not None:
             try:
                 self._ser.close()
@@ -193,11 +214,7 @@ class ReskinSerial:
                 time.sleep(min(self.timeout, max(0.0, self._next_try - time.monotonic())))
                 return _empty_batch()
         try:
-            data = self._ser.read(max(1, self._ser.in_waiting))
-            if data:
-                waiting = self._ser.in_waiting
-                if waiting:
-                    data += self._ser.read(waiting)
+            data = self._read_fd() if self._fd is not None else self._read_pyserial()
         except GONE_ERRORS as exc:
             self._gone(exc)
             return _empty_batch()
@@ -217,6 +234,27 @@ class ReskinSerial:
                 t = np.maximum(t, np.linspace(min(self._last_t, t_arrival), t_arrival, n + 1)[1:])
         self._last_t = t_arrival
         return ReadingBatch(decoded.readings, t, t + (wall_arrival - t_arrival), decoded)
+
+    def _read_fd(self) -> bytes:
+        """Everything waiting on the port's descriptor, after at most ``timeout`` for the first byte."""
+        if not self._poll.poll(self._poll_ms):
+            return b""
+        try:
+            data = os.read(self._fd, READ_BYTES)
+        except BlockingIOError:  # woken, but another reader was first: nothing for us
+            return b""
+        if not data:  # as pyserial: ready with nothing to read is a device that went away
+            raise serial.SerialException("device reports readiness to read but returned no data "
+                                         "(device disconnected or multiple access on port?)")
+        return data
+
+    def _read_pyserial(self) -> bytes:
+        data = self._ser.read(max(1, self._ser.in_waiting))
+        if data:
+            waiting = self._ser.in_waiting
+            if waiting:
+                data += self._ser.read(waiting)
+        return data
 
     def write(self, data: bytes) -> None:
         """Send bytes to the board (the burst firmware needs none; for tests and tools)."""

@@ -23,6 +23,8 @@ frames whose values are finite with plausible temperatures.
 from __future__ import annotations
 
 import bisect
+import math
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,6 +81,7 @@ MAX_PROBLEMS = 5
 STUCK_FRAMES = 50
 
 _T_COLS = np.arange(0, N_VALUES, 4)
+_FRAME_VALUES = struct.Struct(f"<{N_VALUES}f")
 _B_COLS = np.array([c for c in range(N_VALUES) if c % 4 != 0])
 
 
@@ -209,7 +212,7 @@ class _HealthTracker:
         self.reset()
 
     def reset(self):
-        self._last: np.ndarray | None = None
+        self._last: tuple | None = None   # the last good frame's 20 values (floats)
         self._same_run = 0
 
     @property
@@ -234,26 +237,28 @@ class _HealthTracker:
                          f"{counts['zeros']}, NaN/inf {counts['nonfinite']}, temperature outside "
                          f"{TEMP_MIN_C:g}-{TEMP_MAX_C:g} C {counts['temp_range']}")
                 good = values[~bad]
-        self._track_stuck(good)
+        if len(good):
+            self.track_stuck(good, tuple(good[-1].tolist()),
+                             tuple(good[-2].tolist()) if len(good) >= 2 else self._last)
         return good
 
-    def _track_stuck(self, good: np.ndarray):
-        # run length of identical consecutive readings, carried across feeds
-        if len(good) == 0:
-            return
-        prev = good[-2] if len(good) >= 2 else self._last
-        if prev is None or not np.array_equal(good[-1], prev):
+    def track_stuck(self, good: np.ndarray, last: tuple, prev: tuple | None):
+        """Follow the run of identical consecutive readings across feeds.
+
+        ``last`` / ``prev``: the values of ``good``'s last frame and of the frame
+        before it (``good[-2]``, or the previous feed's last: ``self._last``).
+        """
+        self_last, self._last = self._last, last
+        if prev is None or last != prev:  # floats: -0.0 == 0.0, NaN != NaN, as numpy compares
             self._same_run = 0  # the trailing run is broken: cheap exit
-            self._last = good[-1].copy()
             return
-        seq = good if self._last is None else np.concatenate([self._last[None], good])
+        seq = good if self_last is None else np.concatenate([np.array([self_last], np.float32), good])
         same = (seq[1:] == seq[:-1]).all(axis=1)
         breaks = np.flatnonzero(~same)
         if len(breaks) == 0:
             self._same_run += len(same)
         else:
             self._same_run = len(same) - 1 - int(breaks[-1])
-        self._last = good[-1].copy()
 
 
 def _all_good(values: np.ndarray) -> bool:
@@ -319,6 +324,10 @@ class FrameDecoder:
     def feed(self, data: bytes) -> Decoded:
         """Decode every complete frame in the held-back bytes plus ``data``."""
         buf = self._pending + bytes(data) if self._pending else bytes(data)
+        if self._locked and len(buf) <= SHORT_RUN_FRAMES * FRAME_BYTES:
+            out = self._feed_few(buf)
+            if out is not None:
+                return out
         a = np.frombuffer(buf, dtype=np.uint8)
         out = Decoded(readings=np.empty((0, N_VALUES), np.float32))
         chunks: list[np.ndarray] = []
@@ -346,6 +355,38 @@ class FrameDecoder:
         return out
 
     # -- internals ---------------------------------------------------------
+
+    def _feed_few(self, buf: bytes) -> Decoded | None:
+        """The locked steady state at 400 Hz, a frame or a few per read, without numpy's passes.
+
+        The general path's dozen numpy calls cost more than such a frame; here
+        each frame is checked in plain Python by the same rules.  Returns None,
+        having changed nothing, as soon as a frame lacks its ``\\r\\n`` or breaks a
+        health rule: the general path then decodes ``buf`` and counts what is wrong.
+        """
+        n = len(buf) // FRAME_BYTES
+        frames = []
+        for at in range(0, n * FRAME_BYTES, FRAME_BYTES):
+            if buf[at + PAYLOAD_BYTES : at + FRAME_BYTES] != b"\r\n":
+                return None
+            v = _FRAME_VALUES.unpack_from(buf, at)
+            t = v[0::4]
+            # sum: NaN or inf if any value is (20 float32 can't overflow a double)
+            if (v.count(0.0) > MAX_EXACT_ZEROS or not math.isfinite(sum(v))
+                    or min(t) < TEMP_MIN_C or max(t) > TEMP_MAX_C):
+                return None
+            frames.append(v)
+        health = self._health
+        if n:
+            readings = np.ndarray((n, N_VALUES), "<f4", buf, 0, (FRAME_BYTES, 4)).copy()
+            health.track_stuck(readings, frames[-1], frames[-2] if n >= 2 else health._last)
+        else:
+            readings = np.empty((0, N_VALUES), np.float32)
+        end = n * FRAME_BYTES
+        self._pending = buf[end:]
+        self._offset += end
+        self.totals["frames"] += n
+        return Decoded(readings, frames=n, health={"stuck": health.stuck, "locked": True})
 
     def _lose_boundary(self, out: Decoded, pos: int) -> None:
         # an expected \r\n is missing: lost the boundary
