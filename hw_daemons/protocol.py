@@ -10,6 +10,7 @@ Commands and replies are single msgpack frames. Every message carries
 from __future__ import annotations
 
 import reprlib
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,6 +39,7 @@ MAX_ARRAY_DIMS = 8
 
 # dtypes allowed on the wire: plain numbers only, so a header can't make us build objects.
 _WIRE_DTYPES = {"|b1", "|i1", "|u1", "<i2", "<u2", "<i4", "<u4", "<i8", "<u8", "<f4", "<f8"}
+_WIRE_NAME = {np.dtype(dt): dt for dt in _WIRE_DTYPES}   # dtype -> its name: a look-up, not .str's formatting
 
 
 class ProtocolError(Exception):
@@ -66,8 +68,15 @@ def clip(text: str, limit: int = 200) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+_packers = threading.local()   # a Packer per thread (they are not thread-safe): packb makes one per call
+
+
 def _pack(obj: Any) -> bytes:
-    return msgpack.packb(obj, use_bin_type=True)
+    try:
+        packer = _packers.packer
+    except AttributeError:
+        packer = _packers.packer = msgpack.Packer(use_bin_type=True)
+    return packer.pack(obj)   # resets itself, also after a failure
 
 
 def _unpack(data: bytes, what: str) -> Any:
@@ -100,26 +109,7 @@ class StreamMessage:
     fields: dict[str, Any] = field(default_factory=dict)
 
     def encode(self) -> list[bytes]:
-        specs, bufs = [], []
-        for name, arr in self.arrays.items():
-            a = np.ascontiguousarray(arr)
-            if a.dtype.byteorder == ">":
-                a = a.astype(a.dtype.newbyteorder("<"))
-            dt = a.dtype.str
-            if dt not in _WIRE_DTYPES:
-                raise ProtocolError(f"array {name!r}: dtype {dt} can't go on the wire")
-            specs.append({"name": name, "dtype": dt, "shape": list(a.shape)})
-            bufs.append(memoryview(a).cast("B") if a.size else b"")
-        header = {
-            "v": PROTOCOL_VERSION,
-            "src": self.src,
-            "seq": int(self.seq),
-            "t_mono": float(self.t_mono),
-            "t_wall": float(self.t_wall),
-            "arrays": specs,
-            "fields": self.fields,
-        }
-        return [self.topic.encode(), _pack(header), *bufs]
+        return encode_stream(self.topic, self.src, self.seq, self.t_mono, self.t_wall, self.arrays, self.fields)
 
     @classmethod
     def decode(cls, frames: list[bytes]) -> "StreamMessage":
@@ -173,6 +163,50 @@ class StreamMessage:
         if not isinstance(fields, dict):
             raise ProtocolError(f"{what}: fields is not a map")
         return cls(topic, src, seq, t_mono, t_wall, arrays, fields)
+
+
+def encode_stream(topic: str, src: str, seq: int, t_mono: float, t_wall: float,
+                  arrays: dict[str, np.ndarray], fields: dict[str, Any]) -> list:
+    """A stream message's frames ``[topic, header, buf0, ...]`` (what ``StreamMessage.encode`` gives).
+
+    A publisher calls it for every batch (400 times a second for the ReSkin), so
+    the array descriptions, the same from one batch to the next, are packed
+    once and kept (``_packed_specs``).
+    """
+    specs, bufs = [], []
+    for name, arr in arrays.items():
+        a = arr if isinstance(arr, np.ndarray) else np.asarray(arr)
+        dt = _WIRE_NAME.get(a.dtype)
+        if dt is None:
+            if a.dtype.byteorder == ">":       # travels little-endian
+                a = a.astype(a.dtype.newbyteorder("<"))
+                dt = _WIRE_NAME.get(a.dtype)
+            if dt is None:
+                raise ProtocolError(f"array {name!r}: dtype {a.dtype.str} can't go on the wire")
+        specs.append((name, dt, a.shape))
+        # a small array is copied out (C order, whatever its strides): cheaper than numpy's
+        # buffer export, and ZeroMQ copies a small frame anyway; a big one is sent from its memory
+        bufs.append(a.tobytes() if a.nbytes <= _COPY_BYTES else np.ascontiguousarray(a).data.cast("B"))
+    head = _pack({"v": PROTOCOL_VERSION, "src": src, "seq": int(seq), "t_mono": float(t_mono),
+                  "t_wall": float(t_wall), "fields": fields})
+    # the header is that map plus "arrays": a fixmap (6 entries) whose first byte counts them
+    return [topic.encode(), bytes((head[0] + 1,)) + head[1:] + _packed_specs(tuple(specs)), *bufs]
+
+
+_COPY_BYTES = 65536
+_SPECS_KEPT = 64
+_specs_cache: dict[tuple, bytes] = {}
+
+
+def _packed_specs(specs: tuple) -> bytes:
+    """The header entry ``"arrays": [{"name", "dtype", "shape"}, ...]``, packed (key and value)."""
+    packed = _specs_cache.get(specs)
+    if packed is None:
+        packed = _pack("arrays") + _pack([{"name": n, "dtype": dt, "shape": list(shape)} for n, dt, shape in specs])
+        if len(_specs_cache) >= _SPECS_KEPT:   # bounded: shapes that vary (batch sizes) come and go
+            _specs_cache.clear()
+        _specs_cache[specs] = packed
+    return packed
 
 
 def _array_spec(spec: Any, what: str) -> tuple[str, np.dtype, tuple[int, ...]]:

@@ -8,7 +8,7 @@ from collections.abc import Iterable
 
 import zmq
 
-from .protocol import ProtocolError, StreamMessage
+from .protocol import ProtocolError, StreamMessage, encode_stream
 
 HEARTBEAT_PREFIX = "hb."
 _SNDMORE = int(zmq.SNDMORE)
@@ -54,13 +54,8 @@ class Publisher:
         with self._lock:
             seq = self._seq.get(topic, 0)
             self._seq[topic] = seq + 1
-            msg = StreamMessage(
-                topic, self.src, seq,
-                time.monotonic() if t_mono is None else t_mono,
-                time.time() if t_wall is None else t_wall,
-                arrays or {}, fields or {},
-            )
-            frames = msg.encode()
+            frames = encode_stream(topic, self.src, seq, time.monotonic() if t_mono is None else t_mono,
+                                   time.time() if t_wall is None else t_wall, arrays or {}, fields or {})
             send = self._sock.send
             for frame in frames[:-1]:  # send_multipart's flag enums cost more than the send at 400 Hz
                 send(frame, _SNDMORE)

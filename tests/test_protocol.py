@@ -36,6 +36,31 @@ def test_empty_and_big_endian_arrays_travel():
     assert np.array_equal(out.arrays["a"], a) and out.arrays["e"].shape == (0, 15)
 
 
+def test_the_header_is_plain_msgpack_whatever_the_arrays_and_the_kept_descriptions():
+    # encode_stream splices the packed array descriptions it keeps into the header map
+    rng = np.random.default_rng(1)
+    cases = [{"b": rng.normal(size=(1, 15)).astype(np.float32), "t": np.array([1.0])},
+             {"b": rng.normal(size=(3, 15)).astype(np.float32), "t": np.arange(3.0)},    # a new shape
+             {"b": rng.normal(size=(1, 15)).astype(np.float32), "t": np.array([2.0])},   # a kept one again
+             {"v": rng.normal(size=(4, 6)).astype(np.float32)[:, ::2]},                 # not contiguous
+             {"big": rng.integers(0, 255, (300, 300), dtype=np.uint8)},                 # sent from its memory
+             {"a": np.arange(3, dtype=">i4"), "z": np.zeros((0, 2)), "s": np.float32(7)},
+             {}]
+    for seq, arrays in enumerate(cases):
+        fields = {"n": seq, "health": {"stuck": False}}
+        frames = P.StreamMessage("reskin", "src", seq, 1.5, 2.5, arrays, fields).encode()
+        header = msgpack.unpackb(frames[1])
+        assert header == {"v": P.PROTOCOL_VERSION, "src": "src", "seq": seq, "t_mono": 1.5, "t_wall": 2.5,
+                          "fields": fields,
+                          "arrays": [{"name": k, "dtype": np.asarray(a).dtype.newbyteorder("<").str
+                                      if np.asarray(a).dtype.byteorder == ">" else np.asarray(a).dtype.str,
+                                      "shape": list(np.shape(a))} for k, a in arrays.items()]}
+        out = P.StreamMessage.decode([bytes(f) for f in frames])
+        assert out.arrays.keys() == arrays.keys()
+        for k, a in arrays.items():
+            assert np.array_equal(out.arrays[k], a) and out.arrays[k].shape == np.shape(a)
+
+
 @pytest.mark.parametrize("frames, needle", [
     ([b"x"], "frame"),
     ([b"x", b"\xc1garbage"], "msgpack"),

@@ -129,7 +129,7 @@ class ReskinDaemon(Daemon):
         n = len(readings)
         if n == 0:
             return worked
-        b = np.ascontiguousarray(b_channels(readings))
+        b = b_channels(readings)   # the sources give float32 readings and float64 times, as the stream
         first = self.index
         self.index += n
         with self._tare_lock:
@@ -141,10 +141,9 @@ class ReskinDaemon(Daemon):
                 batch_health["invalid_frames"] = self._last_decoded.invalid_frames
                 batch_health["dropped_bytes"] = self._last_decoded.dropped_bytes
             self.publish(
-                {"b": b, "temp": np.ascontiguousarray(temperatures(readings)),
-                 "t_mono": np.asarray(t_mono, np.float64), "t_wall": np.asarray(t_wall, np.float64)},
+                {"b": b, "temp": temperatures(readings), "t_mono": t_mono, "t_wall": t_wall},
                 {"n": n, "first_index": first, "health": batch_health},
-                t_mono=float(t_mono[-1]), t_wall=float(t_wall[-1]),
+                t_mono=t_mono.item(-1), t_wall=t_wall.item(-1),
             )
         return True
 
@@ -167,14 +166,17 @@ class ReskinDaemon(Daemon):
             return
         c, h = self.counters, self.health
         c["frames"] += decoded.frames
+        h["stuck"] = bool(decoded.health.get("stuck", False))
+        h["locked"] = bool(decoded.health.get("locked", False))
+        if len(decoded.health) == 2 and not (decoded.invalid_frames or decoded.dropped_runs or decoded.dropped_bytes
+                                             or decoded.parse_errors or decoded.problems):
+            return  # a clean batch (the usual one) has nothing more to count
         c["drops"] += decoded.invalid_frames + decoded.dropped_runs
         c["parse_errors"] += decoded.parse_errors
         for key in ("invalid_frames", "dropped_runs", "dropped_bytes"):
             h[key] += getattr(decoded, key)
         for key in ("zeros", "nonfinite", "temp_range"):
             h[key] += decoded.health.get(key, 0)
-        h["stuck"] = bool(decoded.health.get("stuck", False))
-        h["locked"] = bool(decoded.health.get("locked", False))
         if decoded.problems:
             self._report(decoded.problems)
 
@@ -192,6 +194,8 @@ class ReskinDaemon(Daemon):
     def _follow_device(self) -> None:
         # mirror the driver's connection state into the heartbeat
         src = self.source
+        if src.state == "running" and self.state != "device_gone":
+            return  # connected as before: the counts below change only with the state
         self.health["disconnects"], self.health["reconnects"] = src.disconnects, src.reconnects
         if src.state == "device_gone":
             if self.state != "device_gone":

@@ -226,12 +226,12 @@ class ReskinSerial:
         n = decoded.frames
         if n == 0:
             return ReadingBatch(decoded.readings, np.empty(0), np.empty(0), decoded)
-        if n == 1:  # the usual read at 400 Hz: the rule below gives the arrival time, without its cost
-            t = np.array([t_arrival])
-        else:
-            t = t_arrival - self.frame_period * np.arange(n - 1, -1, -1, dtype=np.float64)
-            if np.isfinite(self._last_t):  # never at or before the previous batch
-                t = np.maximum(t, np.linspace(min(self._last_t, t_arrival), t_arrival, n + 1)[1:])
+        if n == 1:  # the usual read at 400 Hz: the rule below gives the arrival times, without its cost
+            self._last_t = t_arrival
+            return ReadingBatch(decoded.readings, np.array([t_arrival]), np.array([wall_arrival]), decoded)
+        t = t_arrival - self.frame_period * np.arange(n - 1, -1, -1, dtype=np.float64)
+        if np.isfinite(self._last_t):  # never at or before the previous batch
+            t = np.maximum(t, np.linspace(min(self._last_t, t_arrival), t_arrival, n + 1)[1:])
         self._last_t = t_arrival
         return ReadingBatch(decoded.readings, t, t + (wall_arrival - t_arrival), decoded)
 

@@ -86,13 +86,13 @@ _B_COLS = np.array([c for c in range(N_VALUES) if c % 4 != 0])
 
 
 def b_channels(readings: np.ndarray) -> np.ndarray:
-    """The 15 magnetic channels (Bx, By, Bz of chips 0-4) of (n, 20) readings."""
-    return readings[:, _B_COLS]
+    """The 15 magnetic channels (Bx, By, Bz of chips 0-4) of (n, 20) readings (a new C-order array)."""
+    return readings.take(_B_COLS, axis=1)   # take: a third of fancy indexing's cost, same array
 
 
 def temperatures(readings: np.ndarray) -> np.ndarray:
-    """The 5 chip temperatures (deg C) of (n, 20) readings."""
-    return readings[:, _T_COLS]
+    """The 5 chip temperatures (deg C) of (n, 20) readings (a new C-order array)."""
+    return readings[:, 0::4].copy()   # _T_COLS, by a slice: cheaper than fancy indexing
 
 
 # What both decoders count since they were made (the daemon's heartbeat counters come from these).
