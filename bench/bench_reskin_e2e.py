@@ -1,6 +1,6 @@
 """ReSkin end to end: pty -> daemon -> ZeroMQ -> subscriber.
 
-Run:  python bench/bench_reskin_e2e.py [--seconds 30] [--rate 20000] [--latency-seconds 10]
+Run:  .venv/bin/python bench/bench_reskin_e2e.py [--seconds 30] [--rate 20000] [--latency-seconds 60]
 
 Three processes, as on the rig: a *writer* (the board: real recorded frames
 into a pty's master, paced), the *daemon* (``ReskinDaemon`` with the serial
@@ -13,7 +13,14 @@ backend on the pty's slave, publishing on 127.0.0.1) and this process as the
 2. Latency at 400 Hz for ``--latency-seconds``: per reading, subscriber
    receive time minus the writer's timestamp just before it wrote that
    frame (CLOCK_MONOTONIC is system-wide), p50 / p99 / max; and minus the
-   reading's own ``t_mono`` (its arrival in the daemon).
+   reading's own ``t_mono`` (its arrival in the daemon).  The daemon's CPU
+   share over the phase (``/proc``, utime + stime) and per thread.
+
+The last two lines are issue 9's targets, with the load average over the
+400 Hz phase: daemon CPU at 400 Hz <= 5 % of a core, p99 arrival ->
+subscriber <= 2 ms on an idle machine.  CPU seconds are steadier than wall
+latencies on a loaded machine (a reading waits for a core); the p99 is only
+meaningful with the load average well under the core count.
 """
 
 from __future__ import annotations
@@ -182,7 +189,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="throughput phase duration")
     ap.add_argument("--rate", type=float, default=20000.0, help="throughput phase frames/s")
-    ap.add_argument("--latency-seconds", type=float, default=10.0, help="400 Hz latency phase duration")
+    ap.add_argument("--latency-seconds", type=float, default=60.0, help="400 Hz phase (latency and CPU) duration")
     ap.add_argument("--serve-daemon", nargs=3, metavar=("PATH", "PUB", "CMD"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.serve_daemon:
@@ -197,7 +204,9 @@ def main(argv=None) -> int:
           f"daemon drops {hb.get('drops')}, parse_errors {hb.get('parse_errors')}")
     print(f"  received rate {r['received'] / r['wall_s']:,.0f} frames/s, daemon CPU {100 * r['cpu_share']:.0f} % of a core")
     ok = r["received"] == r["written"] and r["missed_messages"] == 0
+    load0 = os.getloadavg()[0]
     r = run_phase(data, 400.0, args.latency_seconds, per_write=1)
+    load1 = os.getloadavg()[0]
     lw, ld = r["lat_writer"][100:], r["lat_daemon"][100:]  # skip the lock-on
     print(f"latency at 400 Hz ({len(lw):,} readings): writer -> subscriber p50 {pct(lw, 50):.2f} ms, "
           f"p99 {pct(lw, 99):.2f} ms, max {pct(lw, 100):.2f} ms")
@@ -207,6 +216,9 @@ def main(argv=None) -> int:
     print("  daemon CPU by thread: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in sorted(r["threads"].items())))
     ok = ok and r["received"] == r["written"] and r["missed_messages"] == 0
     print("PASS: no frame lost" if ok else "FAIL: frames lost")
+    load = f"load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
+    print(f"target daemon CPU at 400 Hz <= 5 % of a core: {100 * r['cpu_share']:.1f} % over {r['wall_s']:.0f} s ({load})")
+    print(f"target p99 arrival -> subscriber <= 2 ms (idle machine): {pct(ld, 99):.2f} ms (p50 {pct(ld, 50):.2f} ms)")
     return 0 if ok else 1
 
 
