@@ -35,6 +35,8 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from analysis.vocabulary import paper_outcome
+
 __all__ = [
     "Note",
     "Episode",
@@ -208,15 +210,21 @@ class Trial:
     def _effective(self) -> dict | None:
         return self.corrections[-1] if self.corrections else self.recorded
 
+    def _paper(self) -> tuple:
+        """The effective (outcome, failure type) in the paper's taxonomy: what the operator
+        recorded, told apart by the method once it is revealed (``paper_outcome``)."""
+        eff = self._effective()
+        if eff is None:
+            return None, None
+        return paper_outcome(eff.get("outcome"), eff.get("failure_type"), self.method, self.lifted)
+
     @property
     def outcome(self) -> str | None:
-        eff = self._effective()
-        return None if eff is None else eff.get("outcome")
+        return self._paper()[0]
 
     @property
     def failure_type(self) -> str | None:
-        eff = self._effective()
-        return None if eff is None else eff.get("failure_type")
+        return self._paper()[1]
 
     @property
     def note(self) -> str | None:
@@ -241,7 +249,8 @@ class Trial:
 
     @property
     def lifted(self) -> bool:
-        return any(a.get("action") == "lift" for a in self.attempts)
+        """The trial ended with the final lift (``next`` is plain while the attempt is sealed)."""
+        return any(a.get("action") == "lift" or a.get("next") == "lift" for a in self.attempts)
 
     @property
     def final_truth(self) -> dict | None:

@@ -13,6 +13,11 @@ __all__ = [
     "FAILURE_TYPES",
     "OUTCOME_KEYS",
     "OUTCOME_WORDS",
+    "KEYS_AFTER_LIFT",
+    "KEYS_AFTER_STOP",
+    "KEY_WORDS",
+    "outcome_keys",
+    "paper_outcome",
     "check_outcome",
     "FIXED_OPEN_LOOP",
     "RANDOM_IMAGE",
@@ -46,14 +51,26 @@ FAILURE_TYPES: dict[str, tuple[str | None, ...]] = {
     "grasp_failure": ("wrong_layers", "slipped"),
 }
 
-#: The one outcome keymap: one letter per (outcome, failure type), the same in
-#: the station's screens and on the headless prompt.
+#: The one outcome keymap: one letter per thing a person at the robot sees, recorded as
+#: (outcome, failure type); the same in the station's screens and on the headless prompt.
+#: It is the same for every method because the method is sealed when the outcome is
+#: recorded: after the final lift the operator sees only that the wrong number of layers
+#: came up (``w``), and whose fault that was depends on the method (``paper_outcome``).
 OUTCOME_KEYS: dict[str, tuple[str, str | None]] = {
     "s": ("success", None),
-    "p": ("prediction_failure", "premature"),
-    "e": ("prediction_failure", "exhausted"),
     "w": ("grasp_failure", "wrong_layers"),
     "l": ("grasp_failure", "slipped"),
+    "e": ("prediction_failure", "exhausted"),
+}
+
+#: The keys that fit how a trial ended: after the final lift, or with the attempts used up.
+KEYS_AFTER_LIFT = ("s", "w", "l")
+KEYS_AFTER_STOP = ("e", "w")
+
+#: What each key says at the robot, after a lift / with the attempts used up.
+KEY_WORDS: dict[bool, dict[str, str]] = {
+    True: {"s": "k layers held", "w": "the wrong number of layers held", "l": "slipped while lifting"},
+    False: {"e": "k was grasped at some attempt, never recognized", "w": "k never grasped"},
 }
 
 #: The operator's words for each (outcome, failure type).
@@ -64,6 +81,25 @@ OUTCOME_WORDS: dict[tuple[str, str | None], str] = {
     ("grasp_failure", "wrong_layers"): "grasp failure: wrong layers",
     ("grasp_failure", "slipped"): "grasp failure: slipped while lifting",
 }
+
+
+def outcome_keys(lifted: bool) -> tuple[str, ...]:
+    """The keys that fit a trial that ended with the final lift (or not)."""
+    return KEYS_AFTER_LIFT if lifted else KEYS_AFTER_STOP
+
+
+def paper_outcome(outcome, failure_type, method, lifted: bool) -> tuple:
+    """The paper's (outcome, failure type) of what was recorded, once the method is known.
+
+    The wrong number of layers after the final lift is a grasp failure (wrong layers) for
+    Fixed-Open-Loop, which lifts whatever its classifier says, and a prediction failure
+    (premature) for every other method, which lifted because its classifier said k. While
+    the method is sealed (``None``) the record stands as it was written.
+    """
+    if lifted and method is not None and failure_type in ("premature", "wrong_layers"):
+        return (("grasp_failure", "wrong_layers") if method in FIXED
+                else ("prediction_failure", "premature"))
+    return outcome, failure_type
 
 
 def check_outcome(outcome, failure_type) -> str | None:

@@ -30,7 +30,7 @@ from typing import Callable, Mapping, Sequence
 from analysis.session_state import INTERRUPTED_REASON
 from analysis import allocation as sealing
 from analysis.schedule import Allocation
-from analysis.vocabulary import check_outcome
+from analysis.vocabulary import check_outcome, paper_outcome
 from station.events import (AttemptMade, EngineEvent, ExperimentEnded, ExperimentStarted,
                             OutcomeRecorded, Step, TrialAborted, TrialFinished, TrialInterrupted,
                             TrialStarted)
@@ -457,9 +457,7 @@ class Experiments:
         if t.final_truth is not None:
             held = t.final_truth.get("layers_held")
             slipped = bool(t.final_truth.get("slipped", False))
-        policy = make_policy(t.method, t.experiment.target_k, t.experiment.heights)
-        return judge(t.experiment.target_k, policy.uses_feedback, t.lifted, pinched, held,
-                     bool(slipped))
+        return judge(t.experiment.target_k, t.lifted, pinched, held, bool(slipped))
 
     def _find_trial(self, trial: TrialView | None) -> _Trial:
         if trial is None:
@@ -530,6 +528,10 @@ class Experiments:
                           "reason": reason, "key": exp.key.hex(), "trials": entries,
                           "note": note or None})
             exp.ended = reason
+            for t in exp.trials:  # the method is known now: the paper's failure types
+                if t.outcome is not None:
+                    t.outcome, t.failure_type = paper_outcome(t.outcome, t.failure_type,
+                                                              t.method, t.lifted)
         self._emit(ExperimentEnded(exp.view(), reason,
                                    tuple(t.view() for t in exp.trials)))
 

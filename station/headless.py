@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
-from analysis.vocabulary import OUTCOME_KEYS, OUTCOME_WORDS
+from analysis.vocabulary import KEY_WORDS, OUTCOME_KEYS, outcome_keys
 from station.interrupts import Interrupted, Interrupts, stop_the_robot
 from station.options import normalize
 from station.policies import FIXED_OPEN_LOOP, TACTILE_METHODS
@@ -235,15 +235,17 @@ def _run_experiments(engine, rig, target_ks, cloths, methods, trials_per_method,
 
 
 def _ask_outcome(ask, view):
-    keys = " ".join(f"{key}={OUTCOME_WORDS[pair]}" for key, pair in OUTCOME_KEYS.items())
-    prompt = f"trial {view.number}: outcome? {keys} (then an optional note): "
+    fits = outcome_keys(view.lifted)
+    keys = " ".join(f"{key}={words}" for key, words in KEY_WORDS[view.lifted].items())
+    ended = "after the lift" if view.lifted else "attempts used up"
+    prompt = f"trial {view.number} ({ended}): what do you see? {keys} (then an optional note): "
     while True:
         answer = ask(prompt).strip()
         key, _, note = answer.partition(" ")
-        if key in OUTCOME_KEYS:
+        if key in fits:
             outcome, ftype = OUTCOME_KEYS[key]
             return outcome, ftype, note.strip()
-        print(f"  '{key}' is not one of {', '.join(OUTCOME_KEYS)}", file=sys.stderr)
+        print(f"  '{key}' is not one of {', '.join(fits)}", file=sys.stderr)
 
 
 class _PauseWatcher:

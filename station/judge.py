@@ -2,7 +2,8 @@
 
 On a real robot the operator records every outcome; in the simulator the
 world knows how many layers were pinched and held, and these rules turn that
-into the paper's outcome and failure type.
+into what the operator would have recorded (the paper's outcome and failure
+type once the method is revealed: ``analysis.vocabulary.paper_outcome``).
 """
 
 from __future__ import annotations
@@ -20,16 +21,19 @@ class Judgement:
     reason: str
 
 
-def judge(target_k: int, uses_feedback: bool, lifted: bool,
-          pinched: Sequence[int | None], held: int | None, slipped: bool = False) -> Judgement:
-    """The outcome of a trial from the simulator's ground truth.
+def judge(target_k: int, lifted: bool, pinched: Sequence[int | None], held: int | None,
+          slipped: bool = False) -> Judgement:
+    """What a person at the robot would record, from the simulator's ground truth.
+
+    The same for every method, as the operator's keys are (the method is sealed when the
+    outcome is recorded): the wrong number of layers after the lift is recorded as
+    ``grasp_failure/wrong_layers``, and ``analysis.vocabulary.paper_outcome`` turns it into
+    ``prediction_failure/premature`` at the reveal for every method whose classifier chose
+    the lift.
 
     Parameters
     ----------
     target_k : int
-    uses_feedback : bool
-        False for Fixed-Open-Loop (its one grasp ends with the lift whatever
-        the classifier says, so it can only have grasp failures).
     lifted : bool
         The trial ended with the final lift (the classifier said k, or open loop).
     pinched : sequence of int
@@ -42,30 +46,21 @@ def judge(target_k: int, uses_feedback: bool, lifted: bool,
     Rules
     -----
     1. lifted and held == k: ``success``.
-    2. Open loop: pinched != k -> ``grasp_failure/wrong_layers``; pinched == k
-       but not held -> ``grasp_failure/slipped``.
-    3. Lifted because the classifier said k, but pinched != k:
-       ``prediction_failure/premature``.
-    4. Lifted with pinched == k but held != k: ``grasp_failure/slipped``.
-    5. Attempts exhausted although some attempt had k pinched:
-       ``prediction_failure/exhausted``.
-    6. Attempts exhausted and no attempt had k pinched:
-       ``grasp_failure/wrong_layers``.
+    2. lifted, k pinched at the close but not held after the lift: ``grasp_failure/slipped``.
+    3. lifted with another number pinched: ``grasp_failure/wrong_layers`` (the wrong number
+       came up).
+    4. attempts exhausted although some attempt had k pinched: ``prediction_failure/exhausted``.
+    5. attempts exhausted and no attempt had k pinched: ``grasp_failure/wrong_layers``.
     """
     last = pinched[-1] if pinched else None
-    if lifted and held == target_k:
-        return Judgement("success", None, f"held {held} == k after the lift")
-    if not uses_feedback:
-        if last != target_k:
-            return Judgement("grasp_failure", "wrong_layers", f"pinched {last}, k = {target_k}")
-        return Judgement("grasp_failure", "slipped", f"pinched {last} but held {held} after the lift")
     if lifted:
-        if last != target_k:
-            return Judgement("prediction_failure", "premature",
-                             f"classifier said {target_k} but {last} pinched")
-        return Judgement("grasp_failure", "slipped",
-                         f"pinched {last} == k but held {held} after the lift"
-                         + (" (slipped)" if slipped else ""))
+        if held == target_k:
+            return Judgement("success", None, f"held {held} == k after the lift")
+        if last == target_k:
+            return Judgement("grasp_failure", "slipped",
+                             f"pinched {last} == k but held {held} after the lift"
+                             + (" (slipped)" if slipped else ""))
+        return Judgement("grasp_failure", "wrong_layers", f"pinched {last}, k = {target_k}, lifted")
     if any(p == target_k for p in pinched):
         return Judgement("prediction_failure", "exhausted",
                          f"{len(pinched)} attempts; k was pinched in some but the classifier never said so")

@@ -82,6 +82,11 @@ class TrialView:
         """Started and without an outcome yet: its method is hidden."""
         return self.state in OPEN_STATES
 
+    @property
+    def lifted(self) -> bool:
+        """The attempts ended with the final lift (else they were used up): which outcome keys fit."""
+        return any(a.action == "lift" for a in self.attempts)
+
 
 @dataclass(frozen=True)
 class ExperimentView:

@@ -127,8 +127,16 @@ def test_aborted_and_interrupted_trials_are_made_up_blindly_and_the_reveal_verif
     done = [t for t in trials_ if t.status == "done"]
     assert Counter(t.method for t in done) == {m: 2 for m in TACTILE_METHODS}
     cut = [t for t in trials_ if t.status == "aborted"]
-    made_up = {t.makeup_of: t.method for t in done if t.makeup_of is not None}
-    assert made_up == {t.trial: t.method for t in cut}
+    assert len(cut) == 2
+    # every aborted trial is made up by the same method; a make-up that is itself aborted
+    # (the schedule may put it next) is made up in turn, so follow the chain to a done trial
+    by_id = {t.trial: t for t in trials_}
+    makeup = {t.makeup_of: t.trial for t in trials_ if t.makeup_of is not None}
+    for t in cut:
+        last = t
+        while last.status == "aborted":
+            last = by_id[makeup[last.trial]]
+            assert last.method == t.method
     (exp,) = logs.folded().experiments
     assert sealing.verify_experiment(exp) == ("verified", [])
     # the verb says so too, and exits 0

@@ -10,10 +10,13 @@ import pytest
 from analysis.logs import SessionLog
 from station import events as ev
 from station.engine import Engine
+from analysis.session_state import fold_session
+from analysis.vocabulary import paper_outcome
 from station.judge import judge
 from station.run_control import EngineError, EngineStopped
 from station.policies import FEEDBACK_TACTILE, FIXED_OPEN_LOOP, RANDOM_TACTILE, TACTILE_METHODS
 from station.rig import NotSimulated, RigUnavailable
+from tests import test_engine_fakes as fakes
 from tests.test_engine_fakes import FakeModel, FakeRig
 
 
@@ -209,19 +212,53 @@ def test_operator_sets_the_cloth_before_the_draw(engine):
 # ------------------------------------------------------------ auto judge
 
 
-@pytest.mark.parametrize("args,expected", [
-    ((1, True, True, [1], 1), ("success", None)),
-    ((1, True, True, [2], 2), ("prediction_failure", "premature")),
-    ((1, True, True, [1], 0, True), ("grasp_failure", "slipped")),
-    ((1, True, False, [0, 1, 2], None), ("prediction_failure", "exhausted")),
-    ((1, True, False, [0, 0, 2], None), ("grasp_failure", "wrong_layers")),
-    ((2, False, True, [1], 1), ("grasp_failure", "wrong_layers")),
-    ((2, False, True, [2], 1, True), ("grasp_failure", "slipped")),
-    ((2, False, True, [2], 2), ("success", None)),
+SEEN_OK, WRONG, SLIP = ("success", None), ("grasp_failure", "wrong_layers"), ("grasp_failure", "slipped")
+EXHAUSTED, PREMATURE = ("prediction_failure", "exhausted"), ("prediction_failure", "premature")
+
+
+@pytest.mark.parametrize("k, method, lifted, pinched, held, slipped, seen, paper", [
+    (1, FEEDBACK_TACTILE, True, [1], 1, False, SEEN_OK, SEEN_OK),
+    (1, FEEDBACK_TACTILE, True, [2], 2, False, WRONG, PREMATURE),     # its classifier chose the lift
+    (1, RANDOM_TACTILE, True, [0, 2], 2, False, WRONG, PREMATURE),
+    (1, FEEDBACK_TACTILE, True, [1], 0, True, SLIP, SLIP),
+    (1, FEEDBACK_TACTILE, False, [0, 1, 2], None, False, EXHAUSTED, EXHAUSTED),
+    (1, FEEDBACK_TACTILE, False, [0, 0, 2], None, False, WRONG, WRONG),
+    (2, FIXED_OPEN_LOOP, True, [1], 1, False, WRONG, WRONG),          # it lifts whatever is pinched
+    (2, FIXED_OPEN_LOOP, True, [2], 1, True, SLIP, SLIP),
+    (2, FIXED_OPEN_LOOP, True, [2], 2, False, SEEN_OK, SEEN_OK),
 ])
-def test_auto_judge_rules(args, expected):
-    j = judge(*args)
-    assert (j.outcome, j.failure_type) == expected and j.reason
+def test_auto_judge_records_what_is_seen_and_the_reveal_gives_the_paper_taxonomy(
+        k, method, lifted, pinched, held, slipped, seen, paper):
+    # what is recorded cannot depend on the (sealed) method; the paper's failure type can
+    j = judge(k, lifted, pinched, held, slipped)
+    assert (j.outcome, j.failure_type) == seen and j.reason
+    assert paper_outcome(j.outcome, j.failure_type, method, lifted) == paper
+    assert paper_outcome(j.outcome, j.failure_type, None, lifted) == seen   # sealed: as recorded
+
+
+def test_a_wrong_count_after_the_lift_is_told_apart_by_the_method_at_the_reveal(tmp_path, monkeypatch):
+    # The operator sees the wrong number of layers come up and presses w, whichever method
+    # ran: Fixed-Open-Loop's is a grasp failure, Feedback-Tactile's a premature prediction.
+    monkeypatch.setattr(fakes, "layers_at", lambda z: 2)   # every grasp pinches 2, k = 1
+    rig = FakeRig()
+    eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="t",
+                        model=FakeModel(wrong={2: 1}))   # ... which the classifier reads as 1
+    eng.experiments.start_experiment(1, methods=[FIXED_OPEN_LOOP, FEEDBACK_TACTILE],
+                                     trials_per_method=1, seed=0)
+    for _ in range(2):
+        eng.experiments.begin_trial()
+        view = eng.experiments.run_trial()
+        assert view.lifted and view.method is None
+        assert eng.experiments.auto_judge().failure_type == "wrong_layers"
+        eng.experiments.record_outcome("grasp_failure", "wrong_layers")
+    recorded = {r["failure_type"] for r in records(eng, "outcome")}
+    assert recorded == {"wrong_layers"}                       # the log holds what was seen
+    state = fold_session(eng.log.records, eng.log.session_id)
+    paper = {t.method: (t.outcome, t.failure_type) for t in state.trials}
+    assert paper == {FIXED_OPEN_LOOP: WRONG, FEEDBACK_TACTILE: PREMATURE}
+    shown = {t.method: (t.outcome, t.failure_type) for t in eng.experiments.trials()}
+    assert shown == paper                                     # the screen after the reveal too
+    eng.close()
 
 
 def test_auto_judge_on_the_fake_world(tmp_path):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import pytest
 from textual.widgets import DataTable
 
+from analysis.vocabulary import FEEDBACK_TACTILE, RANDOM_TACTILE
+from tests.test_engine_fakes import FakeModel
 from tests.station_ui_helpers import (SIZE, fake_engine, records, run_trial, screen_shown,
                                       show_tab,
                                       start_experiment, station, until)
@@ -55,19 +57,23 @@ async def test_a_trial_shows_each_attempt_and_waits_for_the_outcome(tmp_path):
         assert "Record the outcome" in str(app.trials_pane.query_one("#trial-prompt").render())
 
 
-@pytest.mark.parametrize("key, outcome, failure", [
-    ("s", "success", None),
-    ("p", "prediction_failure", "premature"),
-    ("e", "prediction_failure", "exhausted"),
-    ("w", "grasp_failure", "wrong_layers"),
-    ("l", "grasp_failure", "slipped"),
+@pytest.mark.parametrize("key, outcome, failure, never_says_k", [
+    ("s", "success", None, False),
+    ("w", "grasp_failure", "wrong_layers", False),
+    ("l", "grasp_failure", "slipped", False),
+    ("e", "prediction_failure", "exhausted", True),     # the attempts used up
+    ("w", "grasp_failure", "wrong_layers", True),
 ])
 async def test_each_outcome_key_records_it_and_the_end_reveals_the_method(tmp_path, key, outcome,
-                                                                          failure):
+                                                                          failure, never_says_k):
     engine = fake_engine(tmp_path)
+    methods = None                                  # all three: every trial lifts
+    if never_says_k:                                # the classifier methods use up their attempts
+        engine.model = FakeModel(wrong={1: 0})
+        methods = [RANDOM_TACTILE, FEEDBACK_TACTILE]
     app = station(engine)
     async with app.run_test(size=SIZE) as pilot:
-        await start_experiment(pilot, app, trials_per_method=1)
+        await start_experiment(pilot, app, trials_per_method=1, methods=methods)
         await run_trial(pilot, app)
         await pilot.press(key)
         await pilot.pause()
@@ -75,7 +81,7 @@ async def test_each_outcome_key_records_it_and_the_end_reveals_the_method(tmp_pa
         assert (rec["outcome"], rec["failure_type"]) == (outcome, failure)
         reveal = str(app.trials_pane.query_one("#method-reveal").render())
         assert "sealed until the experiment ends" in reveal and "method was" not in reveal
-        for _ in range(2):                          # the last trial's outcome ends it: revealed
+        for _ in range(engine.experiments.current.n_trials - 1):   # the last outcome ends it: revealed
             await run_trial(pilot, app)
             await pilot.press(key)
             await pilot.pause()
@@ -106,6 +112,25 @@ async def test_note_then_outcome_then_correction_of_the_last_outcome(tmp_path):
         (fix,) = records(engine, "outcome_correction")
         assert (fix["outcome"], fix["failure_type"], fix["note"]) == ("grasp_failure", "slipped", "folded")
         assert "slipped" in str(app.trials_pane.query_one("#method-reveal").render())
+
+
+async def test_only_the_keys_that_fit_how_the_trial_ended_are_taken(tmp_path):
+    # after the final lift the operator sees what came up (s / w / l); whether a wrong
+    # count was the classifier's premature "k" is the method's, sealed until the end
+    engine = fake_engine(tmp_path)
+    app = station(engine)
+    async with app.run_test(size=SIZE) as pilot:
+        await start_experiment(pilot, app, trials_per_method=1)
+        await run_trial(pilot, app)
+        prompt = str(app.trials_pane.query_one("#trial-prompt").render())
+        assert "after the lift" in prompt and "wrong number of layers held" in prompt
+        assert "premature" not in prompt
+        await pilot.press("e", "p")
+        await pilot.pause()
+        assert records(engine, "outcome") == []
+        await pilot.press("w")
+        await pilot.pause()
+    assert [r["failure_type"] for r in records(engine, "outcome")] == ["wrong_layers"]
 
 
 async def test_outcome_keys_do_nothing_before_a_trial_finished(tmp_path):

@@ -51,11 +51,17 @@ def test_the_station_and_analysis_use_the_vocabularys_objects():
     assert station.screens.outcome.OUTCOME_KEYS is v.OUTCOME_KEYS
 
 
-def test_outcome_keys_cover_the_taxonomy_once():
+def test_outcome_keys_name_what_is_seen_and_the_reveal_covers_the_taxonomy():
     pairs = list(v.OUTCOME_KEYS.values())
-    assert sorted(pairs, key=str) == sorted(((o, f) for o, fs in v.FAILURE_TYPES.items() for f in fs), key=str)
-    assert all(len(k) == 1 for k in v.OUTCOME_KEYS)
-    assert set(v.OUTCOME_WORDS) == set(pairs)
+    assert len(set(pairs)) == len(pairs) and all(len(k) == 1 for k in v.OUTCOME_KEYS)
+    assert set(v.KEYS_AFTER_LIFT) | set(v.KEYS_AFTER_STOP) == set(v.OUTCOME_KEYS)
+    assert set(v.KEY_WORDS[True]) == set(v.KEYS_AFTER_LIFT) and set(v.KEY_WORDS[False]) == set(v.KEYS_AFTER_STOP)
+    # what the keys record, told apart by every method at the reveal, is the whole taxonomy
+    paper = {v.paper_outcome(*pair, method, lifted)
+             for key, pair in v.OUTCOME_KEYS.items() for method in v.METHODS
+             for lifted in (True, False) if key in v.outcome_keys(lifted)}
+    assert paper == {(o, f) for o, fs in v.FAILURE_TYPES.items() for f in fs}
+    assert set(v.OUTCOME_WORDS) == paper
 
 
 @pytest.mark.parametrize("outcome", ["prediction_failure", "grasp_failure"])
@@ -83,8 +89,9 @@ def test_headless_asks_with_the_one_keymap_and_refuses_the_old_two_letter_keys(c
 
     class View:
         number = 3
+        lifted = True
 
-    answers = iter(["pp", "gs", "l fell off"])
+    answers = iter(["pp", "gs", "e", "l fell off"])
     prompts = []
 
     def ask(prompt):
@@ -93,6 +100,7 @@ def test_headless_asks_with_the_one_keymap_and_refuses_the_old_two_letter_keys(c
 
     assert _ask_outcome(ask, View()) == ("grasp_failure", "slipped", "fell off")
     err = capsys.readouterr().err
-    assert "'pp' is not one of s, p, e, w, l" in err and "'gs'" in err
-    for key in v.OUTCOME_KEYS:
+    # after a lift: s, w or l (e needs the attempts used up; p is not something one can see)
+    assert "'pp' is not one of s, w, l" in err and "'gs'" in err and "'e' is not one of" in err
+    for key in v.KEYS_AFTER_LIFT:
         assert f"{key}=" in prompts[0]

@@ -9,6 +9,7 @@ from textual.containers import Vertical
 from textual.screen import ModalScreen
 from textual.widgets import Input, Label, Static
 
+from analysis.vocabulary import KEY_WORDS, outcome_keys
 from analysis.vocabulary import OUTCOME_KEYS  # the one keymap (also the headless prompt's)
 from analysis.vocabulary import OUTCOME_WORDS as _WORDS
 
@@ -40,7 +41,9 @@ class OutcomeScreen(ModalScreen[tuple[str, str | None, str] | None]):
         with Vertical(classes="dialog", id="outcome-dialog"):
             yield Label(f"Correct the outcome of trial {self.trial.number}", classes="dialog-title")
             yield Static(f"Recorded: {describe_outcome(self.trial.outcome, self.trial.failure_type)}")
-            yield Static("\n".join(f"{key}: {_WORDS[o]}" for key, o in OUTCOME_KEYS.items()))
+            ended = "after the lift" if self.trial.lifted else "with the attempts used up"
+            yield Static(f"It ended {ended}:\n"
+                         + "\n".join(f"{key}: {words}" for key, words in KEY_WORDS[self.trial.lifted].items()))
             yield Label("Note (n to edit, Enter when done):")
             note = Input(self.trial.note or "", id="outcome-note")
             # Not focusable until asked for: the outcome letters must reach the dialog.
@@ -49,6 +52,10 @@ class OutcomeScreen(ModalScreen[tuple[str, str | None, str] | None]):
             yield Label("ctrl+g: cancel", classes="hint")
 
     def action_choose(self, key: str) -> None:
+        fits = outcome_keys(self.trial.lifted)
+        if key not in fits:
+            self.app.notify(f"This trial's outcome is {' or '.join(fits)}.", severity="warning")
+            return
         outcome, failure = OUTCOME_KEYS[key]
         self.dismiss((outcome, failure, self.query_one("#outcome-note", Input).value.strip()))
 

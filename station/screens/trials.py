@@ -18,7 +18,7 @@ from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.widgets import DataTable, Label, Static
 
-from analysis.vocabulary import OUTCOME_KEYS, OUTCOME_WORDS
+from analysis.vocabulary import KEY_WORDS, OUTCOME_KEYS, OUTCOME_WORDS, outcome_keys
 from station.screens.experiment_setup import ExperimentSetupScreen
 from station.screens.note import NoteScreen
 from station import messages
@@ -217,12 +217,14 @@ class TrialsPane(StationPane, can_focus=True):
                 seen = (f"\nThe simulator shows (what you would see on the robot): {held} layer"
                         f"{'s' if held != 1 else ''} held, k = {trial.target_k}"
                         + (", layers slipped" if self.sim_truth.get("slipped") else ""))
+            lifted = trial.lifted
+            ended = "after the lift" if lifted else "with the attempts used up"
             return Text.assemble(
-                (f"Trial {trial.number}: {len(trial.attempts)} attempt(s) done. Record the outcome:\n",
-                 "bold"),
-                *(part for i, (key, pair) in enumerate(OUTCOME_KEYS.items())
-                  for part in ((key, "bold"), f" {OUTCOME_WORDS[pair]}" + ("\n" if i == 2 else "     "))),
-                ("n", "bold"), " note first   ", ("a", "bold"), " abort (asks)", note, seen)
+                (f"Trial {trial.number}: {len(trial.attempts)} attempt(s) done, {ended}. "
+                 "Record the outcome, as you see it:\n", "bold"),
+                *(part for key, words in KEY_WORDS[lifted].items()
+                  for part in ((key, "bold"), f" {words}     ")),
+                "\n", ("n", "bold"), " note first   ", ("a", "bold"), " abort (asks)", note, seen)
         if exp.ended == "abandoned":
             return "This experiment was abandoned; its methods are revealed. ctrl+n for a new experiment."
         if exp.finished:
@@ -333,6 +335,11 @@ class TrialsPane(StationPane, can_focus=True):
         engine = self.engine
         if engine is None or self.trial is None or self.trial.state != "awaiting_outcome":
             self.app.notify("No trial is waiting for an outcome.", severity="warning")
+            return
+        fits = outcome_keys(self.trial.lifted)
+        if key not in fits:
+            ended = "After the lift" if self.trial.lifted else "With the attempts used up"
+            self.app.notify(f"{ended} the outcome is {' or '.join(fits)}.", severity="warning")
             return
         outcome, failure = OUTCOME_KEYS[key]
         try:
