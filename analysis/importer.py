@@ -1,6 +1,6 @@
 """Import the original lab's published ReSkin dataset into a session log.
 
-Layout (see ``/work/shared/reference/protocol-and-parameters.md``)::
+Layout (see ``../shared/reference/protocol-and-parameters.md``)::
 
     DIR/<class folder>/<episode folder>/reskin_data.csv
 

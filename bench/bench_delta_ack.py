@@ -3,7 +3,7 @@
 Measures the host side's overhead (encode, write, wait for the ack) with a
 firmware that answers at once; a real move adds the actuators' travel.
 
-    /work/venv/bin/python bench/bench_delta_ack.py [n]
+    .venv/bin/python bench/bench_delta_ack.py [n]
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The simulated arm: cost of simulated motion, and the arm stream's rate from the daemon.
 
-    /work/venv/bin/python bench/bench_franka_sim.py
+    .venv/bin/python bench/bench_franka_sim.py
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """import-cloth-reskin: CSV parse speed (ours vs np.loadtxt) and a whole import, on real ReSkin values.
 
-Builds a tree in the original lab's layout from /work/shared/data/reskin_indentation_real.npz.
-Run: /work/venv/bin/python bench/bench_import.py [--episodes 40] [--rows 500]
+Builds a tree in the original lab's layout from ../shared/data/reskin_indentation_real.npz.
+Run: .venv/bin/python bench/bench_import.py [--episodes 40] [--rows 500]
 """
 
 import argparse

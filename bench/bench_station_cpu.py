@@ -14,8 +14,8 @@ and measures over ``--seconds``:
 
 Usage::
 
-    /work/venv/bin/python bench/bench_station_cpu.py --seconds 300
-    /work/venv/bin/python bench/bench_station_cpu.py --seconds 20 --json
+    .venv/bin/python bench/bench_station_cpu.py --seconds 300
+    .venv/bin/python bench/bench_station_cpu.py --seconds 20 --json
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """How fast the simulated world answers: tactile_delta calls and whole grasps per second.
 
-Usage: /work/venv/bin/python bench/bench_world.py
+Usage: .venv/bin/python bench/bench_world.py
 The ReSkin simulator calls ``tactile_delta`` once per read; a daemon at 400 Hz
 in batches needs far less than the rate measured here.
 """

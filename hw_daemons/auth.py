@@ -25,7 +25,6 @@ import zmq
 import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
-from .streams import context
 
 KEYS_HINT = ("make them with `singulate keys DIR` and name them in [network] of the config"
              " (README.md, 'Two machines: robot PC and operator laptop')")
@@ -141,7 +140,7 @@ _authenticators: dict[int, ThreadAuthenticator] = {}
 
 def _start_authenticator(allowed: Path) -> None:
     """One ZAP handler per context (all daemons of a process share one), checking the allow-list."""
-    ctx = context()
+    ctx = zmq.Context.instance()   # the process's one context (streams.context): its ZAP handler
     with _auth_lock:
         auth = _authenticators.get(id(ctx))
         if auth is None:

@@ -8,6 +8,7 @@ from collections.abc import Iterable
 
 import zmq
 
+from .auth import require_keys_off_loopback
 from .protocol import ProtocolError, StreamMessage, encode_stream
 
 HEARTBEAT_PREFIX = "hb."
@@ -79,8 +80,6 @@ class Subscriber:
     def __init__(self, endpoints: str | Iterable[str], topics: Iterable[str],
                  ctx: zmq.Context | None = None, prefix_topics: Iterable[str] = (), hwm: int = RECV_HWM,
                  keys=None):
-        from .auth import require_keys_off_loopback
-
         endpoints = [endpoints] if isinstance(endpoints, str) else list(endpoints)
         for ep in endpoints:
             require_keys_off_loopback(ep, keys, "subscriber")

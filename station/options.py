@@ -1,5 +1,5 @@
 """Command-line options of ``singulate demo``, ``singulate station`` (UI, ``--headless``,
-``--study``) and ``python -m station.study``, each defined once.
+``--study``) and ``.venv/bin/python -m station.study``, each defined once.
 
 Each group is a parent parser (``argparse`` ``parents=``), so a verb takes
 the groups it needs and no option is defined twice; ``normalize`` gives the

@@ -6,7 +6,7 @@ come from the trial records via ``analysis.results`` — the numbers
 ``singulate analysis tables`` would print for the same log.
 
 Command line: ``singulate station --study`` (options in ``add_arguments``) or
-``python -m station.study``.
+``.venv/bin/python -m station.study``.
 """
 
 from __future__ import annotations

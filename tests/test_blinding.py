@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import random
+import re
 import subprocess
 import sys
 from collections import Counter
@@ -42,7 +43,8 @@ def _names_and_heights(text: str, heights, mm: bool = False) -> list[str]:
     found = [m for m in TACTILE_METHODS if m in text]
     for h in heights:
         for shown in (repr(h),) + ((f"{h * 1000:.1f}",) if mm else ()):
-            if shown in text:
+            # a whole number, not digits inside another (a timestamp's ...10.2371 holds "0.237")
+            if re.search(rf"(?<![\d.]){re.escape(shown)}(?![\d])", text):
                 found.append(shown)
     return found
 

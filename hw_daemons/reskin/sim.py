@@ -206,7 +206,7 @@ def serve_pty(skin: SimulatedSkin, fmt: str = "binary", seconds: float | None = 
 
     Lets the serial backend and any serial tool (including the public
     ``reskin-sensor`` driver) run without hardware: point them at the path
-    passed to ``on_ready`` (printed by ``python -m hw_daemons.reskin.sim``).
+    passed to ``on_ready`` (printed by ``.venv/bin/python -m hw_daemons.reskin.sim``).
     Writes what is due every 2.5 ms of real time until ``seconds`` pass
     (forever if None).  Returns the number of readings written (a write the
     full pty buffer refuses, with no reader, is dropped and not counted).
@@ -245,7 +245,7 @@ def serve_pty(skin: SimulatedSkin, fmt: str = "binary", seconds: float | None = 
 
 
 def main(argv=None) -> int:
-    """``python -m hw_daemons.reskin.sim``: a simulated board on a pty."""
+    """``.venv/bin/python -m hw_daemons.reskin.sim``: a simulated board on a pty."""
     import argparse
 
     ap = argparse.ArgumentParser(description="Stream a simulated ReSkin board into a pty (Ctrl-C stops).")

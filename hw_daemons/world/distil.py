@@ -2,7 +2,7 @@
 
 Run once, by hand (the product never reads ``../shared`` at run time)::
 
-    /work/venv/bin/python -m hw_daemons.world.distil \
+    .venv/bin/python -m hw_daemons.world.distil \
         ../shared/data/reskin_indentation_real.npz hw_daemons/world/contact_patterns.npz
 
 For every board (3), probe depth (3) and location (65) it keeps the mean
