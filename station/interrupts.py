@@ -16,6 +16,7 @@ the handler to raise ``Interrupted`` in it.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -43,17 +44,32 @@ class Interrupts:
     """While installed (``with Interrupts(on_signal) as interrupts:``), the first of
     SIGINT/SIGTERM/SIGHUP calls ``on_signal(name)`` once, in a thread of its own.
 
-    Later signals are noted and ignored: the stop is already on its way (SIGKILL
-    still ends the process, and the daemons follow it by themselves).
+    A signal while the stop is on its way is noted and ignored. Once the stop is
+    done the station has ``exit_grace_s`` to exit by itself; if it has not (a UI
+    whose terminal is gone — tmux kill-session, a dropped ssh — blocks forever
+    writing to it), or when a later signal comes, the process is ended with the
+    signal's exit code after the ``at_forced_exit`` callbacks (the demo stops its
+    daemons). The session log loses nothing: every record is on disk when written.
     """
 
-    def __init__(self, on_signal: Callable[[str], None] | None = None):
+    #: Seconds from the finished stop to the forced exit (a normal exit takes well under one).
+    EXIT_GRACE_S = 10.0
+
+    def __init__(self, on_signal: Callable[[str], None] | None = None,
+                 exit_grace_s: float = EXIT_GRACE_S):
         self.on_signal = on_signal
+        self.exit_grace_s = exit_grace_s
         self.signum: int | None = None
         self.problem: str | None = None    # a device that did not confirm the stop
         self.done = threading.Event()     # on_signal has returned
         self._raising = False
         self._previous: dict[int, object] = {}
+        self._last_words: list[Callable[[], None]] = []
+        self._deadline: threading.Timer | None = None
+
+    def at_forced_exit(self, fn: Callable[[], None]) -> None:
+        """Call ``fn`` before a forced exit (what a ``finally`` would have done)."""
+        self._last_words.append(fn)
 
     @property
     def received(self) -> bool:
@@ -74,6 +90,8 @@ class Interrupts:
         return self
 
     def __exit__(self, *exc) -> None:
+        if self._deadline is not None:   # exited by itself in time
+            self._deadline.cancel()
         for sig, previous in self._previous.items():
             signal.signal(sig, previous)
         self._previous.clear()
@@ -82,6 +100,8 @@ class Interrupts:
         if self.signum is None:
             self.signum = signum
             threading.Thread(target=self._run, name=f"station-{self.name}", daemon=True).start()
+        elif self.done.is_set():   # asked again after the stop: end now (in a thread: no locks here)
+            threading.Thread(target=self._force_exit, name="station-exit", daemon=True).start()
         if self._raising:
             raise Interrupted(signum)
 
@@ -91,14 +111,27 @@ class Interrupts:
                 self.on_signal(self.name)
         finally:
             self.done.set()
+            self._deadline = threading.Timer(self.exit_grace_s, self._force_exit)
+            self._deadline.daemon = True
+            self._deadline.start()
+
+    def _force_exit(self) -> None:
+        for fn in self._last_words:
+            try:
+                fn()
+            except Exception:
+                pass
+        _say(f"singulate: stopped by {self.name}; the station did not exit by itself "
+             f"(its terminal gone?): ending it")
+        os._exit(self.exit_code)
 
     def report(self, who: str) -> int:
         """After a signal: wait for the stop, say in one line what happened; returns the exit code."""
         self.done.wait(10.0)
         what = (f"the stop was sent but not every device confirmed ({self.problem}): check the robot"
                 if self.problem else "the arm was stopped and the gripper opened")
-        print(f"{who}: stopped by {self.name}: {what}; the session log has every record "
-              "(a trial cut short is logged as interrupted)", file=sys.stderr)
+        _say(f"{who}: stopped by {self.name}: {what}; the session log has every record "
+             "(a trial cut short is logged as interrupted)")
         return self.exit_code
 
     @contextmanager
@@ -112,6 +145,14 @@ class Interrupts:
             yield
         finally:
             self._raising = False
+
+
+def _say(line: str) -> None:
+    """One line to stderr, if there still is one: after SIGHUP the terminal may be gone (EIO)."""
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        pass
 
 
 def stop_the_robot(control, name: str, wait_s: float = 5.0) -> str | None:

@@ -511,6 +511,7 @@ def _demo(args, interrupts: Interrupts) -> int:
     Path(args.logs).mkdir(parents=True, exist_ok=True)
     daemon_log = Path(args.logs) / "demo-daemons.log"
     daemons = DaemonProcess(config_path, log_path=daemon_log, base_port=base_port).start()
+    interrupts.at_forced_exit(daemons.stop)
     rig = None
     try:
         print(f"singulate demo: starting the simulated daemons (output in {daemon_log})…",

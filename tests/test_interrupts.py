@@ -305,6 +305,54 @@ def test_sigterm_to_the_demo_stops_the_arm_and_its_daemons_and_frees_the_ports(
     assert not leftover_file(base_port).exists()
 
 
+def test_a_station_that_cannot_exit_after_the_stop_is_ended_with_the_signals_code(tmp_path):
+    # the main thread blocked for good after the stop (as in Textual's writes to a gone
+    # terminal): the station is ended after its grace, its last words said (the demo's daemons)
+    words = tmp_path / "last_words"
+    script = ("import queue, sys\n"
+              "from station.interrupts import Interrupts\n"
+              "with Interrupts(exit_grace_s=0.5) as it:\n"
+              "    it.at_forced_exit(lambda: open(sys.argv[1], 'w').write('daemons stopped'))\n"
+              "    print('ready', flush=True)\n"
+              "    q = queue.Queue(1); q.put(1); q.put(2)\n")
+    proc = subprocess.Popen([sys.executable, "-c", script, str(words)], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline() == "ready\n"
+        proc.send_signal(signal.SIGHUP)
+        code = proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert code == 129
+    assert words.read_text() == "daemons stopped"
+    assert "did not exit by itself" in proc.stderr.read()
+
+
+def test_a_demo_whose_terminal_is_gone_stops_the_arm_and_exits_129(tmp_path, model_dir):
+    # tmux kill-session / a dropped ssh: the pty goes away, then SIGHUP. The stop worked,
+    # but the UI's last writes to the dead terminal blocked forever (Textual's writer
+    # thread dies on EIO, its queue fills): the demo lived on, ignoring SIGTERM.
+    base_port = free_base_port()
+    term = _demo(tmp_path, model_dir, base_port)
+    try:
+        daemons_pid, cfg = _demo_up(term, tmp_path, base_port)
+        time.sleep(1.0)
+        _episode_moving(term, cfg)
+        os.close(term.master)                        # the terminal is gone
+        os.killpg(term.proc.pid, signal.SIGHUP)     # what tmux and sshd send
+        code = term.proc.wait(40)
+    finally:
+        if term.proc.poll() is None:
+            term.proc.kill()
+        leftover_file(base_port).unlink(missing_ok=True)
+    assert code == 129
+    (cut,) = _records(tmp_path / "logs" / "demo", "episode_interrupted")
+    assert "SIGHUP" in cut["reason"]
+    _until(lambda: not _alive(daemons_pid), "the daemons exited", limit=10)
+    _until(lambda: all(port_free(p) for p in _ports(base_port)), "the ports freed", limit=10)
+
+
 def test_the_demos_daemons_follow_a_killed_demo_and_free_their_ports(tmp_path, model_dir):
     base_port = free_base_port()
     term = _demo(tmp_path, model_dir, base_port)
