@@ -98,7 +98,7 @@ async def test_session_option_resumes_after_a_kill_and_the_next_trial_runs(tmp_p
         await start_experiment(pilot, app, trials_per_method=1) if engine.experiments.current is None else None
         await pilot.press("f2")
         await run_trial(pilot, app)
-        await pilot.press("s")
+        await pilot.press("w")   # fits a lift and a stop alike (the fake rig may do either)
         await pilot.pause()
     engine.close()
     log = SessionLog.open(tmp_path / "logs" / name)
