@@ -65,13 +65,19 @@ async def test_demo_reaches_trials_and_the_tables_verb_shows_them(tmp_path, sim_
             # two methods keep it short: open loop is one attempt, feedback a few
             await start_experiment(pilot, app, trials_per_method=1,
                                    methods=("Fixed-Open-Loop", "Feedback-Tactile"))
-            for key in ("s", "w"):
+            # the keys say what the operator sees: after a lift "s" fits, with the attempts
+            # used up "e"; "w" fits both (the drawn method decides which the trial does)
+            pressed = []
+            for n in range(2):
                 await run_trial(pilot, app)
-                assert engine.experiments.current_trial.state == "awaiting_outcome", engine.experiments.current_trial
-                await pilot.press(key)
+                trial = engine.experiments.current_trial
+                assert trial.state == "awaiting_outcome", trial
+                pressed.append("w" if n else ("s" if trial.lifted else "e"))
+                await pilot.press(pressed[-1])
                 await pilot.pause()
             outcomes = records(engine, "outcome")
-            assert [r["outcome"] for r in outcomes] == ["success", "grasp_failure"]
+            first = "success" if pressed[0] == "s" else "prediction_failure"
+            assert [r["outcome"] for r in outcomes] == [first, "grasp_failure"]
             assert all(r.get("n_readings", 1) > 0 for r in records(engine, "attempt"))
             assert engine.rig.recorder.missed == 0
     finally:
@@ -87,5 +93,7 @@ async def test_demo_reaches_trials_and_the_tables_verb_shows_them(tmp_path, sim_
     rows = {r["method"]: r for r in table["rows"]}
     assert set(rows) == {"Fixed-Open-Loop", "Feedback-Tactile"}   # revealed at the end
     assert sum(r["n"] for r in rows.values()) == 2
-    assert sum(r["successes"] for r in rows.values()) == 1
-    assert sum(r["grasp_failures"] for r in rows.values()) == 1
+    assert sum(r["successes"] for r in rows.values()) == (pressed[0] == "s")
+    # "w" after a lift is a grasp failure for Fixed-Open-Loop, a premature "k" for Feedback
+    assert sum(r["successes"] + r["prediction_failures"] + r["grasp_failures"]
+               for r in rows.values()) == 2
