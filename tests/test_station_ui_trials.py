@@ -130,6 +130,11 @@ async def test_only_the_keys_that_fit_how_the_trial_ended_are_taken(tmp_path):
         assert records(engine, "outcome") == []
         await pilot.press("w")
         await pilot.pause()
+        # and the screen says what was seen: "grasp failure" would be the paper's name for
+        # Fixed-Open-Loop only (for the others it is a premature prediction), so it is not shown
+        said = str(app.trials_pane.query_one("#method-reveal").render())
+        assert "Outcome recorded: the wrong number of layers held" in said, said
+        assert "grasp failure" not in said and "premature" not in said
     assert [r["failure_type"] for r in records(engine, "outcome")] == ["wrong_layers"]
 
 

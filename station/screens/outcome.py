@@ -14,10 +14,19 @@ from analysis.vocabulary import OUTCOME_KEYS  # the one keymap (also the headles
 from analysis.vocabulary import OUTCOME_WORDS as _WORDS
 
 
-def describe_outcome(outcome: str | None, failure_type: str | None) -> str:
-    """The operator's words for an outcome (short enough for one line)."""
+def describe_outcome(outcome: str | None, failure_type: str | None,
+                     lifted: bool | None = None) -> str:
+    """The operator's words for an outcome (short enough for one line).
+
+    With ``lifted`` (the method still sealed): what the operator saw, in the key's
+    words — the paper's name for a wrong count after the lift depends on the method.
+    """
     if outcome is None:
         return "no outcome"
+    if lifted is not None:
+        for key, words in KEY_WORDS[lifted].items():
+            if OUTCOME_KEYS[key] == (outcome, failure_type):
+                return words
     return _WORDS.get((outcome, failure_type), f"{outcome} ({failure_type})" if failure_type else outcome)
 
 

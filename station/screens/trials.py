@@ -237,7 +237,9 @@ class TrialsPane(StationPane, can_focus=True):
         if trial is None or trial.state in OPEN_STATES:
             return ""
         if trial.state == "done":
-            parts = [("Outcome recorded: ", "bold"), describe_outcome(trial.outcome, trial.failure_type)]
+            seen = None if self.revealed else trial.lifted   # sealed: what was seen, not the paper's name
+            parts = [("Outcome recorded: ", "bold"),
+                     describe_outcome(trial.outcome, trial.failure_type, seen)]
             if self.revealed:
                 parts += [("    method was: ", "bold"), (self.revealed, "bold magenta")]
             elif not exp.ended:
