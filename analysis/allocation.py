@@ -13,6 +13,9 @@ How it works (``docs/logs.md``, "Sealed allocation"; why: ``docs/station.md``, "
   whether the trial goes on: ``next`` = again / lift / stop, the readings it classified); its
   height, decision, votes and the simulator's truth are **sealed**: encrypted with a stream
   from the trial's secret (HMAC-SHA256 in counter mode) and authenticated (HMAC tag).
+- An attempt's camera frames (a file beside the log: a frame shows the gripper's height)
+  are sealed the same way, as bytes (``seal_bytes``: a SHAKE-256 stream from the secret,
+  a keyed BLAKE2b tag; fast enough for the ~20 MB of a decision window's frames).
 - When the experiment ends (its last outcome, or the operator abandons it), the
   ``experiment_end`` record **reveals** the key and, per trial, its method and secret.
   Anyone can then check every commitment, unseal every attempt, and re-derive the schedule
@@ -46,6 +49,8 @@ __all__ = [
     "unseal",
     "seal_attempt",
     "unseal_attempt",
+    "seal_bytes",
+    "unseal_bytes",
     "SealError",
     "KeyStore",
 ]
@@ -54,9 +59,11 @@ __all__ = [
 SCHEME = "sha256-hmac-v1"
 
 #: The attempt fields that would tell the method (heights, Fixed-Open-Loop lifting on any
-#: decision, Random's redraws): sealed until the reveal.
+#: decision, Random's redraws, which classifier decided and on how many readings or frames, the
+#: camera's frames, which show the gripper's height): sealed until the reveal.
 SEALED_ATTEMPT_FIELDS = ("height_m", "decision", "predictions", "counts", "action",
-                         "sim_truth", "sim_truth_after_lift", "final_lift_interrupted")
+                         "sim_truth", "sim_truth_after_lift", "final_lift_interrupted", "frames",
+                         "n_frames", "classifier")
 
 
 class SealError(ValueError):
@@ -133,6 +140,34 @@ def unseal(secret: str, label: str, sealed: str) -> dict:
     if not isinstance(fields, dict):
         raise SealError("the sealed fields are not a table")
     return fields
+
+
+def _bytes_key(secret: str, label: str) -> bytes:
+    return hmac.new(bytes.fromhex(secret), f"bytes|{label}".encode(), hashlib.sha256).digest()
+
+
+def seal_bytes(secret: str, label: str, data: bytes) -> bytes:
+    """``data`` encrypted with a SHAKE-256 stream keyed by the secret and ``label``, with a
+    16-byte keyed-BLAKE2b tag in front (the JSON ``seal`` is too slow for megabytes)."""
+    key = _bytes_key(secret, label)
+    stream = np.frombuffer(hashlib.shake_256(key + b"|stream").digest(len(data)), np.uint8)
+    body = np.bitwise_xor(np.frombuffer(data, np.uint8), stream).tobytes()
+    tag = hashlib.blake2b(body, key=key, digest_size=16, person=b"singulate-seal").digest()
+    return tag + body
+
+
+def unseal_bytes(secret: str, label: str, sealed: bytes) -> bytes:
+    """The bytes ``seal_bytes`` sealed; ``SealError`` when the secret or label does not fit."""
+    try:
+        key = _bytes_key(secret, label)
+    except (ValueError, TypeError) as exc:
+        raise SealError(f"not a secret: {exc}") from None
+    tag, body = sealed[:16], sealed[16:]
+    want = hashlib.blake2b(body, key=key, digest_size=16, person=b"singulate-seal").digest()
+    if len(sealed) < 16 or not hmac.compare_digest(tag, want):
+        raise SealError("the sealed bytes do not open with this secret")
+    stream = np.frombuffer(hashlib.shake_256(key + b"|stream").digest(len(body)), np.uint8)
+    return np.bitwise_xor(np.frombuffer(body, np.uint8), stream).tobytes()
 
 
 def seal_attempt(record: dict, secret: str) -> dict:

@@ -2,11 +2,19 @@
 
 Frames are too big for the log's JSON lines (0.9 MB a 640 x 480 frame), so
 they go into ``<session>/frames/<name>.npz`` (numpy's zip of raw arrays, no
-pickle: ``frame`` (n, h, w, 3) uint8 RGB and ``t_mono`` (n,) float64,
-deflate-compressed), and the record that owns them (an ``episode``, later an
-``attempt``) carries a reference::
+pickle: ``frame`` (n, h, w, 3) uint8 RGB and ``t_mono`` (n,) float64; stored
+without compression: a camera's noisy frames deflate to only ~0.6 of their
+size at ~20 MB/s, too slow between two grasps), and the record that owns them
+(an ``episode``, an ``attempt``) carries a reference::
 
     "frames": {"file": "frames/<name>.npz", "n": 8, "shape": [480, 640, 3], "sha256": "..."}
+
+An attempt's frames show the gripper's height, so while its trial is sealed
+they are too: ``write_frames(..., seal=(secret, label))`` encrypts the file
+with the trial's secret (``analysis.allocation.seal_bytes``; the reference,
+inside the attempt's sealed fields, says ``"sealed": true``), and
+``read_frames(..., secret=...)`` opens it once the experiment's end revealed
+the secret. File names are random, so a name tells nothing either.
 
 Crash-safe like the log: :func:`write_frames` writes to a temporary name,
 fsyncs, renames and fsyncs the folder *before* the caller appends the record,
@@ -19,6 +27,7 @@ names (:class:`FramesError`), never a crash.
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 import re
 import uuid
@@ -49,8 +58,12 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+#: The first bytes of a sealed frames file (then the sealed npz: ``analysis.allocation.seal_bytes``).
+SEALED_MAGIC = b"SINGULATE-SEALED-FRAMES/1\n"
+
+
 def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.ndarray,
-                 name: str | None = None) -> dict:
+                 name: str | None = None, seal: tuple[str, str] | None = None) -> dict:
     """Write frames durably beside the session's log; returns the reference for the record.
 
     Parameters
@@ -62,6 +75,9 @@ def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.
         The camera's timestamps of the frames.
     name : str, optional
         File name without ``.npz`` (default: a fresh unique name).
+    seal : (secret, label), optional
+        Encrypt the file with a trial's secret (``label`` names the attempt, e.g.
+        ``frames|<trial>|<n>``): an attempt's frames while its trial is sealed.
     """
     frames = np.asarray(frames)
     t_mono = np.asarray(t_mono, dtype=np.float64)
@@ -82,7 +98,14 @@ def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.
     tmp = folder / f".{name}.npz.tmp"
     try:
         with open(tmp, "wb") as f:
-            np.savez_compressed(f, frame=frames, t_mono=t_mono)
+            if seal is None:
+                np.savez(f, frame=frames, t_mono=t_mono)
+            else:
+                from analysis.allocation import seal_bytes
+
+                plain = io.BytesIO()
+                np.savez(plain, frame=frames, t_mono=t_mono)
+                f.write(SEALED_MAGIC + seal_bytes(seal[0], seal[1], plain.getvalue()))
             f.flush()
             os.fsync(f.fileno())
         digest = _sha256(tmp)
@@ -95,8 +118,11 @@ def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         raise FramesError(f"cannot write frames to {final}: {exc.strerror or exc}") from None
-    return {"file": f"{FRAMES_DIR}/{final.name}", "n": int(frames.shape[0]),
-            "shape": [int(s) for s in frames.shape[1:]], "sha256": digest}
+    ref = {"file": f"{FRAMES_DIR}/{final.name}", "n": int(frames.shape[0]),
+           "shape": [int(s) for s in frames.shape[1:]], "sha256": digest}
+    if seal is not None:
+        ref.update(sealed=True, label=seal[1])
+    return ref
 
 
 def _resolve(session_dir: Path, ref) -> Path:
@@ -108,11 +134,14 @@ def _resolve(session_dir: Path, ref) -> Path:
     return session_dir / rel
 
 
-def read_frames(session_dir: str | os.PathLike, ref: dict, verify: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def read_frames(session_dir: str | os.PathLike, ref: dict, verify: bool = True,
+                secret: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The frames a record refers to: ``(frames (n, h, w, 3) uint8, t_mono (n,))``.
 
-    Raises :class:`FramesError` naming the file when it is missing, its
-    checksum (``verify``) or its arrays do not match the reference.
+    A sealed file (an attempt's) needs its trial's ``secret`` (revealed by the
+    experiment's end). Raises :class:`FramesError` naming the file when it is
+    missing, sealed without the secret, its checksum (``verify``) or its arrays
+    do not match the reference.
     """
     session_dir = Path(session_dir)
     path = _resolve(session_dir, ref)
@@ -121,7 +150,10 @@ def read_frames(session_dir: str | os.PathLike, ref: dict, verify: bool = True) 
     if verify and ref.get("sha256") and _sha256(path) != ref["sha256"]:
         raise FramesError(f"{path}: checksum differs from the log's (file changed or damaged)")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        source = path
+        if ref.get("sealed") or _is_sealed(path):
+            source = io.BytesIO(_unsealed(path, ref, secret))
+        with np.load(source, allow_pickle=False) as z:
             frames, t_mono = z["frame"], z["t_mono"]
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
         raise FramesError(f"{path}: not a frames file ({exc.__class__.__name__}: {exc})") from None
@@ -130,6 +162,25 @@ def read_frames(session_dir: str | os.PathLike, ref: dict, verify: bool = True) 
             or (shape is not None and list(frames.shape[1:]) != list(shape)) or t_mono.shape != frames.shape[:1]):
         raise FramesError(f"{path}: holds {frames.shape} {frames.dtype}, the log says n={n} shape={shape}")
     return frames, t_mono
+
+
+def _is_sealed(path: Path) -> bool:
+    with open(path, "rb") as f:
+        return f.read(len(SEALED_MAGIC)) == SEALED_MAGIC
+
+
+def _unsealed(path: Path, ref: dict, secret: str | None) -> bytes:
+    from analysis.allocation import SealError, unseal_bytes
+
+    if secret is None:
+        raise FramesError(f"{path}: sealed until its experiment ends (the trial's secret opens it)")
+    data = path.read_bytes()
+    if not data.startswith(SEALED_MAGIC):
+        raise FramesError(f"{path}: not a sealed frames file")
+    try:
+        return unseal_bytes(secret, str(ref.get("label", "")), data[len(SEALED_MAGIC):])
+    except SealError as exc:
+        raise FramesError(f"{path}: {exc}") from None
 
 
 def orphans(session_dir: str | os.PathLike, records) -> list[Path]:

@@ -78,6 +78,9 @@ class ImageConfig:
         threads wait for each other at every layer (one frame at 112 px took
         a median 293 ms with two threads and 53 ms with one at load 7; an
         idle machine gains from two, ``--threads 2``).
+    bf16 : bool
+        Train in mixed precision (bfloat16 arithmetic, float32 weights: ``torch.autocast``):
+        2.6x faster a frame at 112 px on this machine's CPU (AMX); the paper trained in float32.
     """
 
     crop: int = 360
@@ -91,6 +94,7 @@ class ImageConfig:
     val_fraction: float = 0.2
     seed: int = 0
     threads: int = 1
+    bf16: bool = False
 
     def check(self) -> "ImageConfig":
         if not 0 < self.size <= self.resize:
@@ -149,7 +153,7 @@ class ImageModel:
     ``predict(frames)`` gives one class per frame, ``decide(frames)`` the
     window decision (the mode, ties to the fewest layers, as the tactile
     model's), ``window()`` a :class:`WindowDecider` that classifies frames
-    as they arrive.
+    as they arrive (every frame of the window counts).
     """
 
     kind = MODEL_KIND
@@ -286,37 +290,39 @@ def network_input(prepared, config: ImageConfig, device, train: bool = False, ge
 class WindowDecider:
     """Classifies a decision window's frames as they arrive, on a worker thread.
 
-    ``add(frames)`` while the window is open; ``decide()`` after it closed
-    returns the mode over the frames classified. A classifier that keeps up
-    with the camera has at most the last frame or two left then. One that
-    cannot (ResNet-18 at 224 px on two busy CPU cores against 50 frames/s)
-    would make the decision wait for its backlog, so by default ``decide``
-    drops the backlog but the newest frame (``skipped`` counts them) and waits
-    only for the batch in flight and that frame; ``decide(keep_all=True)``
-    waits for every frame. One window per decider; ``close()`` (or
-    ``decide``) ends the worker.
+    ``add(frames, t_mono)`` while the window is open (e.g. from the camera
+    recorder's thread); ``decide(t0, t1)`` after it closed returns the mode over
+    every frame added with ``t0 <= t < t1`` (all frames added without times
+    count). Every frame of the window counts: the worker classifies in batches
+    of whatever is pending (up to ``max_batch``), so a classifier that keeps up
+    with the camera has at most the last batch left when the window closes,
+    and the decision waits only for that (``bench/bench_image.py`` measures the
+    latency). One window per decider; ``close()`` (or ``decide``) ends the worker.
     """
 
     def __init__(self, model: ImageModel, max_batch: int = 4):
         self.model, self.max_batch = model, int(max_batch)
-        self._pending: list[np.ndarray] = []
-        self._preds: list[np.ndarray] = []
+        self._pending: list[tuple[np.ndarray, float]] = []
+        self._done: list[tuple[np.ndarray, np.ndarray]] = []   # (times, predictions) per batch
         self._cv = threading.Condition()
         self._closed = False
         self._busy = False
-        self.skipped = 0
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._work, name="image-window", daemon=True)
         self._thread.start()
 
-    def add(self, frames) -> None:
+    def add(self, frames, t_mono=None) -> None:
+        """Frames (n, h, w, 3) uint8 (or one frame) and their times (n,) on the camera's clock."""
         frames = np.asarray(frames)
         if frames.ndim == 3:
             frames = frames[None]
+        times = np.full(len(frames), np.nan) if t_mono is None else np.asarray(t_mono, np.float64).reshape(-1)
+        if len(times) != len(frames):
+            raise ValueError(f"{len(frames)} frames but {len(times)} times")
         with self._cv:
             if self._closed:
                 raise RuntimeError("this window is decided already")
-            self._pending.extend(frames)
+            self._pending.extend(zip(frames, times))
             self._cv.notify()
 
     def _work(self) -> None:
@@ -330,24 +336,23 @@ class WindowDecider:
                 del self._pending[:self.max_batch]
                 self._busy = True
             try:
-                pred = self.model.predict(np.stack(take))
+                pred = self.model.predict(np.stack([f for f, _ in take]))
             except BaseException as exc:  # handed to decide()
                 pred = None
                 self.error = exc
             with self._cv:
                 if pred is not None:
-                    self._preds.append(pred)
+                    self._done.append((np.array([t for _, t in take]), pred))
                 self._busy = False
                 self._cv.notify_all()
 
-    def decide(self, timeout: float | None = None, keep_all: bool = False) -> Decision:
-        """The mode over the frames classified (all of them with ``keep_all``); ``TimeoutError`` after ``timeout`` s."""
+    def decide(self, t0: float | None = None, t1: float | None = None,
+               timeout: float | None = None) -> Decision:
+        """The mode over the window's frames (``t0 <= t < t1``; every frame added when not given),
+        once all are classified; ``TimeoutError`` after ``timeout`` s."""
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._cv:
             self._closed = True
-            if not keep_all and len(self._pending) > 1:
-                self.skipped += len(self._pending) - 1
-                del self._pending[:-1]
             self._cv.notify_all()
             while (self._pending or self._busy) and self.error is None:
                 left = None if deadline is None else deadline - time.monotonic()
@@ -356,7 +361,14 @@ class WindowDecider:
                 self._cv.wait(left)
             if self.error is not None:
                 raise self.error
-            pred = np.concatenate(self._preds) if self._preds else np.empty(0, np.int64)
+            times = np.concatenate([t for t, _ in self._done]) if self._done else np.empty(0)
+            pred = np.concatenate([p for _, p in self._done]) if self._done else np.empty(0, np.int64)
+        keep = np.ones(len(pred), bool)
+        if t0 is not None:
+            keep &= np.isnan(times) | (times >= t0)
+        if t1 is not None:
+            keep &= np.isnan(times) | (times < t1)
+        pred = pred[keep]
         if pred.size == 0:
             raise ValueError("decide: the window holds no frames")
         return _decision(pred)
@@ -548,7 +560,9 @@ def train_image_model(frame_set, config: ImageConfig = PAPER, pretrained: str | 
                 break
             idx = order[i:i + config.batch]
             x = model._input(x_all[idx], train=True, generator=gen)
-            loss = nnF.cross_entropy(model.net(x), labels[idx].to(dev))
+            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=config.bf16):
+                logits = model.net(x)
+            loss = nnF.cross_entropy(logits.float(), labels[idx].to(dev))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -573,6 +587,7 @@ def train_image_model(frame_set, config: ImageConfig = PAPER, pretrained: str | 
                       "training": {**frame_set.summary(), "train_episodes": report.train_episodes,
                                    "val_episodes": report.val_episodes, "epochs": len(report.history),
                                    "batch": config.batch, "lr": config.lr, "flip": config.flip,
+                                   "bf16": config.bf16,
                                    "seed": config.seed, "pretrained": loaded, "seconds": round(report.seconds, 1),
                                    "history": report.history},
                       "val": {"confusion": report.val_confusion, "classes": list(LAYER_CLASSES),

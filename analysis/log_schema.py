@@ -24,7 +24,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from analysis.vocabulary import (ACTIONS, EXPERIMENT_ENDS, LABELS, METHODS, NEXT_STEPS, OUTCOMES,
+from analysis.vocabulary import (ACTIONS, EXPERIMENT_ENDS, LABELS, METHODS, NEXT_STEPS, OUTCOMES, SENSORS,
                                  RECORD_TYPES, check_outcome)
 
 __all__ = ["RecordError", "Field", "SCHEMAS", "MAX_DEPTH", "check_record", "record_problem"]
@@ -259,6 +259,9 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "sim_truth": opt(nullable(mapping)),
         "sim_truth_after_lift": opt(nullable(mapping)),
         "final_lift_interrupted": opt(text),
+        "classifier": opt(nullable(one_of(SENSORS))),   # which classifier's decision steered it
+        "n_frames": opt(integer(0)),   # camera frames the image classifier decided on
+        "frames": opt(frames_ref),     # the window's camera frames beside the log
         "next": opt(one_of(NEXT_STEPS)),
         "sealed": opt(text),          # the method-telling fields, encrypted until the reveal
     },

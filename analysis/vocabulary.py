@@ -31,6 +31,8 @@ __all__ = [
     "RANDOM",
     "FIXED",
     "TACTILE_METHODS",
+    "SENSORS",
+    "SENSOR_OF",
     "ACTIONS",
     "NEXT_STEPS",
     "EXPERIMENT_ENDS",
@@ -133,6 +135,12 @@ FIXED = frozenset({FIXED_OPEN_LOOP})
 
 #: The methods that need no camera, in paper order: the station's default experiment.
 TACTILE_METHODS = tuple(m for m in METHODS if m not in IMAGE)
+
+#: Which classifier decides an attempt: the skin's (its readings) or the camera's (its frames).
+SENSORS = ("tactile", "image")
+#: The classifier each method's window decision comes from (None: Fixed-Open-Loop, no feedback).
+SENSOR_OF: dict[str, str | None] = {FIXED_OPEN_LOOP: None, RANDOM_IMAGE: "image", RANDOM_TACTILE: "tactile",
+                                    FEEDBACK_IMAGE: "image", FEEDBACK_TACTILE: "tactile"}
 
 #: What an attempt ended with (``attempt.action``): the final lift, a step
 #: deeper or shallower, a new random height, or attempts exhausted.

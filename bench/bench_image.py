@@ -108,24 +108,21 @@ def main(argv=None) -> int:
         ts.append(time.perf_counter() - t)
     print(f"decide({WINDOW_FRAMES} frames) after the window:  {med(ts):8.1f} ms")
 
-    for keep_all in (True, False):
-        lat, left, skipped = [], [], []
-        for _ in range(args.windows):
-            w = model.window(max_batch=2)
-            t_next = time.perf_counter()
-            for f in frames:
-                t_next += FRAME_PERIOD_S
-                time.sleep(max(0.0, t_next - time.perf_counter()))
-                w.add(f)
-            t_end = time.perf_counter()
-            left.append(len(w._pending))
-            w.decide(timeout=60, keep_all=keep_all)
-            lat.append(time.perf_counter() - t_end)
-            skipped.append(w.skipped)
-        print(f"WindowDecider ({'every frame' if keep_all else 'backlog dropped'}), a frame every "
-              f"{1000 * FRAME_PERIOD_S:.0f} ms: window end -> decision median {med(lat):.1f} ms, "
-              f"max {1000 * max(lat):.1f} ms; waiting at the end: median {statistics.median(left):.0f} frames; "
-              f"classified median {WINDOW_FRAMES - statistics.median(skipped):.0f} of {WINDOW_FRAMES}")
+    lat, left = [], []
+    for _ in range(args.windows):
+        w = model.window(max_batch=4)
+        t_next = time.perf_counter()
+        for f in frames:
+            t_next += FRAME_PERIOD_S
+            time.sleep(max(0.0, t_next - time.perf_counter()))
+            w.add(f)
+        t_end = time.perf_counter()
+        left.append(len(w._pending))
+        w.decide(timeout=60)
+        lat.append(time.perf_counter() - t_end)
+    print(f"WindowDecider (every frame), a frame every {1000 * FRAME_PERIOD_S:.0f} ms: window end -> "
+          f"decision median {med(lat):.1f} ms, max {1000 * max(lat):.1f} ms; waiting at the end: "
+          f"median {statistics.median(left):.0f} frames")
 
     x = model.prepare(sim_frames(min(args.train_frames, 16)))
     x = np.concatenate([x] * int(np.ceil(args.train_frames / len(x))))[:args.train_frames]

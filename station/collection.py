@@ -1,8 +1,9 @@
 """Training episodes: collect them, label, relabel, discard, restore, undo.
 
 An episode is the paper's protocol at the nominal height for its intended
-layers (± ``episode_jitter``), with 1 s of readings while closed; its record
-is written at once, unlabelled. Every label, discard and restore is a new
+layers (± ``episode_jitter``), with 1 s of readings while closed (and, when a
+camera films, ``EPISODE_FRAMES`` of its frames beside the log: the image
+classifier's training set); its record is written at once, unlabelled. Every label, discard and restore is a new
 record (the log is never edited), and ``undo`` writes the inverse of the
 last one.
 """
@@ -17,7 +18,7 @@ from typing import Callable, Iterator, Sequence
 
 from analysis.vocabulary import LABELS
 from station.events import EngineEvent, EpisodeRecorded, EpisodeUpdated, Progress
-from station.grasp import EPISODE_S, GraspSteps
+from station.grasp import EPISODE_FRAMES, EPISODE_S, GraspSteps
 from station.policies import Heights
 from station.rig import NotSimulated, RigInterrupted
 from station.run_control import EngineError, Run, RunControl
@@ -40,13 +41,17 @@ class Collection:
         Cloth of new episodes.
     rng : random.Random
         Draws the episode heights and shuffles batches.
+    save_frames : callable, optional
+        ``save_frames(run, frames) -> reference or None`` writes camera frames beside
+        the log (``Engine.save_frames``); without it no frames are kept.
     """
 
     def __init__(self, steps: GraspSteps, control: RunControl, append: Callable[[dict], int],
                  emit: Callable[[EngineEvent], None], heights: Heights, cloth: str,
-                 rng: random.Random):
+                 rng: random.Random, save_frames: Callable | None = None):
         self.steps, self.control = steps, control
         self._append, self._emit = append, emit
+        self._save_frames = save_frames
         self.heights = heights
         self.cloth = cloth
         self._rng = rng
@@ -88,12 +93,17 @@ class Collection:
     def _episode(self, run: Run, intended: int, height: float, cloth: str) -> EpisodeView:
         baseline = self.steps.approach_and_close(run, height)
         readings = self.steps.record(run, EPISODE_S)
+        # the camera keeps only its last seconds: take the frames before the release
+        frames = self.steps.frames(run, readings, EPISODE_FRAMES) if self._save_frames else None
         truth = self.steps.truth()
         self.steps.release(run)
         record = {"type": "episode", "cloth": cloth, "intended_layers": intended,
                   "height_m": height, "label": None, "readings": readings.as_record(),
                   "baseline": baseline.as_record(), "t_close": readings.t_start,
                   "t_open": readings.t_end, "gaps": readings.gaps}
+        ref = self._save_frames(run, frames) if frames is not None and len(frames) else None
+        if ref is not None:      # written durably before the record that refers to it
+            record["frames"] = ref
         if truth is not None:
             record["sim_truth"] = truth
         eid = self._append(record)

@@ -2,9 +2,11 @@
 
 The operator station (Textual UI), the headless runner and the simulation
 studies all drive the robot through one ``Engine``. It owns a ``Rig``
-(``station.rig``), a session log (``analysis.logs.SessionLog``) and a
-classifier (``analysis.classifier.load_model``), and its parts write every
-step to the log as it happens: the log is the single source of truth.
+(``station.rig``), a session log (``analysis.logs.SessionLog``), the tactile
+classifier (``analysis.classifier.load_model``) and the image classifier
+(``analysis.image_model.load_image_model``), and its parts write every step
+to the log as it happens (camera frames beside it, ``analysis.frames``): the
+log is the single source of truth.
 
 The parts, each one job:
 
@@ -75,6 +77,8 @@ class Engine:
         The station config (``[heights]`` is read).
     model : optional
         A classifier from ``analysis.classifier.load_model``.
+    image_model : optional
+        An image classifier from ``analysis.image_model.load_image_model`` (the image methods).
     seed : int, optional
         Seeds the episode heights and batch orders.
     cloth : str, optional
@@ -85,7 +89,7 @@ class Engine:
     """
 
     def __init__(self, rig: Rig, log, *, config: Mapping | None = None, model=None,
-                 seed: int | None = None, cloth: str | None = None,
+                 image_model=None, seed: int | None = None, cloth: str | None = None,
                  control: RunControl | None = None):
         self.rig = rig
         self.log = log
@@ -96,11 +100,13 @@ class Engine:
         self.subscribers = Subscribers()
         self.control = control if control is not None else RunControl(rig)
         self.steps = GraspSteps(rig, self.heights, self._emit, self.control)
+        # frames go beside a log on disk; a study's log in memory keeps none
+        save = self.save_frames if getattr(log, "path", None) is not None and rig.has_camera else None
         self.collection = Collection(self.steps, self.control, self._append, self._emit,
-                                     self.heights, self.cloth, random.Random(seed))
+                                     self.heights, self.cloth, random.Random(seed), save)
         self.experiments = Experiments(self.steps, self.control, self._append,
                                        lambda: log.records, self._emit, self.heights, self.cloth,
-                                       model)
+                                       model, image_model, save)
         # the sealed allocations' keys: beside the logs folder for a session on disk
         # (``analysis.allocation.KeyStore``), in memory for a study's
         folder = getattr(log, "path", None)
@@ -113,7 +119,7 @@ class Engine:
     @classmethod
     def create(cls, logs_dir: str | Path, rig: Rig, *, cloth: str = "gray_towel",
                operator: str = "", config: Mapping | None = None, model=None,
-               seed: int | None = None, session_id: str | None = None,
+               image_model=None, seed: int | None = None, session_id: str | None = None,
                control: RunControl | None = None) -> "Engine":
         """Start a new session under ``logs_dir`` and an engine writing to it."""
         from analysis.logs import SessionLog
@@ -122,11 +128,12 @@ class Engine:
         if session_id:
             kwargs["session_id"] = session_id
         log = SessionLog.create(Path(logs_dir), **kwargs)
-        return cls(rig, log, config=config, model=model, seed=seed, cloth=cloth, control=control)
+        return cls(rig, log, config=config, model=model, image_model=image_model, seed=seed,
+                   cloth=cloth, control=control)
 
     @classmethod
     def resume(cls, session_dir: str | Path, rig: Rig, *, config: Mapping | None = None,
-               model=None, seed: int | None = None,
+               model=None, image_model=None, seed: int | None = None,
                control: RunControl | None = None) -> "Engine":
         """Reopen a session and continue where it stopped.
 
@@ -140,7 +147,8 @@ class Engine:
         from analysis.session_state import fold_session
 
         log = SessionLog.open(Path(session_dir))
-        engine = cls(rig, log, config=config, model=model, seed=seed, control=control)
+        engine = cls(rig, log, config=config, model=model, image_model=image_model, seed=seed,
+                     control=control)
         state = fold_session(log.records, engine.session_id)   # the analysis' own reducer
         engine.collection.restore(state)
         engine.experiments.restore(state)
@@ -155,6 +163,14 @@ class Engine:
     @model.setter
     def model(self, model) -> None:
         self.experiments.model = model
+
+    @property
+    def image_model(self):
+        return self.experiments.image_model
+
+    @image_model.setter
+    def image_model(self, model) -> None:
+        self.experiments.image_model = model
 
     @property
     def state(self) -> str:
@@ -182,6 +198,26 @@ class Engine:
         except LogWriteError as exc:
             self.control.pause(None, "log", str(exc), retry=self.log.retry)
             return exc.record_id
+
+    def save_frames(self, run, frames, seal: tuple[str, str] | None = None) -> dict | None:
+        """Write camera frames beside the log (``analysis.frames``), durably, before the record
+        that refers to them; returns the reference. When they cannot be written (the disk is
+        full, the folder read-only) the run pauses with the reason and holds them: continuing
+        writes them, so nothing is lost."""
+        from analysis.frames import FramesError, write_frames
+
+        folder = getattr(self.log, "path", None)
+        if folder is None or frames is None or len(frames) == 0:
+            return None
+        written: dict = {}
+
+        def write() -> None:
+            written["ref"] = write_frames(folder, frames.frames, frames.t_mono, seal=seal)
+        try:
+            write()
+        except FramesError as exc:
+            self.control.pause(run, "log", f"{exc}; the frames are held (r writes them)", retry=write)
+        return written.get("ref")
 
     def close(self) -> None:
         """Close the log (if it has ``close``); the rig and its control are the caller's."""

@@ -14,10 +14,16 @@ abandons the experiment, ``experiment_end`` reveals the key and every trial's
 method (``ExperimentEnded``). ``run_experiment`` is that loop for the headless
 runner and the studies.
 
+The tactile methods decide on the ReSkin's readings (``model``), the image
+methods on the camera's frames (``image_model``, classified as they arrive:
+``analysis.image_model.WindowDecider``); with a camera and a log on disk every
+attempt's frames go beside the log, whatever the method, sealed with the trial.
+
 Blinding: until the experiment ends, no record in plain text, no view and no
 event carries a method or a height: ``TrialView.method`` is ``None`` and an
 ``AttemptView`` of a sealed trial has no height and says only again / lift /
-stop (``docs/station.md``, "Blinding").
+stop, and no votes when the experiment mixes tactile and image methods (their
+counts, readings or frames, would tell them apart) (``docs/station.md``, "Blinding").
 """
 
 from __future__ import annotations
@@ -30,14 +36,14 @@ from typing import Callable, Mapping, Sequence
 from analysis.session_state import INTERRUPTED_REASON
 from analysis import allocation as sealing
 from analysis.schedule import Allocation
-from analysis.vocabulary import check_outcome, paper_outcome
+from analysis.vocabulary import IMAGE, SENSOR_OF, TACTILE, check_outcome, paper_outcome
 from station.events import (AttemptMade, EngineEvent, ExperimentEnded, ExperimentStarted,
                             OutcomeRecorded, Step, TrialAborted, TrialFinished, TrialInterrupted,
                             TrialStarted)
 from station.grasp import DECISION_S, GraspSteps
 from station.judge import Judgement, judge
-from station.policies import POLICIES, TACTILE_METHODS, Heights, Policy, make_policy
-from station.rig import NotSimulated, Readings, RigInterrupted, RigUnavailable
+from station.policies import IMAGE_SENSOR, POLICIES, TACTILE_SENSOR, TACTILE_METHODS, Heights, Policy, make_policy
+from station.rig import Frames, NotSimulated, Readings, RigInterrupted, RigUnavailable
 from station.run_control import EngineError, Run, RunControl
 from analysis.schedule import TrialSchedule
 from station.views import OPEN_STATES, AttemptView, ExperimentView, TrialView
@@ -63,6 +69,12 @@ class _Experiment:
     @property
     def next_index(self) -> int:
         return self.allocation.next_index if self.allocation is not None else len(self.trials)
+
+    @property
+    def votes_tell(self) -> bool:
+        """Whether an attempt's votes would tell its method: tactile methods count ~180
+        readings a window, image methods ~22 frames."""
+        return bool(set(self.methods) & TACTILE) and bool(set(self.methods) & IMAGE)
 
     @property
     def finished(self) -> bool:
@@ -103,7 +115,8 @@ class _Trial:
     def view(self) -> TrialView:
         exp = self.experiment
         revealed = exp.ended is not None
-        attempts = tuple(self.attempts) if revealed else tuple(a.sealed() for a in self.attempts)
+        attempts = tuple(self.attempts) if revealed else tuple(a.sealed(votes=not exp.votes_tell)
+                                                               for a in self.attempts)
         of = len(exp.allocation) if exp.allocation is not None else len(exp.trials)
         return TrialView(self.trial_id, exp.experiment_id, self.index + 1, of,
                          exp.target_k, exp.cloth, self.state, attempts,
@@ -133,6 +146,31 @@ def window_decision(model, readings: Readings, baseline: Readings | None = None
     return int(d.mode), [int(p) for p in d.predictions], tuple(int(c) for c in d.counts)
 
 
+def image_window_decision(decider, window: Readings) -> tuple[int, list[int], tuple[int, ...]]:
+    """The image model's decision over the camera frames of ``window`` (a ``WindowDecider`` fed
+    while it was recorded): the mode over every frame with ``t_start <= t < t_end``.
+
+    Raises ``RigUnavailable("camera", ...)`` when the window holds no frame (the camera is not
+    streaming): the run pauses until it is back and the grasp is redone."""
+    try:
+        d = decider.decide(window.t_start, window.t_end, timeout=30.0)
+    except ValueError:
+        raise RigUnavailable("camera", "no camera frames in the decision window "
+                                       "(is the camera daemon streaming?)") from None
+    except TimeoutError as exc:
+        raise EngineError(f"the image classifier cannot decide this attempt: {exc}") from None
+    return int(d.mode), [int(p) for p in d.predictions], tuple(int(c) for c in d.counts)
+
+
+#: What the operator is told when an experiment needs an image classifier and none is loaded.
+NO_IMAGE_MODEL = ("the image methods need an image classifier: load one with ctrl+o (or --model "
+                  "FILE.safetensors), or train one on episodes with camera frames: singulate analysis "
+                  "train-image --logs logs --out models/image.safetensors (in the simulator, "
+                  "ctrl+o then i bootstraps one)")
+NO_CAMERA = ("the image methods need the camera: enable [daemons.camera] in the config and start "
+             "its daemon")
+
+
 # ---------------------------------------------------------------- experiments
 
 
@@ -153,16 +191,24 @@ class Experiments:
         The default cloth of new experiments.
     model : optional
         The tactile classifier (``analysis.classifier.load_model``).
+    image_model : optional
+        The image classifier (``analysis.image_model.load_image_model``).
+    save_frames : callable, optional
+        ``save_frames(run, frames, seal) -> reference or None`` writes camera frames beside the
+        log (``Engine.save_frames``); without it an attempt's frames are classified, not kept.
     """
 
     def __init__(self, steps: GraspSteps, control: RunControl, append: Callable[[dict], int],
                  records: Callable[[], Sequence[dict]], emit: Callable[[EngineEvent], None],
-                 heights: Heights, cloth: str, model=None):
+                 heights: Heights, cloth: str, model=None, image_model=None,
+                 save_frames: Callable | None = None):
         self.steps, self.control = steps, control
         self._append, self._records, self._emit = append, records, emit
         self.heights = heights
         self.cloth = cloth
         self.model = model
+        self.image_model = image_model
+        self._save_frames = save_frames
         self._seed_source = random.Random()  # experiment seeds when none given
         #: where the experiments' allocation keys wait for their reveal (the engine sets the
         #: station's, beside the logs folder; in memory by default)
@@ -178,9 +224,21 @@ class Experiments:
 
     @property
     def methods(self) -> tuple[str, ...]:
-        """The methods this station can run now (a tactile method needs a classifier)."""
-        return tuple(m for m, policy in POLICIES.items()
-                     if self.model is not None or not policy.uses_feedback)
+        """The methods this station can run now (a tactile method needs the tactile classifier,
+        an image method the image classifier and a camera)."""
+        return tuple(m for m in POLICIES if self._missing(m) is None)
+
+    def _missing(self, method: str) -> str | None:
+        """Why ``method`` cannot run now (the way out in the operator's words), or None."""
+        sensor = SENSOR_OF[method]
+        if sensor == IMAGE_SENSOR:
+            if not self.steps.rig.has_camera:
+                return NO_CAMERA
+            return NO_IMAGE_MODEL if self.image_model is None else None
+        if sensor is not None and self.model is None:
+            return ("the tactile methods need a classifier: load a model (or bootstrap one) "
+                    "before starting the experiment")
+        return None
 
     @property
     def current(self) -> ExperimentView | None:
@@ -235,10 +293,11 @@ class Experiments:
         """
         if target_k not in (1, 2):
             raise ValueError(f"target_k must be 1 or 2, got {target_k!r}")
-        policies = [make_policy(m, target_k, self.heights) for m in methods]  # unknown -> ValueError
-        if self.model is None and any(p.uses_feedback for p in policies):
-            raise EngineError("the tactile methods need a classifier: load a model "
-                              "(or bootstrap one) before starting the experiment")
+        for m in methods:
+            make_policy(m, target_k, self.heights)    # an unknown method -> ValueError
+        missing = next((why for why in map(self._missing, methods) if why), None)
+        if missing:
+            raise EngineError(missing)
         if seed is None:
             seed = self._seed_source.getrandbits(31)
         with self._lock:
@@ -321,9 +380,10 @@ class Experiments:
                 raise EngineError("begin_trial() first (the operator confirms the cloth)")
         policy = make_policy(trial.method, trial.experiment.target_k,
                              trial.experiment.heights, random.Random(trial.policy_seed))
-        if policy.uses_feedback and self.model is None:
-            # said without naming the method: any tactile method needs the model
-            raise EngineError("no classifier loaded: load a model (or bootstrap one) first")
+        if self._missing(trial.method):
+            # said without naming the method: the experiment's methods need both classifiers
+            raise EngineError("a classifier this experiment needs is not loaded (ctrl+o loads it): "
+                              + ", ".join(sorted({SENSOR_OF[m] for m in trial.experiment.methods} - {None})))
         with self.control.running("trial") as run:
             trial.state = "running"
             try:
@@ -349,15 +409,23 @@ class Experiments:
         height = policy.next_height(None)
         while height is not None:
             n = len(trial.attempts) + 1
-            baseline, window, truth = control.with_pause(run, lambda: self._one_grasp(run, height))
+            baseline, window, frames, truth, decided = control.with_pause(
+                run, lambda: self._one_grasp(run, height, policy.sensor == IMAGE_SENSOR))
             self._emit(Step("decide"))
-            decision, preds, counts = window_decision(self.model, window, baseline)
+            if decided is not None:
+                decision, preds, counts = decided
+            else:
+                decision, preds, counts = window_decision(self.model, window, baseline)
             next_h = policy.next_height(decision)
             action = policy.last_action or "stop"
             record = {"type": "attempt", "trial": trial.trial_id, "n": n, "height_m": height,
                       "predictions": preds, "counts": list(counts),
                       "decision": decision, "action": action, "n_readings": len(window),
-                      "gaps": window.gaps}
+                      "gaps": window.gaps,
+                      "classifier": IMAGE_SENSOR if decided is not None else (
+                          TACTILE_SENSOR if decision is not None else None)}
+            if decided is not None:
+                record["n_frames"] = len(preds)
             if truth is not None:
                 record["sim_truth"] = truth
             final_truth = None
@@ -373,6 +441,11 @@ class Experiments:
                     record["sim_truth_after_lift"] = final_truth
             else:
                 control.with_pause(run, lambda: steps.open(run))
+            if frames is not None and len(frames) and self._save_frames is not None:
+                # written (sealed with the trial: a frame shows the height) before the record
+                ref = self._save_frames(run, frames, (trial.secret, f"frames|{trial.trial_id}|{n}"))
+                if ref is not None:
+                    record["frames"] = ref
             self._append(sealing.seal_attempt(record, trial.secret))
             attempt = AttemptView(n, height, decision, counts, action, len(window))
             with self._lock:
@@ -385,10 +458,25 @@ class Experiments:
         if not trial.lifted:
             control.with_pause(run, lambda: steps.start_pose(run))
 
-    def _one_grasp(self, run: Run, height: float) -> tuple[Readings, Readings, dict | None]:
+    def _one_grasp(self, run: Run, height: float, image: bool):
+        """One grasp at ``height``: (baseline, window, its frames or None, truth, the image decision
+        or None). An image method's frames are classified while the window is recorded."""
         baseline = self.steps.approach_and_close(run, height)
-        window = self.steps.record(run, DECISION_S)
-        return baseline, window, self.steps.truth()
+        rig = self.steps.rig
+        keep = self._save_frames is not None and rig.has_camera     # every attempt alike
+        decider = self.image_model.window() if image else None
+        unwatch = rig.watch_frames(decider.add) if decider is not None else (lambda: None)
+        try:
+            window = self.steps.record(run, DECISION_S)
+            frames = self.steps.frames(run, window) if keep or image else None
+        except BaseException:
+            if decider is not None:
+                decider.close()
+            raise
+        finally:
+            unwatch()
+        decided = image_window_decision(decider, window) if decider is not None else None
+        return baseline, window, frames, self.steps.truth(), decided
 
     def release(self) -> None:
         """Open the gripper and go back to the start pose (after the operator inspected the grasp)."""

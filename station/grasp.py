@@ -12,13 +12,17 @@ from typing import Callable
 
 from station.events import EngineEvent, Step
 from station.policies import Heights
-from station.rig import NotSimulated, Readings, Rig
+from station.rig import Frames, NotSimulated, Readings, Rig
 from station.run_control import Run, RunControl
 
 #: Durations on the skin's clock (s).
 BASELINE_S = 0.1       # pre-contact readings kept for tare
 EPISODE_S = 1.0        # readings recorded while closed in a training episode
-DECISION_S = 0.45      # the attempt's decision window (~160 readings at 400 Hz)
+DECISION_S = 0.45      # the attempt's decision window (~160 readings at 400 Hz, ~22 frames at 50/s)
+#: Camera frames kept of a training episode's second, evenly spaced: the grasp is still, so
+#: neighbouring frames differ by sensor noise only (0.9 MB each at 640 x 480). A decision
+#: window keeps every frame (the decision was made on all of them).
+EPISODE_FRAMES = 10
 
 #: Ground-truth fields kept in the log (the world's full state is larger).
 TRUTH_FIELDS = ("cloth", "layers_pinched", "layers_held", "slipped", "crumpled",
@@ -73,6 +77,10 @@ class GraspSteps:
 
     def record(self, run: Run, seconds: float) -> Readings:
         return self.step(run, "record", self.rig.record, seconds)
+
+    def frames(self, run: Run, window: Readings, keep: int | None = None) -> Frames | None:
+        """The camera's frames of a recorded window (``keep`` evenly spaced; None: no camera)."""
+        return self.rig.frames(window, keep, cancel=run.cancel)
 
     def final_lift(self, run: Run) -> None:
         self.step(run, "final_lift", self.rig.move, 0.0, 0.0, self.heights.final_lift)

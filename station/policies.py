@@ -19,7 +19,10 @@ from hw_daemons.config import Heights  # noqa: F401  (the config's [heights]: de
 
 # The method names, the station's default methods (no camera) and the actions written in
 # ``attempt`` records are the lab's vocabulary (analysis.vocabulary); re-exported here.
-from analysis.vocabulary import ACTIONS, FEEDBACK_TACTILE, FIXED_OPEN_LOOP, RANDOM_TACTILE, TACTILE_METHODS
+from analysis.vocabulary import (ACTIONS, FEEDBACK_IMAGE, FEEDBACK_TACTILE, FIXED_OPEN_LOOP, METHODS,
+                                 RANDOM_IMAGE, RANDOM_TACTILE, SENSOR_OF, SENSORS, TACTILE_METHODS)
+
+TACTILE_SENSOR, IMAGE_SENSOR = SENSORS
 
 
 class Policy:
@@ -49,6 +52,11 @@ class Policy:
 
     #: Whether the classifier's decision steers this method (Fixed-Open-Loop: no).
     uses_feedback = True
+    @property
+    def sensor(self) -> str | None:
+        """The classifier whose window decision steers it: ``"tactile"`` (the ReSkin's readings),
+        ``"image"`` (the camera's frames) or ``None`` (no feedback); ``analysis.vocabulary.SENSOR_OF``."""
+        return SENSOR_OF.get(self.name, TACTILE_SENSOR)
 
     def next_height(self, decision: int | None) -> float | None:
         """The next attempt's height, or ``None`` when the trial ends.
@@ -132,11 +140,22 @@ class FeedbackTactile(Policy):
         return round(max(self.height - self.heights.step, low), 6), "deeper"
 
 
-POLICIES: dict[str, type[Policy]] = {
-    FIXED_OPEN_LOOP: FixedOpenLoop,
-    RANDOM_TACTILE: RandomTactile,
-    FEEDBACK_TACTILE: FeedbackTactile,
-}
+class RandomImage(RandomTactile):
+    """Random-Tactile's heights, until the image classifier says k (the paper's baseline)."""
+
+    name = RANDOM_IMAGE
+
+
+class FeedbackImage(FeedbackTactile):
+    """Feedback-Tactile's steps, steered by the image classifier (the paper's baseline)."""
+
+    name = FEEDBACK_IMAGE
+
+
+#: Every method's policy, in the paper's order.
+POLICIES: dict[str, type[Policy]] = {cls.name: cls for cls in sorted(
+    (FixedOpenLoop, RandomImage, RandomTactile, FeedbackImage, FeedbackTactile),
+    key=lambda cls: METHODS.index(cls.name))}
 
 
 def make_policy(method: str, target_k: int, heights: Heights | None = None,

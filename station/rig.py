@@ -23,6 +23,7 @@ from __future__ import annotations
 import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -104,6 +105,47 @@ class Readings:
 
 
 @dataclass
+class Frames:
+    """Camera frames in one time window, ordered by timestamp.
+
+    Attributes
+    ----------
+    frames : ndarray (n, h, w, 3) uint8
+        RGB, as the camera daemon publishes them.
+    t_mono : ndarray (n,) float64
+        The camera's clock: the same as the skin's on one machine (both the system's
+        monotonic clock; the simulated world's clock in the simulator).
+    missed : int
+        Frames known missing inside the window (the stream's gaps, drops).
+    """
+
+    frames: np.ndarray
+    t_mono: np.ndarray
+    missed: int = 0
+
+    @classmethod
+    def empty(cls, shape: tuple[int, int] = (0, 0)) -> "Frames":
+        return cls(np.zeros((0, *shape, 3), np.uint8), np.zeros(0, np.float64))
+
+    def __len__(self) -> int:
+        return int(self.t_mono.shape[0])
+
+    def spaced(self, n: int | None) -> "Frames":
+        """``n`` frames evenly spaced over the window (all of them when ``n`` is None or more)."""
+        if n is None or len(self) <= n:
+            return self
+        keep = spaced_indices(len(self), n)
+        return Frames(self.frames[keep], self.t_mono[keep], self.missed)
+
+
+def spaced_indices(count: int, n: int | None) -> np.ndarray:
+    """Indices of ``n`` of ``count`` items evenly spaced (all when ``n`` is None or more)."""
+    if n is None or count <= n:
+        return np.arange(count)
+    return np.unique(np.linspace(0, count - 1, max(1, int(n))).round().astype(int))
+
+
+@dataclass
 class DaemonState:
     """One daemon's health as the rig sees it."""
 
@@ -178,6 +220,23 @@ class Rig(ABC):
     def health(self) -> list[DaemonState]:
         """Each daemon's liveness (alive / stale / gone)."""
         return []
+
+    # ------------------------------------------------------------ the camera
+
+    #: Whether a camera films the grasps (the image methods decide on its frames).
+    has_camera: bool = False
+
+    def frames(self, window: Readings, keep: int | None = None,
+               cancel: threading.Event | None = None) -> Frames | None:
+        """The camera's frames with ``window.t_start <= t < window.t_end`` (a window ``record``
+        returned), waiting until the camera's stream has passed its end; ``keep`` of them evenly
+        spaced (all by default). ``None`` without a camera."""
+        return None
+
+    def watch_frames(self, callback: Callable[[np.ndarray, np.ndarray], None]) -> Callable[[], None]:
+        """Call ``callback(frames, t_mono)`` with the camera's frames as they arrive (possibly from
+        another thread, while ``record`` waits); returns the function that stops the calls."""
+        return lambda: None
 
     def stop_latched(self) -> bool:
         """Whether the arm's stop is still latched from before (an emergency stop the

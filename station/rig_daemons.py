@@ -4,7 +4,10 @@
 helper thread, so the caller's ``cancel`` token or a heartbeat going ``gone``
 ends the wait at once. Readings come from the recorder's ring buffer
 (``station.recorder``), fed by a subscriber thread; heartbeats feed the
-rig's ``Liveness``, which ``wait_ready`` and ``health`` read.
+rig's ``Liveness``, which ``wait_ready`` and ``health`` read. When the
+camera daemon is enabled, its frames come from a ``FrameRecorder`` on a
+subscriber (and thread) of their own, so 0.9 MB frames never hold up the
+skin's readings.
 """
 
 from __future__ import annotations
@@ -13,8 +16,8 @@ import threading
 import time
 from typing import Callable
 
-from station.recorder import Recorder
-from station.rig import (DaemonState, NotSimulated, Readings, Rig, RigInterrupted, RigRefused,
+from station.recorder import FrameRecorder, Recorder
+from station.rig import (DaemonState, Frames, NotSimulated, Readings, Rig, RigInterrupted, RigRefused,
                          RigUnavailable)
 
 
@@ -43,6 +46,8 @@ class DaemonRig(Rig):
     GRIPPER_BUSY_WAIT_S = 5.0   # longer than any gripper move: the firmware converges in < 2 s
 
     DEVICES = ("franka", "delta", "reskin")
+    #: Optional: enabled in the config, it films every grasp (the image methods need it).
+    CAMERA = "camera"
 
     def __init__(self, config, motion_timeout: float = 20.0, stream_timeout: float = 2.0,
                  keep_s: float = 30.0, simulated: bool | None = None):
@@ -56,7 +61,7 @@ class DaemonRig(Rig):
         self.simulated = _world_answers(config) if simulated is None else bool(simulated)
         self.motion_timeout = motion_timeout
         self.stream_timeout = stream_timeout
-        names = [n for n in config.daemons if n in self.DEVICES]
+        names = [n for n in config.daemons if n in self.DEVICES + (self.CAMERA,)]
         if self.simulated:
             names.append("world")
         missing = [n for n in self.DEVICES if n not in names]
@@ -72,6 +77,11 @@ class DaemonRig(Rig):
         sub = Subscriber([config.endpoint(n, "pub") for n in names], ["reskin"],
                          prefix_topics=["hb."], keys=keys)
         self.recorder = Recorder(keep_s=keep_s, subscriber=sub, liveness=self.liveness).start()
+        self.has_camera = self.CAMERA in names
+        self.camera: FrameRecorder | None = None
+        if self.has_camera:   # the camera's heartbeats come in on the skin's subscriber above
+            cam = Subscriber([config.endpoint(self.CAMERA, "pub")], ["camera"], keys=keys)
+            self.camera = FrameRecorder(subscriber=cam).start()
         self._start_z: float | None = None
         self._t_command: float | None = None
         self._created = time.monotonic()
@@ -191,6 +201,17 @@ class DaemonRig(Rig):
             raise RigUnavailable("reskin", f"no readings for {self.stream_timeout:g} s")
         return out
 
+    def frames(self, window: Readings, keep: int | None = None,
+               cancel: threading.Event | None = None) -> Frames | None:
+        if self.camera is None:
+            return None
+        return self.camera.frames(window.t_start, window.t_end, self.stream_timeout, cancel).spaced(keep)
+
+    def watch_frames(self, callback):
+        if self.camera is None:
+            return lambda: None
+        return self.camera.watch(callback)
+
     def stop(self) -> None:
         """Stop the arm and open the gripper, on connections of their own."""
         from hw_daemons.commands import CommandFailed
@@ -234,6 +255,8 @@ class DaemonRig(Rig):
 
     def close(self) -> None:
         self.recorder.stop()
+        if self.camera is not None:
+            self.camera.stop()
         clients = list(self._clients.values()) + list(self._stop_clients.values())
         # a client still waiting on a dead daemon holds its lock: close in the background
         threading.Thread(target=lambda: [c.close() for c in clients], daemon=True).start()

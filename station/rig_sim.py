@@ -7,7 +7,11 @@ daemons use (``hw_daemons.franka.sim.SimArm``, ``hw_daemons.delta.sim.SimDelta``
 ``hw_daemons.reskin.sim.SimulatedSkin``) sharing one ``hw_daemons.world.World``,
 and the arm is built by the arm daemon's own builder
 (``hw_daemons.franka.daemon.build_arm``): the same ``SafetyLimits``, stop
-latch and longest move hold in a study as over the wire.
+latch and longest move hold in a study as over the wire. The camera is the
+camera daemon's renderer (``hw_daemons.camera.render``) at its ``sim_fps`` on
+the same clock: while a window is recorded, the frames due in it are taken
+(what the camera sees then); they are drawn only when someone watches or asks
+for them, so a study without image methods pays nothing for its camera.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import threading
 import numpy as np
 
 from hw_daemons.config import as_config
-from station.rig import DaemonState, Readings, Rig, RigInterrupted, RigRefused
+from station.rig import DaemonState, Frames, Readings, Rig, RigInterrupted, RigRefused, spaced_indices
 
 # where the readings' wall time starts (an arbitrary fixed epoch keeps runs reproducible)
 _T_WALL0 = 1.7e9
@@ -44,6 +48,9 @@ class SimRig(Rig):
         Pose updates per simulated second while the arm moves (SimArm's
         minimum, 50, by default: the world interpolates the edge crossing
         exactly, so more updates only cost time); replaces ``sim_rate_hz``.
+    camera : bool, optional
+        Film the grasps (``[daemons.camera]``: ``width`` x ``height`` at ``sim_fps``);
+        default: whether the config enables the camera daemon.
 
     A motion outside the limits is refused (``RigRefused``, the arm does not
     move), as the daemon refuses it; after ``stop()`` every motion is refused
@@ -53,7 +60,7 @@ class SimRig(Rig):
     simulated = True
 
     def __init__(self, seed: int = 0, cloth: str = "gray_towel", config=None, board: int = 1,
-                 arm_rate_hz: float = 50.0):
+                 arm_rate_hz: float = 50.0, camera: bool | None = None):
         from hw_daemons.delta.kinematics import close_fingertips, inverse, open_fingertips
         from hw_daemons.delta.sim import SimDelta
         from hw_daemons.franka.daemon import build_arm
@@ -84,6 +91,10 @@ class SimRig(Rig):
         self._start = start
         self._lock = threading.Lock()
         self.stops = 0
+        cam = cfg.daemon("camera")
+        self.has_camera = bool(cam.enabled) if camera is None else bool(camera)
+        self.camera = _SimCamera(self.world, cam.width, cam.height, cam.sim_fps, self.seed) \
+            if self.has_camera else None
 
     # ------------------------------------------------------------ motion
 
@@ -134,14 +145,19 @@ class SimRig(Rig):
             self.skin.index = max(self.skin.index, self._index_at(t0))
             end = self._index_at(t1)
             parts = []
+            if self.camera is not None:
+                self.camera.begin(t0, t1)
             while True:
                 if cancel is not None and cancel.is_set():
                     raise RigInterrupted("recording cut short")
-                t = min(self.clock.now() + _CHUNK_S, t1)
+                t_chunk = self.clock.now()
+                t = min(t_chunk + _CHUNK_S, t1)
                 self.clock.advance(max(0.0, t - self.clock.now()))
                 n = min(self._index_at(t) if t < t1 else end, end) - self.skin.index
                 if n > 0:
                     parts.append(self.skin.read(n))
+                if self.camera is not None:
+                    self.camera.take(t_chunk, t)
                 if t >= t1:
                     break
         if not parts:
@@ -155,6 +171,18 @@ class SimRig(Rig):
                            t_mono + _T_WALL0)
         out.t_start, out.t_end = t0, t1
         return out
+
+    def frames(self, window: Readings, keep: int | None = None, cancel: threading.Event | None = None
+               ) -> Frames | None:
+        if self.camera is None:
+            return None
+        with self._lock:
+            return self.camera.window(window.t_start, window.t_end, keep)
+
+    def watch_frames(self, callback):
+        if self.camera is None:
+            return lambda: None
+        return self.camera.watch(callback)
 
     def _index_at(self, t: float) -> int:
         """Index of the first reading at or after ``t`` (readings are at t0 + i / rate)."""
@@ -170,3 +198,75 @@ class SimRig(Rig):
 
     def health(self) -> list[DaemonState]:
         return [DaemonState("sim", "alive", "running", {"sim_time": round(self.clock.now(), 3)})]
+
+
+class _SimCamera:
+    """The simulated webcam of ``SimRig``: frames at ``t = i / fps`` of the rig's clock.
+
+    ``begin(t0, t1)`` opens a recorded window (the frames due before it are no one's),
+    ``take(ta, tb)`` notes the frames due in ``[ta, tb)`` with what the camera sees at ``ta``
+    (the world's ``CameraState``), drawn at once only for watchers; ``window`` draws the rest
+    when asked. Frames are drawn in time order, each from the renderer's per-frame generator,
+    so they do not depend on who asked first.
+    """
+
+    def __init__(self, world, width: int, height: int, fps: float, seed: int):
+        from hw_daemons.camera.render import Renderer
+
+        self.world, self.fps = world, float(fps)
+        self.shape = (int(height), int(width))
+        self.renderer = Renderer(int(width), int(height), seed=seed)
+        self._rng = np.random.default_rng([int(seed), 0xCA3])
+        self._watchers: list = []
+        self._t0 = self._t1 = float("nan")
+        self._due: list[tuple[object, np.ndarray]] = []   # (state, times) of the window, in order
+        self._drawn: dict[float, np.ndarray] = {}
+
+    def _first_at_or_after(self, t: float) -> int:
+        return int(np.ceil(t * self.fps - 1e-6))
+
+    def begin(self, t0: float, t1: float) -> None:
+        self._t0, self._t1 = t0, t1
+        self._due, self._drawn = [], {}
+
+    def take(self, ta: float, tb: float) -> None:
+        from hw_daemons.camera.render import CameraState
+
+        i0, i1 = self._first_at_or_after(ta), self._first_at_or_after(min(tb, self._t1))
+        i0 = max(i0, self._first_at_or_after(self._t0))
+        if i1 <= i0:
+            return
+        times = np.arange(i0, i1) / self.fps
+        state = CameraState.from_world(self.world)
+        self._due.append((state, times))
+        if self._watchers:
+            frames = self._draw(state, times)
+            for callback in list(self._watchers):
+                callback(frames, times)
+
+    def _draw(self, state, times: np.ndarray) -> np.ndarray:
+        out = np.empty((len(times), *self.shape, 3), np.uint8)
+        for i, t in enumerate(times):
+            frame = self._drawn.get(float(t))
+            if frame is None:
+                frame = self._drawn[float(t)] = self.renderer.render(state, self._rng)
+            out[i] = frame
+        return out
+
+    def window(self, t0: float, t1: float, keep: int | None) -> Frames:
+        times = np.concatenate([t for _, t in self._due]) if self._due else np.zeros(0)
+        states = [s for s, t in self._due for _ in t]
+        inside = np.flatnonzero((times >= t0) & (times < t1))
+        inside = inside[spaced_indices(len(inside), keep)]
+        if not len(inside):
+            return Frames.empty(self.shape)
+        frames = np.stack([self._draw(states[i], times[i:i + 1])[0] for i in inside])
+        return Frames(frames, times[inside].copy())
+
+    def watch(self, callback):
+        self._watchers.append(callback)
+
+        def stop() -> None:
+            if callback in self._watchers:
+                self._watchers.remove(callback)
+        return stop

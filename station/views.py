@@ -38,20 +38,23 @@ class AttemptView:
 
     Sealed (``sealed()``, while the experiment runs): no height, the action only as
     ``again`` / ``lift`` / ``stop``, and a lift without its decision or votes (Fixed-Open-Loop
-    lifts whatever the classifier says; the tactile methods only when it says k)."""
+    lifts whatever the classifier says; the tactile methods only when it says k); with
+    ``votes=False`` no votes at all (an experiment mixing tactile and image methods: ~180
+    readings or ~22 frames a window would tell which)."""
 
     n: int
     height_m: float | None
     decision: int | None
-    counts: tuple[int, ...]   # readings predicted 0, 1, 2, 3 layers
+    counts: tuple[int, ...]   # readings (or frames) predicted 0, 1, 2, 3 layers
     action: str
     n_readings: int
 
-    def sealed(self) -> "AttemptView":
+    def sealed(self, votes: bool = True) -> "AttemptView":
         step = self.action if self.action in ("lift", "stop") else "again"
         if step == "lift":
             return AttemptView(self.n, None, None, (), step, self.n_readings)
-        return AttemptView(self.n, None, self.decision, self.counts, step, self.n_readings)
+        return AttemptView(self.n, None, self.decision, self.counts if votes else (), step,
+                           self.n_readings)
 
 
 @dataclass(frozen=True)

@@ -116,14 +116,22 @@ def test_decide_is_the_mode_and_the_window_decider_agrees(trained, sim_logs):
     w = model.window(max_batch=2)
     for i in range(0, len(frames), 2):
         w.add(frames[i:i + 2])
-    d = w.decide(timeout=60, keep_all=True)
-    assert d.mode == whole.mode and d.counts == whole.counts and w.skipped == 0
+    d = w.decide(timeout=60)
+    assert d.mode == whole.mode and d.counts == whole.counts
     behind = model.window(max_batch=1)
-    behind.add(frames)                       # all at once: more than it can classify before decide()
-    quick = behind.decide(timeout=60)
-    assert sum(quick.counts) + behind.skipped == len(frames) and sum(quick.counts) >= 1
+    behind.add(frames)                       # all at once: more than it classifies before decide()
+    assert behind.decide(timeout=60).counts == whole.counts    # every frame counts, none dropped
+    # only the window's frames count: those added before t0 or at/after t1 do not
+    t = np.arange(len(frames)) * 0.02
+    timed = model.window(max_batch=3)
+    timed.add(frames, t)
+    inside = timed.decide(t0=t[2], t1=t[-2])
+    assert sum(inside.counts) == len(frames) - 4
+    assert inside.counts == model.decide(frames[2:-2]).counts
     with pytest.raises(ValueError, match="no frames"):
         model.window().decide(timeout=5)
+    with pytest.raises(ValueError, match="times"):
+        model.window().add(frames[:2], [0.0])
 
 
 def test_pretrained_weights_come_from_a_local_torchvision_file(tmp_path):

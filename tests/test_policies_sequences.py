@@ -69,5 +69,19 @@ def test_heights_from_config_lists_and_ranges():
 
 
 def test_unknown_method_is_named():
-    with pytest.raises(ValueError, match="Feedback-Image"):
-        make_policy("Feedback-Image", 1)
+    with pytest.raises(ValueError, match="Feedback-Sonar"):
+        make_policy("Feedback-Sonar", 1)
+
+
+def test_the_image_methods_take_their_tactile_twins_heights_and_the_camera_decides():
+    from analysis.vocabulary import FEEDBACK_IMAGE, METHODS, RANDOM_IMAGE
+    from station.policies import POLICIES
+
+    assert tuple(POLICIES) == METHODS                          # all five, in the paper's order
+    decisions = [0, 3, 2, 0, 1]
+    for image, tactile in ((FEEDBACK_IMAGE, FEEDBACK_TACTILE), (RANDOM_IMAGE, RANDOM_TACTILE)):
+        a = run(make_policy(image, 1, rng=random.Random(4)), decisions)
+        b = run(make_policy(tactile, 1, rng=random.Random(4)), decisions)
+        assert a == b
+        assert make_policy(image, 1).sensor == "image" and make_policy(tactile, 1).sensor == "tactile"
+    assert make_policy(FIXED_OPEN_LOOP, 1).sensor is None

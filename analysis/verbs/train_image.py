@@ -42,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th frame of an episode (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="seeds the split, the weights and the augmentation")
     parser.add_argument("--threads", type=int, metavar="N", help="CPU threads for torch (default 1; 2 on an idle machine)")
+    parser.add_argument("--bf16", action="store_true",
+                        help="mixed-precision training (bfloat16 arithmetic; ~2.6x faster at 112 px on a CPU with AMX)")
     parser.add_argument("--device", default="auto", help="auto (a GPU when present, else the CPU), cpu, cuda, cuda:1")
 
 
@@ -58,7 +60,7 @@ def config_from(args):
     return with_overrides(base, epochs=args.epochs, batch=args.batch, lr=args.lr, size=args.size, resize=resize,
                           crop=args.crop, centre=None if args.centre is None else tuple(args.centre),
                           flip=False if args.no_flip else None, val_fraction=args.val_fraction,
-                          seed=args.seed, threads=args.threads)
+                          seed=args.seed, threads=args.threads, bf16=True if args.bf16 else None)
 
 
 def run(args) -> int:

@@ -168,7 +168,9 @@ class TrialsPane(StationPane, can_focus=True):
         for i, a in enumerate(attempts):
             nxt = attempts[i + 1].height_m if i + 1 < len(attempts) else None
             sealed_lift = a.action == "lift" and a.height_m is None
-            votes = "sealed" if sealed_lift else "/".join(str(v) for v in _votes(a.counts))
+            # sealed: a lift's votes, and any votes where their count would tell tactile from image
+            sealed_votes = sealed_lift or (a.height_m is None and not a.counts and a.decision is not None)
+            votes = "sealed" if sealed_votes else "/".join(str(v) for v in _votes(a.counts))
             decision = Text("—" if not sealed_lift else "sealed") if a.decision is None else Text(
                 f"{a.decision} layer{'s' if a.decision != 1 else ''}",
                 style="bold green" if a.decision == k else "yellow")

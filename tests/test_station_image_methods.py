@@ -1,0 +1,142 @@
+"""The image methods in the station, end to end in the simulator: the station's own episodes
+record camera frames, an image classifier trained on them steers Random-Image and
+Feedback-Image trials, blinded like the tactile ones, and the results include them.
+
+Small on purpose (160 x 120 frames, the 64 px test configuration): the whole module takes
+well under a minute of CPU.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from analysis import allocation as sealing
+from analysis.classifier import fit_model
+from analysis.dataset import load_dataset
+from analysis.frames import FramesError, load_frame_set, read_frames
+from analysis.image_model import SMALL, prepare_frames, train_image_model
+from analysis.logs import read_logs
+from analysis.results import results_from_records
+from analysis.session_state import fold_session
+from analysis.vocabulary import FEEDBACK_IMAGE, FEEDBACK_TACTILE, METHODS, RANDOM_IMAGE
+from hw_daemons.config import load_config
+from station.engine import Engine
+from station.experiments import run_experiment
+from station.rig_sim import SimRig
+
+# one epoch on two frames an episode: the test needs a trained model, not a good one
+TINY = replace(SMALL, epochs=1, batch=8, val_fraction=0.0, threads=1)
+METHODS_HERE = (RANDOM_IMAGE, FEEDBACK_IMAGE, FEEDBACK_TACTILE)
+
+
+def _config():
+    cfg = load_config(sim=True)
+    cfg.set("daemons.camera.width", 160)
+    cfg.set("daemons.camera.height", 120)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A session of the station's own training episodes (with frames), both classifiers on it."""
+    logs = tmp_path_factory.mktemp("logs")
+    rig = SimRig(seed=11, config=_config())
+    eng = Engine.create(logs, rig, cloth="gray_towel", operator="t", seed=11, session_id="train")
+    views = list(eng.collection.collect_batch(3, label_from_truth=True))
+    eng.close()
+    fs = load_frame_set(logs, every=5, prepare=lambda f: prepare_frames(f, TINY))
+    image_model, _ = train_image_model(fs, TINY)
+    data = load_dataset(logs / "train").with_baselines()
+    tactile = fit_model(data.X, data.y, kind="knn", tare=True, baseline=data.baseline_rows())
+    return logs, views, fs, image_model, tactile
+
+
+def test_the_stations_episodes_keep_camera_frames_beside_the_log(trained):
+    logs, views, fs, _, _ = trained
+    assert len(views) == 12 and fs.n_episodes == 12
+    eps = read_logs(logs).episodes()
+    for ep in eps:
+        ref = ep.record["frames"]
+        frames, t = read_frames(logs / "train", ref)
+        assert frames.shape == (10, 120, 160, 3) and ref["n"] == 10 and not ref.get("sealed")
+        # the frames are of the recorded second, the gripper closed
+        assert ep.record["t_close"] <= t[0] and t[-1] < ep.record["t_open"]
+
+
+def test_an_image_method_trial_runs_end_to_end_blinded_and_the_results_include_it(trained, tmp_path):
+    logs, _, _, image_model, tactile = trained
+    rig = SimRig(seed=12, config=_config())
+    eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="t", seed=12,
+                        model=tactile, image_model=image_model, session_id="exp")
+    trials = eng.experiments
+    assert set(trials.methods) == set(METHODS)
+    trials.start_experiment(1, "gray_towel", METHODS_HERE, 2, seed=4)
+    file = eng.log.path / "session.jsonl"
+    after_experiment = len(file.read_bytes())            # its record lists the methods compared
+    before_outcome = []
+
+    def judge(view):
+        text = file.read_bytes()[after_experiment:].decode()
+        shown = repr(view) + repr(trials.current_trial) + repr(trials.trials())
+        before_outcome.append((text, shown, view))
+        j = trials.auto_judge()
+        return j.outcome, j.failure_type, "", "auto"
+
+    run_experiment(trials, judge, release=True)
+    state = fold_session(eng.log.records, eng.session_id)
+    (exp,) = state.experiments
+    assert sealing.verify_experiment(exp) == ("verified", [])
+    heights = {repr(a["height_m"]) for t in state.trials for a in t.attempts}
+    for text, shown, view in before_outcome:
+        for secret in METHODS + ("image", "tactile", "height_m", "n_frames") + tuple(heights):
+            assert secret not in text, secret
+        assert not any(m in shown for m in METHODS)
+        # an image window counts ~22 frames, a tactile one ~180 readings: no votes while sealed
+        assert all(a.height_m is None and a.counts == () for a in view.attempts)
+    # after the end: the image methods decided on the camera's frames, every frame counted
+    image_attempts = [a for t in state.trials if t.method in (RANDOM_IMAGE, FEEDBACK_IMAGE)
+                      for a in t.attempts]
+    assert image_attempts and all(a["classifier"] == "image" for a in image_attempts)
+    for a in image_attempts:
+        assert a["n_frames"] == sum(a["counts"]) == len(a["predictions"]) >= 20   # 0.45 s at 50/s
+    tactile_attempts = [a for t in state.trials if t.method == FEEDBACK_TACTILE for a in t.attempts]
+    assert all(a["classifier"] == "tactile" and "n_frames" not in a for a in tactile_attempts)
+    # every attempt's frames are beside the log, sealed with its trial until the end
+    secrets = {t.trial: t.revealed["secret"] for t in state.trials}
+    for t in state.trials:
+        for a in t.attempts:
+            ref = a["frames"]
+            assert ref["sealed"] and len(ref["file"]) > 20
+            with pytest.raises(FramesError, match="sealed"):
+                read_frames(eng.log.path, ref)
+            frames, times = read_frames(eng.log.path, ref, secret=secrets[t.trial])
+            assert frames.shape[1:] == (120, 160, 3) and len(frames) == ref["n"]
+            if a["classifier"] == "image":
+                assert len(frames) == a["n_frames"]
+    table = results_from_records(eng.log.records)
+    rows = {r.method for r in table.rows}
+    assert {RANDOM_IMAGE, FEEDBACK_IMAGE} <= rows
+    eng.close()
+
+
+def test_image_methods_are_refused_without_a_camera_or_an_image_classifier(trained, tmp_path):
+    from station.run_control import EngineError
+
+    _, _, _, image_model, tactile = trained
+    no_camera = SimRig(seed=1, config=_config(), camera=False)
+    eng = Engine(no_camera, _memory(), model=tactile, image_model=image_model)
+    assert FEEDBACK_IMAGE not in eng.experiments.methods
+    with pytest.raises(EngineError, match="camera"):
+        eng.experiments.start_experiment(1, "gray_towel", [FEEDBACK_IMAGE], 1)
+    eng = Engine(SimRig(seed=1, config=_config()), _memory(), model=tactile)
+    with pytest.raises(EngineError, match="image classifier"):
+        eng.experiments.start_experiment(1, "gray_towel", [RANDOM_IMAGE, FEEDBACK_TACTILE], 1)
+
+
+def _memory():
+    from analysis.logs import MemoryLog
+
+    return MemoryLog.create(cloth="gray_towel", operator="t", session_id="m")
