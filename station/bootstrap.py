@@ -13,6 +13,12 @@ protocol draws the height within ±2 mm), so the count that matters is by the
 recorded label: after the planned batch the bootstrap keeps collecting
 episodes aimed at the labels still short until each has its count, at most
 ``max_episodes`` in all, and says in its report when one fell short.
+
+``ensure_image_model`` does the same for the image classifier (the image
+methods): its simulated episodes keep the camera's frames beside the log and
+it trains ResNet-18 on them with a budget this machine can afford
+(``BOOTSTRAP_IMAGE``: 64 px, 5 epochs; the paper's 224 px, 30 epochs is
+``singulate analysis train-image``).
 """
 
 from __future__ import annotations
@@ -27,6 +33,20 @@ from station.run_control import RunControl
 
 #: The model file ``ensure_model`` writes and looks for first.
 DEFAULT_MODEL_NAME = "tactile_knn.skops"
+#: The image model file ``ensure_image_model`` writes.
+DEFAULT_IMAGE_MODEL_NAME = "image_resnet18_bootstrap.safetensors"
+#: Image model files (``singulate analysis train-image`` writes ``image_resnet18_*.safetensors``).
+IMAGE_MODEL_SUFFIX = ".safetensors"
+
+
+def _bootstrap_image_config():
+    """The bootstrap's image training budget: the test configuration's 64 px input, 5 epochs
+    (about a minute of one core for 60 episodes of 10 frames), every frame of an episode."""
+    from dataclasses import replace
+
+    from analysis.image_model import SMALL
+
+    return replace(SMALL, epochs=5, val_fraction=0.2)
 
 
 @dataclass
@@ -65,6 +85,54 @@ def find_model(models_dir: str | Path) -> Path | None:
     """The newest model file in ``models_dir``, else None (the operator can choose another)."""
     files = model_files(models_dir)
     return files[0] if files else None
+
+
+def image_model_files(models_dir: str | Path) -> list[Path]:
+    """The image model files in ``models_dir``, newest first."""
+    models_dir = Path(models_dir)
+    if not models_dir.is_dir():
+        return []
+    return sorted((p for p in models_dir.glob(f"*{IMAGE_MODEL_SUFFIX}") if p.is_file()),
+                  key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def find_image_model(models_dir: str | Path) -> Path | None:
+    """The newest image model file in ``models_dir``, else None."""
+    files = image_model_files(models_dir)
+    return files[0] if files else None
+
+
+def is_image_model(path: str | Path) -> bool:
+    """Whether a model file is the image classifier's (by its suffix: safetensors)."""
+    return Path(path).suffix == IMAGE_MODEL_SUFFIX
+
+
+def load_any_model(path: str | Path):
+    """``("image", model)`` for an image model file, ``("tactile", model)`` otherwise."""
+    if is_image_model(path):
+        from analysis.image_model import load_image_model
+        return "image", load_image_model(path)
+    from analysis.classifier import load_model
+    return "tactile", load_model(path)
+
+
+def describe_image_model(path: str | Path, model) -> str:
+    """One line about an image model: file, input size, training data, validation score."""
+    import time
+
+    meta = getattr(model, "metadata", None) or {}
+    training = meta.get("training") or {}
+    per = training.get("episodes_per_class") or {}
+    counts = " ".join(f"{c}:{n}" for c, n in sorted(per.items())) or "?"
+    cloths = ", ".join(training.get("cloths") or ()) or "?"
+    score = (meta.get("val") or {}).get("balanced_accuracy")
+    when = time.strftime("%Y-%m-%d %H:%M", time.localtime(Path(path).stat().st_mtime)) \
+        if Path(path).exists() else "?"
+    return (f"{Path(path).name} ({when}): image ResNet-18, {model.config.size} px; trained on "
+            f"{training.get('episodes', '?')} episodes of {cloths} (per label {counts}), "
+            f"{training.get('epochs', '?')} epochs"
+            + (f"; validation balanced accuracy {score:.2f} ({training.get('val_episodes')} episodes)"
+               if isinstance(score, (int, float)) else "; no validation score"))
 
 
 def describe_model(path: str | Path, model) -> str:
@@ -144,17 +212,9 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
         raise NotSimulated(f"no classifier in {models_dir}: on a real robot, collect and label "
                            "training episodes first, then train one (singulate analysis train)")
 
-    from station.engine import Engine
-
-    engine = Engine.create(logs_dir, rig, cloth=cloth, operator=operator, seed=seed,
-                           session_id=f"bootstrap_{cloth}", control=control)
     max_episodes = 3 * len(LABELS) * n_per_label if max_episodes is None else int(max_episodes)
-    try:
-        rig.set_cloth(cloth)
-        counts = _collect(engine, cloth, n_per_label, max_episodes, say)
-        session_dir = Path(engine.log.path)
-    finally:
-        engine.close()
+    session_dir, counts = _bootstrap_session(rig, logs_dir, f"bootstrap_{cloth}", cloth, operator,
+                                             seed, control, n_per_label, max_episodes, say)
     # tared (each episode minus its pre-contact baseline): the skin's slow drift
     # then does not shift every reading away from the training set
     dataset = load_dataset(session_dir, cloth=cloth)
@@ -164,19 +224,94 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                       training={**dataset.summary(), "source": "simulated bootstrap",
                                 "session": session_dir.name})
     path = model.save(Path(models_dir) / DEFAULT_MODEL_NAME)
-    short = {label: n for label, n in counts.items() if n < n_per_label}
+    short = _short(counts, n_per_label)
     message = (f"trained a kNN on {dataset.n_episodes} simulated {cloth} episodes "
                f"({dataset.n_readings} readings; labels 0/1/2/3: "
                f"{'/'.join(str(counts[label]) for label in LABELS)}) from session "
                f"{session_dir.name}; saved {path}")
-    if short:
-        message += (f"; warning: fewer than {n_per_label} episodes of "
-                    + ", ".join(f"{label} layers ({n})" for label, n in short.items())
-                    + f" after {max_episodes} episodes, so the classifier knows them poorly")
+    message += _short_warning(short, n_per_label, max_episodes)
     total = sum(counts.values()) + 1
     say(total, total, message)
     return model, BootstrapReport(path, True, session_dir.name, dataset.n_episodes,
                                   dataset.n_readings, counts, short, message)
+
+
+def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
+                       progress: Callable[[int, int, str], None] | None = None, *,
+                       n_per_label: int = 15, cloth: str = "gray_towel", seed: int = 0,
+                       operator: str = "bootstrap", control: RunControl | None = None,
+                       max_episodes: int | None = None, retrain: bool = False, config=None):
+    """Load the newest image classifier, or (simulator) collect episodes with camera frames and
+    train one, as ``ensure_model`` does for the tactile one.
+
+    The rig must film (``rig.has_camera``). ``config`` is the ``analysis.image_model.ImageConfig``
+    to train with (default: the bootstrap's budget, ``_bootstrap_image_config``).
+    Returns ``(model, BootstrapReport)``; ``NotSimulated`` on a real robot without a model.
+    """
+    from analysis.frames import load_frame_set
+    from analysis.image_model import load_image_model, prepare_frames, train_image_model
+
+    say = progress or (lambda done, total, message: None)
+    existing = None if retrain else find_image_model(models_dir)
+    if existing is not None:
+        model = load_image_model(existing)
+        say(1, 1, f"loaded the image classifier {existing}")
+        return model, BootstrapReport(existing, False, message=f"loaded {existing}")
+    if not rig.simulated:
+        raise NotSimulated(f"no image classifier in {models_dir}: on a real robot, collect and label "
+                           "training episodes with the camera on, then train one "
+                           "(singulate analysis train-image)")
+    if not rig.has_camera:
+        raise NotSimulated("the image classifier needs camera frames: enable [daemons.camera]")
+    config = _bootstrap_image_config() if config is None else config
+    max_episodes = 3 * len(LABELS) * n_per_label if max_episodes is None else int(max_episodes)
+    session_dir, counts = _bootstrap_session(rig, logs_dir, f"bootstrap_images_{cloth}", cloth,
+                                             operator, seed, control, n_per_label, max_episodes, say)
+    frame_set = load_frame_set(session_dir, cloth=cloth, prepare=lambda f: prepare_frames(f, config))
+    total = sum(counts.values()) + 1
+    say(total - 1, total, f"training the image classifier on {len(frame_set.labels)} frames "
+                          f"({config.epochs} epochs, {config.size} px)")
+    model, train = train_image_model(frame_set, config)
+    path = model.save(Path(models_dir) / DEFAULT_IMAGE_MODEL_NAME)
+    score = train.val_balanced_accuracy
+    message = (f"trained an image ResNet-18 ({config.size} px, {config.epochs} epochs, "
+               f"{train.seconds:.0f} s) on {frame_set.n_episodes} simulated {cloth} episodes "
+               f"({len(frame_set.labels)} frames; labels 0/1/2/3: "
+               f"{'/'.join(str(counts[label]) for label in LABELS)}) from session {session_dir.name}"
+               + (f"; validation balanced accuracy {score:.2f}" if score is not None else "")
+               + f"; saved {path}")
+    short = _short(counts, n_per_label)
+    message += _short_warning(short, n_per_label, max_episodes)
+    say(total, total, message)
+    return model, BootstrapReport(path, True, session_dir.name, frame_set.n_episodes,
+                                  len(frame_set.labels), counts, short, message)
+
+
+def _bootstrap_session(rig: Rig, logs_dir, session_id: str, cloth: str, operator: str, seed: int,
+                       control, n_per_label: int, max_episodes: int, say) -> tuple[Path, dict]:
+    """Collect a bootstrap's labelled episodes in a session of their own; (its folder, counts)."""
+    from station.engine import Engine
+
+    engine = Engine.create(logs_dir, rig, cloth=cloth, operator=operator, seed=seed,
+                           session_id=session_id, control=control)
+    try:
+        rig.set_cloth(cloth)
+        counts = _collect(engine, cloth, n_per_label, max_episodes, say)
+        return Path(engine.log.path), counts
+    finally:
+        engine.close()
+
+
+def _short(counts: dict, n_per_label: int) -> dict:
+    return {label: n for label, n in counts.items() if n < n_per_label}
+
+
+def _short_warning(short: dict, n_per_label: int, max_episodes: int) -> str:
+    if not short:
+        return ""
+    return (f"; warning: fewer than {n_per_label} episodes of "
+            + ", ".join(f"{label} layers ({n})" for label, n in short.items())
+            + f" after {max_episodes} episodes, so the classifier knows them poorly")
 
 
 def _layers(n) -> str:

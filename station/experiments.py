@@ -163,10 +163,10 @@ def image_window_decision(decider, window: Readings) -> tuple[int, list[int], tu
 
 
 #: What the operator is told when an experiment needs an image classifier and none is loaded.
-NO_IMAGE_MODEL = ("the image methods need an image classifier: load one with ctrl+o (or --model "
-                  "FILE.safetensors), or train one on episodes with camera frames: singulate analysis "
-                  "train-image --logs logs --out models/image.safetensors (in the simulator, "
-                  "ctrl+o then i bootstraps one)")
+NO_IMAGE_MODEL = ("the image methods need an image classifier: load one with ctrl+o (or give "
+                  "--image-model FILE), or train one on episodes with camera frames: singulate "
+                  "analysis train-image --logs logs (a --study or --headless run in the simulator "
+                  "trains one itself)")
 NO_CAMERA = ("the image methods need the camera: enable [daemons.camera] in the config and start "
              "its daemon")
 

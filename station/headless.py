@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
-from analysis.vocabulary import KEY_WORDS, OUTCOME_KEYS, outcome_keys
+from analysis.vocabulary import IMAGE, KEY_WORDS, OUTCOME_KEYS, outcome_keys
 from station.interrupts import Interrupted, Interrupts, stop_the_robot
 from station.options import normalize
 from station.policies import FIXED_OPEN_LOOP, TACTILE_METHODS
@@ -48,6 +48,7 @@ def run(args) -> int:
                                  trials_per_method=args.trials or 10, seed=args.seed,
                                  auto_judge=args.auto_judge, logs_dir=args.logs,
                                  models_dir=args.models, model_path=args.model,
+                                 image_model_path=args.image_model,
                                  session=args.session, operator=args.operator,
                                  pause_timeout=args.pause_timeout, interrupts=interrupts)
         except HeadlessError as exc:
@@ -77,6 +78,7 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
                  methods: Sequence[str] = TACTILE_METHODS, trials_per_method: int = 10,
                  seed: int | None = None, auto_judge: bool = True, logs_dir: str | Path = "logs",
                  models_dir: str | Path = "models", model_path: str | Path | None = None,
+                 image_model_path: str | Path | None = None,
                  session: str | None = None, operator: str = "headless",
                  pause_timeout: float = 30.0, rig=None,
                  ask: Callable[[str], str] = input, say: Callable[[str], None] | None = None,
@@ -90,6 +92,10 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
         One experiment per (cloth, k).
     auto_judge : bool
         Outcomes from the simulator's ground truth; refused on a real robot.
+    model_path, image_model_path : path, optional
+        The tactile and the image classifier (default: the newest of each in ``models_dir``;
+        in the simulator one is bootstrapped when none exists; the image one only when an
+        image method runs).
     session : str, optional
         Session name; an existing one under ``logs_dir`` is resumed (its
         unfinished experiment continues before new ones start).
@@ -107,7 +113,9 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
     (a daemon stayed gone, or the emergency stop).
     """
     from analysis.classifier import ModelFileError, load_model
+    from analysis.image_model import ImageModelError
     from station.bootstrap import ensure_model, find_model
+    from station.rig import NotSimulated
     from station.engine import Engine
     from station.rig_daemons import DaemonRig
     from station.run_control import RunControl
@@ -154,17 +162,19 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
                 raise HeadlessError(f"no classifier in {models_dir}: give --model PATH")
             else:
                 model = None  # open loop only: the classifier is not needed
-        except ModelFileError as exc:
+            image_model = _image_model(rig, methods, image_model_path, logs_dir, models_dir,
+                                       control, say)
+        except (ModelFileError, ImageModelError, NotSimulated) as exc:
             raise HeadlessError(str(exc)) from None
         logs_dir = Path(logs_dir)
         if session and (logs_dir / session).is_dir():
             engine = Engine.resume(logs_dir / session, rig, config=config, model=model,
-                                   control=control)
+                                   image_model=image_model, control=control)
             say(f"resumed session {session}")
         else:
             engine = Engine.create(logs_dir, rig, cloth=cloths[0], operator=operator,
-                                   config=config, model=model, session_id=session,
-                                   control=control)
+                                   config=config, model=model, image_model=image_model,
+                                   session_id=session, control=control)
             say(f"session {engine.session_id} in {logs_dir}")
         return _run_experiments(engine, rig, target_ks, cloths, methods, trials_per_method,
                                 seed, auto_judge, pause_timeout, ask, say)
@@ -175,6 +185,28 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
             engine.close()
         if own_rig:
             rig.close()
+
+
+def _image_model(rig, methods, path, logs_dir, models_dir, control, say):
+    """The image classifier when an image method is asked for: ``path``, else the newest in
+    ``models_dir``, else (simulator) a bootstrap; None when no image method runs."""
+    from analysis.image_model import load_image_model
+    from station.bootstrap import ensure_image_model, find_image_model
+
+    if not set(methods) & IMAGE:
+        return None
+    found = path or find_image_model(models_dir)
+    if found is not None:
+        say(f"image classifier {found}")
+        return load_image_model(found)
+    if not rig.simulated:
+        raise HeadlessError(f"no image classifier in {models_dir}: give --image-model FILE "
+                            "(singulate analysis train-image makes one)")
+    say("no image classifier yet: collecting simulated training episodes with the camera (bootstrap)")
+    model, report = ensure_image_model(rig, logs_dir, models_dir,
+                                       lambda d, t, m: say(f"  [{d}/{t}] {m}"), control=control)
+    say(report.message)
+    return model
 
 
 def _run_experiments(engine, rig, target_ks, cloths, methods, trials_per_method, seed,

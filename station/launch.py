@@ -248,7 +248,7 @@ class StationStartup:
     def __init__(self, rig, config, *, logs_dir: str | Path, models_dir: str | Path,
                  session: str | None = None, cloth: str | None = None, operator: str = "",
                  n_per_label: int = 8, ready_timeout: float = 20.0,
-                 model_path: str | Path | None = None):
+                 model_path: str | Path | None = None, image_model_path: str | Path | None = None):
         self.rig, self.config = rig, config
         self.logs_dir, self.models_dir = Path(logs_dir), Path(models_dir)
         self.session, self.cloth, self.operator = session, cloth, operator
@@ -257,6 +257,10 @@ class StationStartup:
         self.model = None
         self.model_name = ""
         self.model_path = None if model_path is None else Path(model_path)
+        # the image methods' classifier (ctrl+o lists it too); None until one is loaded
+        self.image_model = None
+        self.image_model_name = ""
+        self.image_model_path = None if image_model_path is None else Path(image_model_path)
         self.engine = None
         self.said: list[str] = []      # what start-up did, in the operator's words
 
@@ -290,6 +294,7 @@ class StationStartup:
     def _load_model(self) -> None:
         from station.bootstrap import find_model
 
+        self._load_image_model()
         found = self.model_path or find_model(self.models_dir)
         if found is not None:
             if not self._use_model(found) and self.model_path is not None:
@@ -331,31 +336,57 @@ class StationStartup:
         self._bootstrap_screen = BootstrapScreen(run, str(self.models_dir), self.n_per_label)
         self.app.push_screen(self._bootstrap_screen, finished)
 
+    def _load_image_model(self) -> None:
+        """The image classifier: ``--image-model``, else the newest in the models folder; none is
+        fine (the image methods are refused until one is loaded, ctrl+o)."""
+        from station.bootstrap import find_image_model
+
+        found = self.image_model_path or find_image_model(self.models_dir)
+        if found is not None:
+            self._use_model(found)
+        elif getattr(self.rig, "has_camera", False):
+            self._say(f"No image classifier in {self.models_dir}/: the image methods wait for one "
+                      "(singulate analysis train-image; ctrl+o loads it).")
+
     def _use_model(self, path: Path) -> bool:
-        """Load the model file and say which it is; False (and why) when it cannot be loaded."""
-        from analysis.classifier import load_model
-        from station.bootstrap import describe_model
+        """Load the model file (tactile or image, by its kind) and say which it is; False (and
+        why) when it cannot be loaded."""
+        from station.bootstrap import describe_image_model, describe_model, load_any_model
 
         try:
-            model = load_model(path)
+            kind, model = load_any_model(path)
         except Exception as exc:
             self._say(f"Classifier {path} could not be loaded: {exc}", "error")
             return False
+        if kind == "image":
+            self._set_image_model(model, path.name)
+            self._say(f"Image classifier loaded: {describe_image_model(path, model)}")
+            return True
         self._set_model(model, path.name)
         self._say(f"Classifier loaded: {describe_model(path, model)}")
         return True
 
+    def _classifiers(self) -> str:
+        """What the status line shows: the tactile model's file, and the image model's."""
+        return self.model_name + (f"; image: {self.image_model_name}" if self.image_model_name else "")
+
     def _set_model(self, model, name: str) -> None:
         self.model, self.model_name = model, name
-        self.app.options.classifier = name
+        self.app.options.classifier = self._classifiers()
         if self.engine is not None:
             self.engine.model = model
+
+    def _set_image_model(self, model, name: str) -> None:
+        self.image_model, self.image_model_name = model, name
+        self.app.options.classifier = self._classifiers()
+        if self.engine is not None:
+            self.engine.image_model = model
 
     def choose_model(self) -> None:
         """The classifier dialog (ctrl+o): the model files newest first with what they are;
         load one, or (simulator) bootstrap a new one."""
-        from analysis.classifier import load_model
-        from station.bootstrap import describe_model, model_files
+        from station.bootstrap import (describe_image_model, describe_model, image_model_files,
+                                       load_any_model, model_files)
         from station.screens.model import ModelScreen
 
         trial = self.engine.experiments.current_trial if self.engine is not None else None
@@ -364,9 +395,11 @@ class StationStartup:
                             severity="warning")
             return
         listed = []
-        for path in model_files(self.models_dir):
+        for path in model_files(self.models_dir) + image_model_files(self.models_dir):
             try:
-                listed.append((path, describe_model(path, load_model(path))))
+                kind, model = load_any_model(path)
+                describe = describe_image_model if kind == "image" else describe_model
+                listed.append((path, describe(path, model)))
             except Exception as exc:
                 listed.append((path, f"{path.name}: cannot be loaded ({exc})"))
 
@@ -379,7 +412,7 @@ class StationStartup:
             else:
                 self._bootstrap(retrain=True)
 
-        self.app.push_screen(ModelScreen(listed, self.model_name,
+        self.app.push_screen(ModelScreen(listed, self._classifiers(),
                                          bool(getattr(self.rig, "simulated", False)),
                                          str(self.models_dir)), chosen)
 
@@ -409,11 +442,12 @@ class StationStartup:
         try:
             if resume and session_dir is not None:
                 engine = Engine.resume(session_dir, self.rig, config=config, model=self.model,
-                                       control=control)
+                                       image_model=self.image_model, control=control)
                 self._say(f"Resumed session {session_dir.name}.")
             else:
                 engine = Engine.create(self.logs_dir, self.rig, cloth=self.cloth or "gray_towel",
                                        operator=self.operator, config=config, model=self.model,
+                                       image_model=self.image_model,
                                        session_id=session_dir.name if session_dir else None,
                                        control=control)
                 self._say(f"New session {engine.session_id} in {self.logs_dir}/.")
@@ -421,7 +455,7 @@ class StationStartup:
             self.app.report_error(f"Could not open the session: {exc}")
             return
         self.engine = engine
-        self.app.options.classifier = self.model_name
+        self.app.options.classifier = self._classifiers()
         self.app.options.log_folder = str(Path(engine.log.path))
         self.app.attach_engine(engine)
 
@@ -438,7 +472,8 @@ def _run_app(config, args, rig, ready_timeout: float, interrupts: Interrupts) ->
 
     startup = StationStartup(rig, config, logs_dir=args.logs, models_dir=args.models,
                              session=args.session, cloth=args.cloth[0], operator=args.operator,
-                             ready_timeout=ready_timeout, model_path=args.model)
+                             ready_timeout=ready_timeout, model_path=args.model,
+                             image_model_path=args.image_model)
     app = make_app(config, rig=rig, log_folder=args.logs, on_start=startup)
 
     def on_signal(name: str) -> None:

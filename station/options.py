@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 
 from hw_daemons.world.cloth import CLOTHS
+from analysis.vocabulary import IMAGE, METHODS
 from station.policies import TACTILE_METHODS
 
 
@@ -33,6 +34,9 @@ def session_options() -> argparse.ArgumentParser:
     g.add_argument("--model", type=Path, default=None, metavar="FILE",
                    help="classifier file (default: the newest in --models; in the simulator one is "
                         "trained on simulated episodes if none exists)")
+    g.add_argument("--image-model", type=Path, default=None, metavar="FILE",
+                   help="image classifier file for the image methods (default: the newest "
+                        "*.safetensors in --models; a --study in the simulator trains one if none exists)")
     g.add_argument("--session", default=None, metavar="NAME",
                    help="resume this session (or start it under this name); without it the "
                         "station offers to resume the last one")
@@ -62,10 +66,16 @@ def experiment_options() -> argparse.ArgumentParser:
     g = p.add_argument_group("headless runs and studies")
     g.add_argument("--auto-judge", action="store_true",
                    help="judge outcomes from the simulator's ground truth (simulator only)")
-    g.add_argument("--k", type=int, nargs="+", default=[1], choices=[1, 2],
-                   help="target layers; several run one experiment each (default 1)")
-    g.add_argument("--methods", nargs="+", default=list(TACTILE_METHODS),
-                   help="methods (default: " + " ".join(TACTILE_METHODS) + ")")
+    g.add_argument("--k", type=int, nargs="+", default=None, choices=[1, 2],
+                   help="target layers; several run one experiment each (default 1; 1 2 with --preset)")
+    g.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
+                   help="methods (default: " + " ".join(TACTILE_METHODS) + "; the image methods "
+                        + " ".join(m for m in METHODS if m in IMAGE) + " need the camera and an "
+                        "image classifier)")
+    g.add_argument("--preset", choices=["paper"], default=None,
+                   help="--study: the paper's plan: the five methods on the gray towel, "
+                        "Feedback-Image vs Feedback-Tactile on the white towel and the patterned "
+                        "cloth, for k = 1 and 2 (--k narrows it)")
     g.add_argument("--trials", type=int, default=None,
                    help="trials per method (default 10 headless, 100 in a study)")
     g.add_argument("--seed", type=int, default=None,
@@ -97,7 +107,12 @@ def normalize(args, *, operator: str, logs: Path | None = Path("logs")) -> argpa
 
     ``operator`` and ``logs`` are the runner's defaults when none was given.
     """
+    # what was given, before the defaults fill in (a --preset sets cloths and methods itself)
+    args.given = {name for name in ("cloth", "k", "methods") if getattr(args, name, None) is not None}
     args.cloth = list(args.cloth) if args.cloth else ["gray_towel"]
+    if hasattr(args, "k"):
+        args.k = list(args.k) if args.k else [1]
+        args.methods = list(args.methods) if args.methods else list(TACTILE_METHODS)
     args.models = Path(args.models or "models")
     args.logs = logs if args.logs is None else Path(args.logs)
     args.operator = args.operator or operator

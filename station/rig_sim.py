@@ -48,9 +48,10 @@ class SimRig(Rig):
         Pose updates per simulated second while the arm moves (SimArm's
         minimum, 50, by default: the world interpolates the edge crossing
         exactly, so more updates only cost time); replaces ``sim_rate_hz``.
-    camera : bool, optional
-        Film the grasps (``[daemons.camera]``: ``width`` x ``height`` at ``sim_fps``);
-        default: whether the config enables the camera daemon.
+    camera : bool
+        Film the grasps (``[daemons.camera]``: ``width`` x ``height`` at ``sim_fps``). Off by
+        default: an in-process rig films only when asked (a study with image methods, the image
+        bootstrap), since every filmed episode and attempt keeps its frames beside a log on disk.
 
     A motion outside the limits is refused (``RigRefused``, the arm does not
     move), as the daemon refuses it; after ``stop()`` every motion is refused
@@ -60,7 +61,7 @@ class SimRig(Rig):
     simulated = True
 
     def __init__(self, seed: int = 0, cloth: str = "gray_towel", config=None, board: int = 1,
-                 arm_rate_hz: float = 50.0, camera: bool | None = None):
+                 arm_rate_hz: float = 50.0, camera: bool = False):
         from hw_daemons.delta.kinematics import close_fingertips, inverse, open_fingertips
         from hw_daemons.delta.sim import SimDelta
         from hw_daemons.franka.daemon import build_arm
@@ -92,7 +93,7 @@ class SimRig(Rig):
         self._lock = threading.Lock()
         self.stops = 0
         cam = cfg.daemon("camera")
-        self.has_camera = bool(cam.enabled) if camera is None else bool(camera)
+        self.has_camera = bool(camera)
         self.camera = _SimCamera(self.world, cam.width, cam.height, cam.sim_fps, self.seed) \
             if self.has_camera else None
 

@@ -24,8 +24,22 @@ from analysis.logs import MemoryLog
 from station.engine import Engine, config_dict
 from station.experiments import run_experiment
 from station.options import experiment_options, normalize, session_options
+from analysis.vocabulary import FEEDBACK, IMAGE, METHODS
 from station.policies import TACTILE_METHODS
 from station.rig_sim import SimRig
+
+
+#: The paper's plan (Tables II and III): every method on the training cloth, then the two
+#: feedback methods on the two unseen cloths; each for k = 1 and 2.
+PAPER_PLAN = "paper"
+
+
+def paper_conditions(target_ks: Sequence[int] = (1, 2)) -> list[tuple[str, int, tuple[str, ...]]]:
+    """The paper's conditions as ``(cloth, k, methods)``: the five methods on the gray towel,
+    Feedback-Image vs Feedback-Tactile on the white towel and the patterned cloth."""
+    feedback = tuple(m for m in METHODS if m in FEEDBACK)
+    plan = [("gray_towel", METHODS), ("white_towel", feedback), ("patterned_cloth", feedback)]
+    return [(cloth, k, methods) for cloth, methods in plan for k in target_ks]
 
 
 @dataclass
@@ -45,13 +59,20 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
               methods: Sequence[str] = TACTILE_METHODS, trials_per_method: int = 100,
               seed: int = 0, config=None, logs_dir: str | Path | None = None,
               progress: Callable[[int, int, str], None] | None = None,
-              workers: int = 1, session: str | None = None) -> StudyResult:
+              workers: int = 1, session: str | None = None, image_model=None,
+              conditions: Sequence[tuple[str, int, Sequence[str]]] | None = None) -> StudyResult:
     """Run one experiment per (cloth, k), each on its own simulated rig, judged from ground truth.
 
     Parameters
     ----------
     model : classifier (``analysis.classifier.TactileModel``)
     target_ks, cloths, methods, trials_per_method : the conditions
+    image_model : optional
+        The image classifier (``analysis.image_model``), needed by the image methods; a
+        condition with one films its grasps (``SimRig(camera=True)``).
+    conditions : list of (cloth, k, methods), optional
+        The experiments to run instead of every cloth x k with ``methods`` (e.g.
+        ``paper_conditions()``).
     seed : int
         Seeds each condition's world, skin and schedule; a condition's trials
         do not depend on which other conditions run, nor on ``workers``.
@@ -66,18 +87,21 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
     """
     from analysis.results import results_from_records
 
-    conditions = [(ci, cloth, k) for ci, cloth in enumerate(cloths) for k in target_ks]
-    total = len(conditions) * len(methods) * trials_per_method
-    args = [(model, cloth, k, tuple(methods), trials_per_method, seed * 1000 + ci * 10 + k,
-             config) for ci, cloth, k in conditions]
+    if conditions is None:
+        conditions = [(cloth, k, tuple(methods)) for cloth in cloths for k in target_ks]
+    cloth_index = {c: i for i, c in enumerate(dict.fromkeys(c for c, _, _ in conditions))}
+    total = sum(len(m) for _, _, m in conditions) * trials_per_method
+    args = [(cloth, k, tuple(m), trials_per_method, seed * 1000 + cloth_index[cloth] * 10 + k,
+             config) for cloth, k, m in conditions]
+    first_cloth = conditions[0][0]
     t0, c0 = time.perf_counter(), time.process_time()
     parts: list[tuple[list[dict], float, float]] = []
     if workers > 1 and len(conditions) > 1:
         import multiprocessing
-        global _FORKED_MODEL
-        _FORKED_MODEL = model  # forked workers inherit it (model objects do not pickle)
+        global _FORKED_MODELS
+        _FORKED_MODELS = (model, image_model)  # forked workers inherit them (models do not pickle)
         with multiprocessing.get_context("fork").Pool(min(workers, len(conditions))) as pool:
-            for part in pool.imap(_condition_star, [a[1:] for a in args]):
+            for part in pool.imap(_condition_star, args):
                 parts.append(part)
                 if progress:
                     progress(sum(_n_outcomes(p[0]) for p in parts), total, "condition done")
@@ -88,15 +112,15 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
             done[0] += 1
             if progress:
                 progress(done[0], total, message)
-        parts = [run_condition(*a, tick=tick) for a in args]
+        parts = [run_condition(model, *a, tick=tick, image_model=image_model) for a in args]
     elapsed = time.perf_counter() - t0
     cpu = time.process_time() - c0 + sum(p[2] for p in parts if workers > 1)
-    merged = _memory_log(cloths[0], config)
+    merged = _memory_log(first_cloth, config)
     for part, _, _ in parts:
         for rec in part:
             merged.append({k: v for k, v in rec.items() if k != "id"})
     records = merged.records
-    session_dir = _save(records, logs_dir, cloths[0], session or "study") \
+    session_dir = _save(records, logs_dir, first_cloth, session or "study") \
         if logs_dir is not None else None
     n = sum(_n_outcomes(p[0]) for p in parts)
     return StudyResult(records, results_from_records(records), n, elapsed,
@@ -104,13 +128,14 @@ def run_study(model, *, target_ks: Sequence[int] = (1,), cloths: Sequence[str] =
 
 
 def run_condition(model, cloth: str, k: int, methods: Sequence[str], trials_per_method: int,
-                  seed: int, config=None, tick: Callable[[str], None] | None = None
-                  ) -> tuple[list[dict], float, float]:
+                  seed: int, config=None, tick: Callable[[str], None] | None = None,
+                  image_model=None) -> tuple[list[dict], float, float]:
     """One experiment on a fresh ``SimRig(seed)``: its records (no session record),
     the simulated seconds it took and the CPU seconds spent."""
     c0 = time.process_time()
-    rig = SimRig(seed=seed, cloth=cloth, config=config)
-    engine = Engine(rig, _memory_log(cloth, config), config=config, model=model, seed=seed)
+    rig = SimRig(seed=seed, cloth=cloth, config=config, camera=bool(set(methods) & IMAGE))
+    engine = Engine(rig, _memory_log(cloth, config), config=config, model=model,
+                    image_model=image_model, seed=seed)
     trials = engine.experiments
     # a study has no operator to blind: its key comes from its seed, so it is reproducible
     trials.start_experiment(k, cloth, methods, trials_per_method, seed=seed,
@@ -131,11 +156,12 @@ def _memory_log(cloth: str, config) -> MemoryLog:
     return MemoryLog.create(cloth=cloth, operator="study", config=config_dict(config), session_id="study")
 
 
-_FORKED_MODEL = None
+_FORKED_MODELS = (None, None)
 
 
 def _condition_star(args):
-    return run_condition(_FORKED_MODEL, *args)
+    model, image_model = _FORKED_MODELS
+    return run_condition(model, *args, image_model=image_model)
 
 
 def _n_outcomes(records: list[dict]) -> int:
@@ -161,25 +187,23 @@ def _save(records: list[dict], logs_dir, cloth: str, session: str = "study") -> 
 def run(args) -> int:
     """``singulate station --study``: run a study from parsed arguments, print the results
     tables. Returns the exit code. The study stays in memory unless ``--logs`` is given."""
-    from analysis.classifier import ModelFileError, load_model
+    from analysis.classifier import ModelFileError
+    from analysis.image_model import ImageModelError
     from analysis.tables import render
+    from station.rig import NotSimulated
 
     normalize(args, operator="study", logs=None)
     args.trials = 100 if args.trials is None else args.trials
     args.seed = 0 if args.seed is None else args.seed
     try:
-        if args.model is not None:
-            model = load_model(args.model)
-        else:
-            from station.bootstrap import ensure_model
-            logs = args.logs or Path("logs")
-            model, report = ensure_model(SimRig(seed=args.seed + 10_000), logs, args.models)
-            print(report.message, file=sys.stderr)
-        result = run_study(model, target_ks=args.k, cloths=args.cloth, methods=args.methods,
-                           trials_per_method=args.trials, seed=args.seed, logs_dir=args.logs,
+        conditions = study_conditions(args)
+        needs = {m for _, _, methods in conditions for m in methods}
+        model = _study_model(args)      # loaded (or bootstrapped) whatever the methods, as before
+        image_model = _study_image_model(args) if needs & IMAGE else None
+        result = run_study(model, trials_per_method=args.trials, seed=args.seed, logs_dir=args.logs,
                            progress=_progress_printer(), workers=getattr(args, "workers", 1),
-                           session=args.session)
-    except (ModelFileError, ValueError) as exc:
+                           session=args.session, image_model=image_model, conditions=conditions)
+    except (ModelFileError, ImageModelError, NotSimulated, ValueError) as exc:
         print(f"singulate station --study: {exc}", file=sys.stderr)
         return 2
     if args.json:
@@ -197,14 +221,60 @@ def run(args) -> int:
     return 0
 
 
-def _progress_printer():
+def study_conditions(args) -> list[tuple[str, int, tuple[str, ...]]]:
+    """The conditions the command line asks for: ``--preset paper``, or every ``--cloth`` x
+    ``--k`` with ``--methods``. ``ValueError`` names an unknown cloth or method."""
+    from hw_daemons.world.cloth import CLOTHS
+
+    if getattr(args, "preset", None) == PAPER_PLAN:
+        given = sorted(args.given & {"cloth", "methods"})
+        if given:
+            raise ValueError("--preset paper sets the cloths and methods itself (drop "
+                             + " and ".join(f"--{name}" for name in given) + ")")
+        return paper_conditions(args.k if "k" in args.given else (1, 2))
+    unknown = [c for c in args.cloth if c not in CLOTHS]
+    if unknown:
+        raise ValueError(f"unknown cloth {unknown[0]!r} (the simulator has {', '.join(CLOTHS)})")
+    bad = [m for m in args.methods if m not in METHODS]
+    if bad:
+        raise ValueError(f"unknown method {bad[0]!r} (methods: {', '.join(METHODS)})")
+    return [(cloth, k, tuple(args.methods)) for cloth in args.cloth for k in args.k]
+
+
+def _study_model(args):
+    """The tactile classifier: ``--model``, else the newest in ``--models``, else a bootstrap."""
+    from analysis.classifier import load_model
+    from station.bootstrap import ensure_model
+
+    if args.model is not None:
+        return load_model(args.model)
+    model, report = ensure_model(SimRig(seed=args.seed + 10_000), args.logs or Path("logs"), args.models)
+    print(report.message, file=sys.stderr)
+    return model
+
+
+def _study_image_model(args):
+    """The image classifier: ``--image-model``, else the newest in ``--models``, else a bootstrap
+    (simulated episodes with the camera's frames, ``station.bootstrap.ensure_image_model``)."""
+    from analysis.image_model import load_image_model
+    from station.bootstrap import ensure_image_model
+
+    if getattr(args, "image_model", None) is not None:
+        return load_image_model(args.image_model)
+    model, report = ensure_image_model(SimRig(seed=args.seed + 20_000, camera=True),
+                                       args.logs or Path("logs"), args.models, _progress_printer("image bootstrap"))
+    print(report.message, file=sys.stderr)
+    return model
+
+
+def _progress_printer(what: str = "trials"):
     last = [0.0]
 
     def show(done, total, message):
         now = time.monotonic()
         if now - last[0] > 2.0 or done == total:
             last[0] = now
-            print(f"  {done}/{total} trials ({message})", file=sys.stderr)
+            print(f"  {done}/{total} {what} ({message})", file=sys.stderr)
     return show
 
 

@@ -43,7 +43,7 @@ def _config():
 def trained(tmp_path_factory):
     """A session of the station's own training episodes (with frames), both classifiers on it."""
     logs = tmp_path_factory.mktemp("logs")
-    rig = SimRig(seed=11, config=_config())
+    rig = SimRig(seed=11, config=_config(), camera=True)
     eng = Engine.create(logs, rig, cloth="gray_towel", operator="t", seed=11, session_id="train")
     views = list(eng.collection.collect_batch(3, label_from_truth=True))
     eng.close()
@@ -68,7 +68,7 @@ def test_the_stations_episodes_keep_camera_frames_beside_the_log(trained):
 
 def test_an_image_method_trial_runs_end_to_end_blinded_and_the_results_include_it(trained, tmp_path):
     logs, _, _, image_model, tactile = trained
-    rig = SimRig(seed=12, config=_config())
+    rig = SimRig(seed=12, config=_config(), camera=True)
     eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="t", seed=12,
                         model=tactile, image_model=image_model, session_id="exp")
     trials = eng.experiments
@@ -126,12 +126,12 @@ def test_image_methods_are_refused_without_a_camera_or_an_image_classifier(train
     from station.run_control import EngineError
 
     _, _, _, image_model, tactile = trained
-    no_camera = SimRig(seed=1, config=_config(), camera=False)
+    no_camera = SimRig(seed=1, config=_config())
     eng = Engine(no_camera, _memory(), model=tactile, image_model=image_model)
     assert FEEDBACK_IMAGE not in eng.experiments.methods
     with pytest.raises(EngineError, match="camera"):
         eng.experiments.start_experiment(1, "gray_towel", [FEEDBACK_IMAGE], 1)
-    eng = Engine(SimRig(seed=1, config=_config()), _memory(), model=tactile)
+    eng = Engine(SimRig(seed=1, config=_config(), camera=True), _memory(), model=tactile)
     with pytest.raises(EngineError, match="image classifier"):
         eng.experiments.start_experiment(1, "gray_towel", [RANDOM_IMAGE, FEEDBACK_TACTILE], 1)
 
@@ -140,3 +140,44 @@ def _memory():
     from analysis.logs import MemoryLog
 
     return MemoryLog.create(cloth="gray_towel", operator="t", session_id="m")
+
+
+def test_a_study_runs_image_methods_on_several_cloths(trained):
+    from station.study import run_study
+
+    _, _, _, image_model, tactile = trained
+    result = run_study(tactile, image_model=image_model, trials_per_method=2, seed=3, config=_config(),
+                       conditions=[("gray_towel", 1, (FEEDBACK_IMAGE, FEEDBACK_TACTILE)),
+                                   ("white_towel", 2, (RANDOM_IMAGE,))])
+    assert result.n_trials == 6
+    cells = {(r.cloth, r.target_k, r.method): r.n for r in result.table.rows}
+    assert cells == {("gray_towel", 1, FEEDBACK_IMAGE): 2, ("gray_towel", 1, FEEDBACK_TACTILE): 2,
+                     ("white_towel", 2, RANDOM_IMAGE): 2}
+
+
+def _study_args(argv):
+    from station.cli import build_parser
+    from station.options import normalize
+
+    args = build_parser("station").parse_args(["station", "--study", *argv])
+    return normalize(args, operator="study", logs=None)
+
+
+def test_the_study_command_takes_several_cloths_and_the_papers_plan():
+    from station.study import study_conditions
+
+    assert study_conditions(_study_args(["--cloth", "gray_towel", "white_towel", "--k", "1", "2"])) == [
+        (c, k, tuple(_study_args([]).methods)) for c in ("gray_towel", "white_towel") for k in (1, 2)]
+    plan = study_conditions(_study_args(["--preset", "paper"]))
+    assert [(c, k) for c, k, _ in plan] == [(c, k) for c in ("gray_towel", "white_towel", "patterned_cloth")
+                                            for k in (1, 2)]
+    assert plan[0][2] == METHODS and plan[1][2] == METHODS
+    assert all(m == (FEEDBACK_IMAGE, FEEDBACK_TACTILE) for _, _, m in plan[2:])
+    assert sum(len(m) for _, _, m in plan) == 18          # the paper's Tables II and III
+    assert {k for _, k, _ in study_conditions(_study_args(["--preset", "paper", "--k", "2"]))} == {2}
+    with pytest.raises(ValueError, match="--preset paper sets the cloths and methods itself"):
+        study_conditions(_study_args(["--preset", "paper", "--cloth", "white_towel"]))
+    with pytest.raises(ValueError, match="unknown cloth 'silk'"):
+        study_conditions(_study_args(["--cloth", "silk"]))
+    with pytest.raises(ValueError, match="unknown method 'Feedback-Sonar'"):
+        study_conditions(_study_args(["--methods", "Feedback-Sonar"]))
