@@ -9,10 +9,9 @@ input size (224 = the paper's) on 640 x 480 simulated frames:
 2. ``decide`` on a whole window of 22 frames (0.45 s at 50 frames/s) after it closed;
 3. ``WindowDecider``: the window's frames fed as a camera delivers them (one
    every 20 ms), classified on a worker thread while the window is open; the
-   latency from the window's last frame to the decision (median and max over
-   ``--windows`` windows), how many frames were still waiting then, and how
-   many were classified -- waiting for every frame, and dropping the backlog
-   but the newest (the default);
+   latency from the window's last frame to the decision over every frame of
+   the window (median and max over ``--windows`` windows) and how many frames
+   were still waiting when the window closed;
 4. training: one pass of ``--train-frames`` frames (batch 32, random crops and
    flips, Adam), ms per frame, and the epoch time this means for the
    simulated training set (``--set-frames``, default 800 = 200 episodes x 4).

@@ -40,8 +40,9 @@ IMAGE_MODEL_SUFFIX = ".safetensors"
 
 
 def _bootstrap_image_config():
-    """The bootstrap's image training budget: the test configuration's 64 px input, 5 epochs
-    (about a minute of one core for 60 episodes of 10 frames), every frame of an episode."""
+    """The bootstrap's image training budget: the test configuration's 64 px input, 5 epochs,
+    every frame of an episode (810 frames of 81 episodes: 6.4 min on one core of this machine
+    at load 10; validation balanced accuracy 1.00 on the gray towel)."""
     from dataclasses import replace
 
     from analysis.image_model import SMALL

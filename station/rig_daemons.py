@@ -48,6 +48,7 @@ class DaemonRig(Rig):
     DEVICES = ("franka", "delta", "reskin")
     #: Optional: enabled in the config, it films every grasp (the image methods need it).
     CAMERA = "camera"
+    CAMERA_QUEUE = 100          # camera messages the subscriber may queue
 
     def __init__(self, config, motion_timeout: float = 20.0, stream_timeout: float = 2.0,
                  keep_s: float = 30.0, simulated: bool | None = None):
@@ -80,7 +81,10 @@ class DaemonRig(Rig):
         self.has_camera = self.CAMERA in names
         self.camera: FrameRecorder | None = None
         if self.has_camera:   # the camera's heartbeats come in on the skin's subscriber above
-            cam = Subscriber([config.endpoint(self.CAMERA, "pub")], ["camera"], keys=keys)
+            # at most ~2 s of frames queued (0.9 MB each), like the camera daemon's send queue:
+            # a station that falls behind loses frames (counted in ``missed``), not memory
+            cam = Subscriber([config.endpoint(self.CAMERA, "pub")], ["camera"], keys=keys,
+                             hwm=self.CAMERA_QUEUE)
             self.camera = FrameRecorder(subscriber=cam).start()
         self._start_z: float | None = None
         self._t_command: float | None = None

@@ -211,3 +211,26 @@ async def test_the_newest_model_is_loaded_and_ctrl_o_lists_them_with_what_they_a
         await pilot.press("down", "enter")                   # the older one
         await until(pilot, lambda: startup.model_name == "tactile_knn.skops", "loaded")
         assert app.engine.model is startup.model
+
+
+async def test_the_newest_image_classifier_is_loaded_beside_the_tactile_one_and_ctrl_o_lists_both(tmp_path):
+    from analysis.image_model import SMALL, ImageModel, resnet18_4
+    from analysis.vocabulary import IMAGE
+
+    (tmp_path / "models").mkdir()
+    _model_file(tmp_path)
+    ImageModel(resnet18_4(), SMALL).save(tmp_path / "models" / "image_resnet18_gray.safetensors")
+    rig = FakeRig()
+    rig.has_camera = True                  # the camera daemon runs: the image methods can
+    app, startup = startup_app(tmp_path, rig)
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.engine is not None, "engine attached")
+        assert app.engine.image_model is startup.image_model is not None
+        assert any(m.startswith("Image classifier loaded: image_resnet18_gray.safetensors")
+                   for m in startup.said)
+        assert IMAGE <= set(app.engine.experiments.methods)
+        await pilot.press("ctrl+o")
+        await screen_shown(pilot, app, "ModelScreen")
+        text = screen_text(app)
+        assert "tactile_knn.skops" in text and "image_resnet18_gray.safetensors" in text
+        assert "image: image_resnet18_gray.safetensors" in text      # the loaded line names both
