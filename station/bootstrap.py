@@ -70,16 +70,20 @@ class BootstrapReport:
     message: str = ""
 
 
+def _newest_first(models_dir: str | Path, suffix: str) -> list[Path]:
+    models_dir = Path(models_dir)
+    if not models_dir.is_dir():
+        return []
+    return sorted((p for p in models_dir.glob(f"*{suffix}") if p.is_file()),
+                  key=lambda p: p.stat().st_mtime, reverse=True)
+
+
 def model_files(models_dir: str | Path) -> list[Path]:
     """The model files in ``models_dir``, newest first (``singulate analysis train`` writes
     ``knn_all_<time>.skops``, the bootstrap ``tactile_knn.skops``)."""
     from analysis.classifier import MODEL_SUFFIX
 
-    models_dir = Path(models_dir)
-    if not models_dir.is_dir():
-        return []
-    return sorted((p for p in models_dir.glob(f"*{MODEL_SUFFIX}") if p.is_file()),
-                  key=lambda p: p.stat().st_mtime, reverse=True)
+    return _newest_first(models_dir, MODEL_SUFFIX)
 
 
 def find_model(models_dir: str | Path) -> Path | None:
@@ -90,11 +94,7 @@ def find_model(models_dir: str | Path) -> Path | None:
 
 def image_model_files(models_dir: str | Path) -> list[Path]:
     """The image model files in ``models_dir``, newest first."""
-    models_dir = Path(models_dir)
-    if not models_dir.is_dir():
-        return []
-    return sorted((p for p in models_dir.glob(f"*{IMAGE_MODEL_SUFFIX}") if p.is_file()),
-                  key=lambda p: p.stat().st_mtime, reverse=True)
+    return _newest_first(models_dir, IMAGE_MODEL_SUFFIX)
 
 
 def find_image_model(models_dir: str | Path) -> Path | None:
