@@ -13,6 +13,10 @@ from .protocol import ProtocolError, StreamMessage, encode_stream
 
 HEARTBEAT_PREFIX = "hb."
 _SNDMORE = int(zmq.SNDMORE)
+# A publisher sends each frame with the base class's send: pyzmq's Socket.send only adds the
+# routing_id / group options (SERVER and RADIO sockets) on top of it, and that layer costs
+# more than the send itself (~2 of 2.5 us a frame; 6 frames a ReSkin reading at 400 Hz).
+_send_frame = zmq.backend.Socket.send
 
 # High-water marks, in messages (docs/architecture.md, "Streams and slow readers"). A
 # publisher queues at most SEND_HWM messages for each subscriber that does not read
@@ -57,10 +61,10 @@ class Publisher:
             self._seq[topic] = seq + 1
             frames = encode_stream(topic, self.src, seq, time.monotonic() if t_mono is None else t_mono,
                                    time.time() if t_wall is None else t_wall, arrays or {}, fields or {})
-            send = self._sock.send
+            sock = self._sock
             for frame in frames[:-1]:  # send_multipart's flag enums cost more than the send at 400 Hz
-                send(frame, _SNDMORE)
-            send(frames[-1])
+                _send_frame(sock, frame, _SNDMORE)
+            _send_frame(sock, frames[-1])
         return seq
 
     def close(self) -> None:

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from hw_daemons.config import DAEMON_SECTIONS, SECTIONS, ConfigError, load_config
 from hw_daemons.delta.protocol import (MAX_REPLY_LINE, AckParser, DeltaProtocolError, FrameParser,
                                        decode_lin_actuator, encode_command)
+from hw_daemons.reskin.driver import ReskinSerial
 from hw_daemons.reskin.framing import (FRAME_BYTES, AsciiFrameDecoder, FrameDecoder, encode_ascii,
                                        encode_binary, frame_health)
 from tests.mocks.fake_reskin import REAL_DATA, real_frames
@@ -113,6 +114,27 @@ def test_the_400_hz_shortcut_decodes_exactly_as_the_general_path(pieces, sizes):
             (b.frames, b.invalid_frames, b.dropped_runs, b.dropped_bytes, b.parse_errors)
         assert a.health == b.health and a.problems == b.problems
     assert fast.totals == general.totals and fast.pending_bytes == general.pending_bytes
+
+
+@FUZZ
+@given(st.floats(0.0, 1e7), st.one_of(st.none(), st.floats(-0.01, 0.05), st.floats(0.0, 1e7)), st.integers(1, 12),
+       st.sampled_from([1 / 400, 0.0025, 1e-3, 0.1]))
+def test_a_few_frames_get_the_same_timestamps_as_the_array_rule(t_arrival, since_last, n, period):
+    """A read of a few frames spreads their times in plain floats (``ReskinSerial._spread``):
+    the same numbers, bit for bit, as the numpy rule a big batch takes (the previous batch
+    ended ``since_last`` s before this one arrived, within a few frames when it matters)."""
+    from hw_daemons.reskin import driver
+
+    few, general = ReskinSerial("loop://", frame_period=period), ReskinSerial("loop://", frame_period=period)
+    few._last_t = general._last_t = -math.inf if since_last is None else t_arrival - since_last
+    got = np.asarray(few._spread(t_arrival, n), np.float64)
+    saved, driver._FEW = driver._FEW, 0
+    try:
+        want = general._spread(t_arrival, n)
+    finally:
+        driver._FEW = saved
+    assert isinstance(want, np.ndarray) and np.array_equal(got.view(np.uint64), want.view(np.uint64))
+    assert got[-1] == t_arrival and (n == 1 or (np.diff(got) >= 0).all())
 
 
 @FUZZ

@@ -45,6 +45,9 @@ __all__ = ["ReskinSerial", "ReadingBatch", "PortUnavailable"]
 #: what a vanished device raises through pyserial (termios.error is no OSError)
 GONE_ERRORS = (serial.SerialException, OSError, _TermiosError)
 
+#: batches of up to this many frames get their timestamps in plain Python (``ReskinSerial._spread``)
+_FEW = 8
+
 #: bytes taken per read: more than a tty ever holds (4 KiB), so one read empties it
 READ_BYTES = 65536
 
@@ -77,8 +80,17 @@ class ReadingBatch:
         return len(self.readings)
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+#: what a read returns when nothing arrived (a timeout, a reconnect wait): one shared, read-only batch
+_EMPTY = ReadingBatch(_frozen(np.empty((0, 20), np.float32)), _frozen(np.empty(0)), _frozen(np.empty(0)))
+
+
 def _empty_batch() -> ReadingBatch:
-    return ReadingBatch(np.empty((0, 20), np.float32), np.empty(0), np.empty(0))
+    return _EMPTY
 
 
 class ReskinSerial:
@@ -225,15 +237,35 @@ class ReskinSerial:
         decoded = self.decoder.feed(data)
         n = decoded.frames
         if n == 0:
-            return ReadingBatch(decoded.readings, np.empty(0), np.empty(0), decoded)
-        if n == 1:  # the usual read at 400 Hz: the rule below gives the arrival times, without its cost
-            self._last_t = t_arrival
-            return ReadingBatch(decoded.readings, np.array([t_arrival]), np.array([wall_arrival]), decoded)
-        t = t_arrival - self.frame_period * np.arange(n - 1, -1, -1, dtype=np.float64)
-        if np.isfinite(self._last_t):  # never at or before the previous batch
-            t = np.maximum(t, np.linspace(min(self._last_t, t_arrival), t_arrival, n + 1)[1:])
+            return ReadingBatch(decoded.readings, _EMPTY.t_mono, _EMPTY.t_wall, decoded)
+        t = self._spread(t_arrival, n)
         self._last_t = t_arrival
+        if n == 1:  # the usual read at 400 Hz
+            return ReadingBatch(decoded.readings, np.array(t), np.array([wall_arrival]), decoded)
+        if n <= _FEW:
+            shift = wall_arrival - t_arrival
+            return ReadingBatch(decoded.readings, np.array(t), np.array([x + shift for x in t]), decoded)
         return ReadingBatch(decoded.readings, t, t + (wall_arrival - t_arrival), decoded)
+
+    def _spread(self, t_arrival: float, n: int):
+        """The times of ``n`` frames that arrived together: back from the arrival at the
+        frame period, never at or before the previous batch's last (then evenly
+        between the two).  A list of floats for a few frames (the usual read at
+        400 Hz: one or two), where numpy's calls would cost more than the work;
+        the same numbers as the array rule below."""
+        last, period = self._last_t, self.frame_period
+        if n <= _FEW:
+            t = [t_arrival - period * k for k in range(n - 1, -1, -1)]
+            if last != -np.inf and n > 1:  # (a single frame is always at its arrival)
+                lo = min(last, t_arrival)
+                step = (t_arrival - lo) / n
+                even = [lo + step * k for k in range(1, n)] + [t_arrival]   # np.linspace(lo, t_arrival, n + 1)[1:]
+                t = [max(a, b) for a, b in zip(t, even)]
+            return t
+        t = t_arrival - period * np.arange(n - 1, -1, -1, dtype=np.float64)
+        if np.isfinite(last):
+            t = np.maximum(t, np.linspace(min(last, t_arrival), t_arrival, n + 1)[1:])
+        return t
 
     def _read_fd(self) -> bytes:
         """Everything waiting on the port's descriptor, after at most ``timeout`` for the first byte."""
