@@ -181,3 +181,35 @@ def test_the_study_command_takes_several_cloths_and_the_papers_plan():
         study_conditions(_study_args(["--cloth", "silk"]))
     with pytest.raises(ValueError, match="unknown method 'Feedback-Sonar'"):
         study_conditions(_study_args(["--methods", "Feedback-Sonar"]))
+
+
+def test_frames_that_cannot_be_written_pause_the_run_and_are_written_on_continue(tmp_path, monkeypatch):
+    import threading
+    import time
+
+    import analysis.frames as frames_module
+
+    rig = SimRig(seed=5, config=_config(), camera=True)
+    eng = Engine.create(tmp_path, rig, cloth="gray_towel", operator="t", seed=5, session_id="full")
+    real, failures = frames_module.write_frames, [1]
+
+    def disk_full_once(*args, **kwargs):
+        if failures:
+            failures.pop()
+            raise FramesError("cannot write frames to frames/x.npz: No space left on device")
+        return real(*args, **kwargs)
+    monkeypatch.setattr(frames_module, "write_frames", disk_full_once)
+    done = []
+    worker = threading.Thread(target=lambda: done.append(eng.collection.collect_episode(1)))
+    worker.start()
+    deadline = time.monotonic() + 60
+    while not eng.control.paused and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert eng.control.paused and "No space left" in eng.control.pause_reason
+    assert "r writes them" in eng.control.pause_reason and not done     # held, nothing lost
+    eng.control.continue_run()
+    worker.join(60)
+    (ep,) = [r for r in eng.log.records if r["type"] == "episode"]
+    frames, _ = read_frames(eng.log.path, ep["frames"])
+    assert len(frames) == 10
+    eng.close()
