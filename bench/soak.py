@@ -23,8 +23,9 @@ logs (every record read, ``Problems: 0``), prints a table and a verdict
 
 - memory flat: slope of each process's RSS over the last 3/4 of the run, MB/h
   (judged only for runs of 10 minutes or more),
-- nothing missed: station readings missed 0, received = published, no
-  heartbeat missed, every daemon alive in the station's eyes throughout,
+- nothing missed: station readings missed 0 (gaps in the readings' index and
+  the messages' ``seq``; received vs published is shown), no heartbeat missed
+  or late, every daemon alive in the station's eyes throughout,
 - no thread died: every heartbeat's state ``running``, the recorder thread
   alive, both processes exit 0,
 - every trial logged: each trial started has its outcome (or its
@@ -34,8 +35,9 @@ Usage (from the repo root)::
 
     nice -n 5 .venv/bin/python bench/soak.py                    # 60 minutes
     .venv/bin/python bench/soak.py --minutes 0.4 --sample-s 5 --model models/tactile_knn.skops
+    .venv/bin/python bench/soak.py --report WORK/soak.json        # a finished run's table again (WORK: the folder it printed)
 
-Figures: docs/reliability.md, "Soak".
+Figures: docs/reliability.md, "Soak", and docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -382,7 +384,7 @@ def supervise(args) -> dict:
                 if not header_said:
                     say(ROW_HEADER)
                     header_said = True
-                say(_row(s))
+                say(_row(s, samples[-2] if len(samples) > 1 else None))
         samples.append(_sample(t0, prev, daemons.proc.pid, station.pid, work, hb, tail))
         if station.poll() is None:
             station.wait(60)
@@ -444,20 +446,28 @@ def _sample(t0, prev, daemons_pid, station_pid, work, hb, tail) -> dict:
     return s
 
 
-ROW_HEADER = ("  min | daemons MB  CPU% fds thr | station MB  CPU% fds thr | readings recv  missed | "
-              "hb miss late | episodes trials | records    MB | load")
+ROW_HEADER = ("  min | daemons MB  CPU% fds thr | station MB  CPU% fds thr | readings published received"
+              " missed | hb miss late | episodes trials | records    MB | load")
 
 
-def _row(s: dict) -> str:
+def _row(s: dict, before: dict | None = None) -> str:
+    """One sample; readings published (the skin daemon's index) and received since ``before``."""
     def proc(p):
         if not p:
             return "   (gone)              "
         cpu = "  -  " if p["cpu_percent"] is None else f"{p['cpu_percent']:5.1f}"
         return f"{p['rss_mb']:10.1f} {cpu} {p['fds']:3d} {p['threads']:3d}"
+
+    def delta(key):
+        now = s["published"] if key == "published" else s["station_status"].get(key)
+        then = (before or {}).get("published") if key == "published" else \
+            ((before or {}).get("station_status") or {}).get(key)
+        return "-" if now is None or then is None else f"{now - then:,d}"
     st = s["station_status"]
     missed = (st.get("readings_missed") or 0) + (st.get("messages_missed") or 0)
     return (f"{s['t_s'] / 60:5.1f} |{proc(s['daemons'])} |{proc(s['station'])} | "
-            f"{st.get('readings_received') or 0:13,d} {missed:7d} | {s['hb_missed']:7d} {s['hb_late']:4d} | "
+            f"{delta('published'):>18} {delta('readings_received'):>8} {missed:6d} | "
+            f"{s['hb_missed']:7d} {s['hb_late']:4d} | "
             f"{s['episodes']:8d} {s['trials_judged']:6d} | {s['log_records']:7d} {s['log_bytes'] / 1e6:5.1f} | "
             f"{s['load1']:4.1f}")
 
@@ -510,6 +520,7 @@ def verdict(r: dict) -> list[dict]:
         checks.append({"check": what, "figure": figure, "ok": ok})
 
     long_enough = bool(samples) and samples[-1]["t_s"] >= JUDGE_MEMORY_AFTER_S
+    samples = [s for s in samples if s.get("station")]   # the last one, taken after the station left, says nothing
     for proc in ("daemons", "station"):
         slope = slope_mb_per_h(samples, proc)
         rss = [s[proc]["rss_mb"] for s in samples if s.get(proc)]
@@ -534,9 +545,12 @@ def verdict(r: dict) -> list[dict]:
     check("heartbeats: none late (> 2 periods apart)",
           ", ".join(f"{n} {d['late']} (longest {d['max_gap_s']:.2f} s)" for n, d in sorted(beats.items())),
           all(d["late"] == 0 for d in beats.values()))
-    skew = st.get("index_minus_received") or [0, 10**9]
-    check("readings received = published (daemon's index - received constant within 1 s of readings)",
-          f"index - (received + missed) in {skew[0]}..{skew[1]}", skew[1] - skew[0] <= 400)
+    # Not judged, shown: the heartbeat's index is read in the daemon's I/O thread while its device
+    # thread publishes the readings, so on a busy machine the two drift apart by a stall's worth of
+    # readings either way. Lost readings are the seq gaps above.
+    skew = st.get("index_minus_received") or [None, None]
+    check("readings received vs published (the skin heartbeat's index - received - missed, at 4 Hz)",
+          f"{skew[0]}..{skew[1]}", None)
     not_alive = st.get("not_alive") or {}
     check("station saw every daemon alive throughout", f"{st.get('looks')} looks at 4 Hz, not alive: "
           + (", ".join(f"{n} {c}" for n, c in sorted(not_alive.items())) or "none"), not not_alive)
@@ -573,7 +587,7 @@ def report(r: dict) -> str:
         lines.append(f"load average (1 min) over the run: median {sorted(loads)[len(loads) // 2]:.1f}, "
                      f"{min(loads):.1f}..{max(loads):.1f}")
     lines.append(ROW_HEADER)
-    lines += [_row(s) for s in r["samples"]]
+    lines += [_row(s, r["samples"][i - 1] if i else None) for i, s in enumerate(r["samples"])]
     for name in ("daemons", "station"):
         cpu = sorted(s[name]["cpu_percent"] for s in r["samples"] if s.get(name) and s[name]["cpu_percent"] is not None)
         if cpu:
@@ -627,6 +641,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="work folder: config, logs, models, samples (default: a temp folder)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quiet", action="store_true", help="no row per sample while it runs")
+    p.add_argument("--report", type=Path, metavar="SOAK_JSON",
+                   help="print the table and verdict of a finished run (its soak.json) again")
     # the station process (started by the supervisor)
     p.add_argument("--station", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--status", help=argparse.SUPPRESS)
@@ -636,6 +652,11 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.station:
         return station_main(args)
+    if args.report:
+        result = json.loads(args.report.read_text())
+        result["checks"] = verdict(result)
+        print(report(result))
+        return 0 if all(c["ok"] is not False for c in result["checks"]) else 1
     result = supervise(args)
     Path(result["work"], "soak.json").write_text(json.dumps(result, indent=1, default=str))
     print(json.dumps(result, indent=1, default=str) if args.json else report(result))

@@ -15,7 +15,9 @@ from tests.helpers import REPO
 from station.bootstrap import ensure_model, find_model
 from station.rig_sim import SimRig
 
-TIMING = ("memory flat", "open fds flat", "none late", "alive throughout")
+#: the checks a 10 s run can decide (the others are timing: slopes, late heartbeats, stale looks)
+DECIDED = ("readings missed", "none missed", "no daemon thread died", "recorder thread alive",
+           "every trial logged", "summary reads every record")
 
 
 def test_a_short_soak_passes_every_check_it_can_judge(tmp_path):
@@ -28,9 +30,9 @@ def test_a_short_soak_passes_every_check_it_can_judge(tmp_path):
         cwd=REPO, capture_output=True, text=True, timeout=150)
     result = json.loads(out.stdout)
     checks = {c["check"]: c for c in result["checks"]}
-    for name, c in checks.items():
-        if not any(t in name for t in TIMING):
-            assert c["ok"] is True, (name, c["figure"], out.stderr[-2000:])
+    for key in DECIDED:
+        [c] = [c for name, c in checks.items() if key in name]
+        assert c["ok"] is True, (key, c["figure"], out.stderr[-2000:])
     memory = [c for name, c in checks.items() if "memory flat" in name]
     assert len(memory) == 2 and all(c["ok"] is None for c in memory)   # too short to judge a slope
     assert result["station_exit"] == 0 and result["daemons_exit"] == 0
