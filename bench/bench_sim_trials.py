@@ -10,8 +10,8 @@ The figures go in docs/benchmarks.md and docs/simulator.md.
 
 Usage::
 
-    /work/venv/bin/python bench/bench_sim_trials.py [--workers 2]
-    /work/venv/bin/python bench/bench_sim_trials.py --trials 20 --unseen-methods all
+    .venv/bin/python bench/bench_sim_trials.py [--workers 2]
+    .venv/bin/python bench/bench_sim_trials.py --trials 20 --unseen-methods all
 """
 
 from __future__ import annotations

@@ -39,6 +39,7 @@ from scipy.stats import binomtest
 from analysis.cv import cross_validate
 from analysis.dataset import load_dataset
 from analysis.results import results_from_records
+from analysis.session_state import fold_session
 from station.bootstrap import ensure_model
 from station.policies import FEEDBACK_TACTILE, FIXED_OPEN_LOOP, RANDOM_TACTILE, TACTILE_METHODS
 from station.rig_sim import SimRig
@@ -111,15 +112,25 @@ def bootstrap(seed: int, root: Path):
     return model, report, load_dataset(logs, cloth=GRAY).with_baselines()
 
 
-def run_seed(model, seed: int, trials: int, workers: int) -> list[dict]:
-    """Trial records of the tactile plan for one seed (gray: every method; unseen: Feedback)."""
+def run_seed(model, seed: int, trials: int, workers: int) -> tuple[list[dict], list[dict]]:
+    """Trial records of the tactile plan for one seed (gray: every method; unseen: Feedback),
+    and the attempts of those trials with their sealed fields opened (see ``opened_attempts``)."""
     plan = [([GRAY], list(TACTILE_METHODS)), (list(UNSEEN), [FEEDBACK_TACTILE])]
     records: list[dict] = []
+    attempts: list[dict] = []
     for cloths, methods in plan:
         study = run_study(model, target_ks=(1, 2), cloths=cloths, methods=methods,
                           trials_per_method=trials, seed=seed, workers=workers)
         records += study.records if not records else study.records[1:]
-    return [{**r, "id": i} for i, r in enumerate(records)]
+        attempts += opened_attempts(study.records)
+    return [{**r, "id": i} for i, r in enumerate(records)], attempts
+
+
+def opened_attempts(records: list[dict]) -> list[dict]:
+    """One study's attempt records as the analysis reads them once the experiment has ended:
+    the reducer opens the blinded (sealed) fields, the window decision among them."""
+    state = fold_session(records, records[0].get("session_id", ""))
+    return [a for t in state.trials for a in t.attempts]
 
 
 def rows_by_cell(records: list[dict]) -> dict:
@@ -159,11 +170,11 @@ def comparison_table(pooled: dict, per_seed: list[dict]) -> tuple[str, int, int]
     return "\n".join(lines), inside, ran
 
 
-def window_confusion(records: list[dict]) -> str:
+def window_confusion(attempts: list[dict]) -> str:
     """Per cloth: the trials' window decisions against the layers really pinched (rows)."""
     per: dict[str, np.ndarray] = {}
-    for r in records:
-        truth = r.get("sim_truth") if r["type"] == "attempt" else None
+    for r in attempts:
+        truth = r.get("sim_truth")
         if truth and truth.get("layers_pinched") is not None and r.get("decision") is not None:
             m = per.setdefault(truth["cloth"], np.zeros((4, 4)))
             m[min(int(truth["layers_pinched"]), 3), int(r["decision"])] += 1
@@ -221,6 +232,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     root = Path(tempfile.mkdtemp(prefix="paper_comparison_"))
     all_records: list[dict] = []
+    all_attempts: list[dict] = []
     per_seed, datasets = [], []
     for seed in args.seeds:
         t = time.perf_counter()
@@ -229,7 +241,8 @@ def main(argv=None) -> int:
         print(f"seed {seed}: bootstrap {report.message} "
               f"(labels {report.episodes_per_label}) in {time.perf_counter() - t:.0f} s", flush=True)
         t = time.perf_counter()
-        records = run_seed(model, seed, args.trials, args.workers)
+        records, attempts = run_seed(model, seed, args.trials, args.workers)
+        all_attempts += attempts
         per_seed.append(rows_by_cell(records))
         print(f"seed {seed}: trials in {time.perf_counter() - t:.0f} s", flush=True)
         offset = len(all_records)
@@ -246,7 +259,7 @@ def main(argv=None) -> int:
     print()
     print("## Window decisions in these trials (every method), by the layers really pinched")
     print()
-    print(window_confusion(all_records))
+    print(window_confusion(all_attempts))
     if not args.no_table_i:
         text, problems = table_i(args.seeds, datasets)
         print()

@@ -14,11 +14,15 @@ Drives ``hw_daemons.world.World`` in-process with a ``ManualClock``:
 
 Usage::
 
-    /work/venv/bin/python bench/sim_classifier_study.py --seeds 0 1 2 --out /tmp/study.md
+    .venv/bin/python bench/sim_classifier_study.py --seeds 0 1 2 --grasps 300 --out /tmp/study.md
 
 Readings come from the ReSkin simulator (``hw_daemons.reskin.sim.SimulatedSkin``,
 board 1: real rest baseline, white noise, quantization, drift) with
 ``world.tactile_delta()`` as its contact, read in chunks of 10 readings (25 ms).
+Each episode and each feedback attempt is tared by default (minus the mean of
+its 0.1 s before the close), as the station's classifier is: the skin's slow
+baseline drift (tens of µT over minutes) is larger than what tells two
+layers from three. ``--raw`` keeps the un-tared readings of the paper's pipeline.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ CHUNK = 10                   # readings per skin read (25 ms; the contact change
 B_COLUMNS = [i for i in range(20) if i % 4]   # Bx, By, Bz of chips 0-4 in the firmware's frame
 D_SLIDE, D_LIFT, FINAL_LIFT = 0.04, 0.02, 0.04
 OPEN_LOOP = {1: 0.237, 2: 0.235}
+BASELINE_N = 40              # readings of the pre-contact baseline a tared reading subtracts
 
 
 def nominal_heights(cloth: str = "gray_towel", n_layers: int = 4) -> dict[int, float]:
@@ -59,17 +64,20 @@ def nominal_heights(cloth: str = "gray_towel", n_layers: int = 4) -> dict[int, f
 
 
 def grasp(world: World, height: float, n_readings: int = 0, final_lift: bool = False,
-          skin: SimulatedSkin | None = None):
+          skin: SimulatedSkin | None = None, tare: bool = False):
     """One grasp with the paper's motion: down, slide, lift, close [, readings] [, final lift], open.
 
     Returns (ground truth after the grasp, readings (n_readings, 15) µT of
-    ``skin``, or the bare tactile deltas when there is no skin).
+    ``skin``, or the bare tactile deltas when there is no skin). ``tare``
+    subtracts the mean of the skin's 0.1 s just before the close, as the
+    station's classifier does.
     """
     x0, y0, z0 = world.start
     world.set_ee_position(x0, y0, z0)
     world.set_ee_position(x0, y0, height)
     world.set_ee_position(x0 + D_SLIDE, y0, height)
     world.set_ee_position(x0 + D_SLIDE, y0, height + D_LIFT)
+    baseline = _baseline(world, skin) if tare and skin is not None else 0.0
     world.set_gripper_closed(True)
     deltas = np.empty((n_readings, 15))
     if skin is not None:
@@ -84,7 +92,14 @@ def grasp(world: World, height: float, n_readings: int = 0, final_lift: bool = F
     truth = world.ground_truth()
     world.set_gripper_closed(False)
     world.set_ee_position(x0, y0, z0)
-    return truth, deltas
+    return truth, deltas - baseline
+
+
+def _baseline(world: World, skin: SimulatedSkin) -> np.ndarray:
+    """Mean of the skin's readings over the 0.1 s before the fingers close."""
+    skin.skip_to_now()
+    world.clock.advance(BASELINE_N / RATE_HZ)
+    return skin.read(BASELINE_N).readings[:, B_COLUMNS].mean(axis=0)
 
 
 # -- 1. pinch statistics ----------------------------------------------------------
@@ -142,8 +157,8 @@ class Episodes:
 
 
 def collect(seed: int, cloth: str, per_label: int, n_readings: int = 380,
-            stride: int = 1, heights: dict | None = None) -> Episodes:
-    """Training-style episodes: for each label, per_label grasps at nominal ± 2 mm."""
+            stride: int = 1, heights: dict | None = None, tare: bool = False) -> Episodes:
+    """Training-style episodes: for each label, per_label grasps at nominal ± 2 mm (``tare``: see ``grasp``)."""
     world = World(seed=seed, cloth=cloth, clock=ManualClock())
     skin = SimulatedSkin(seed=seed, board=1, contact=world.tactile_delta, clock=world.clock)
     rng = np.random.default_rng([seed, 11])
@@ -154,7 +169,7 @@ def collect(seed: int, cloth: str, per_label: int, n_readings: int = 380,
     for e, k in enumerate(plan):
         world.reset_stack()
         h = heights[k] + rng.uniform(-0.002, 0.002)
-        truth, r = grasp(world, h, n_readings, skin=skin)
+        truth, r = grasp(world, h, n_readings, skin=skin, tare=tare)
         label = truth["layers_pinched"]
         world.clock.advance(4.0)   # release, re-stack: ~5 s an episode
         r = r[::stride]
@@ -197,7 +212,7 @@ def transfer(train: Episodes, test: Episodes):
 # -- 4. the feedback policy on the simulated world ----------------------------------------
 def feedback_trials(seed: int, cloth: str, k: int, model, n_trials: int = 100,
                     start: float = 0.239, step: float = 0.002, max_attempts: int = 10,
-                    n_readings: int = 160):
+                    n_readings: int = 160, tare: bool = True):
     """Feedback-Tactile: start at 0.239, 2 mm deeper/shallower by the mode of the
     classifier's predictions, lift 4 cm when it says k. Returns (success rate,
     attempts mean, attempts std, prediction failures, grasp failures)."""
@@ -210,7 +225,7 @@ def feedback_trials(seed: int, cloth: str, k: int, model, n_trials: int = 100,
         h = start
         for n in range(1, max_attempts + 1):
             x0, y0, z0 = world.start
-            truth, r = grasp_and_hold(world, h, n_readings, skin)
+            truth, r = grasp_and_hold(world, h, n_readings, skin, tare)
             decision = int(np.bincount(model.predict(r), minlength=4).argmax())
             if decision == k:
                 world.set_ee_position(x0 + D_SLIDE, y0, h + D_LIFT + FINAL_LIFT)
@@ -233,18 +248,20 @@ def feedback_trials(seed: int, cloth: str, k: int, model, n_trials: int = 100,
     return ok / n_trials, float(np.mean(attempts)), float(np.std(attempts)), pred_fail, grasp_fail
 
 
-def grasp_and_hold(world: World, height: float, n_readings: int, skin: SimulatedSkin):
+def grasp_and_hold(world: World, height: float, n_readings: int, skin: SimulatedSkin,
+                   tare: bool = True):
     """Down, slide, lift, close and read; the gripper stays closed."""
     x0, y0, z0 = world.start
     world.set_ee_position(x0, y0, z0)
     world.set_ee_position(x0, y0, height)
     world.set_ee_position(x0 + D_SLIDE, y0, height)
     world.set_ee_position(x0 + D_SLIDE, y0, height + D_LIFT)
+    baseline = _baseline(world, skin) if tare else 0.0
     world.set_gripper_closed(True)
     skin.skip_to_now()
     world.clock.advance(n_readings / RATE_HZ)
     r = skin.read(n_readings).readings[:, B_COLUMNS]
-    return world.ground_truth(), r
+    return world.ground_truth(), r - baseline
 
 
 # -- report -----------------------------------------------------------------------------
@@ -267,8 +284,12 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-stats", action="store_true")
     ap.add_argument("--feedback-trials", type=int, default=100,
                     help="Feedback-Tactile trials per cloth and k with each seed's classifier (0: skip)")
+    ap.add_argument("--raw", action="store_true",
+                    help="un-tared readings, as the paper's pipeline (default: each episode and attempt "
+                         "minus its 0.1 s pre-contact baseline, as the station's classifier)")
     ap.add_argument("--out", help="also write the markdown report here")
     a = ap.parse_args(argv)
+    tare = not a.raw
     t0 = time.time()
     out = [f"Nominal label heights (gray towel, m): {nominal_heights()}", ""]
 
@@ -303,7 +324,7 @@ def main(argv=None) -> int:
         say()
 
     for seed in a.seeds:
-        gray = collect(seed, "gray_towel", a.per_label, stride=a.stride)
+        gray = collect(seed, "gray_towel", a.per_label, stride=a.stride, tare=tare)
         counts = np.bincount(gray.labels, minlength=4)
         cm, ba, sd = cross_validate(gray, a.folds, seed)
         say(f"### Seed {seed}: gray towel, {len(gray.labels)} episodes (labels 0-3: {counts.tolist()}), "
@@ -322,13 +343,14 @@ def main(argv=None) -> int:
             say("|---|---|---|---|---|---|")
             for cloth in CLOTHS:
                 for k in (1, 2):
-                    sr, am, asd, pf, gf = feedback_trials(seed + 2000, cloth, k, model, a.feedback_trials)
+                    sr, am, asd, pf, gf = feedback_trials(seed + 2000, cloth, k, model, a.feedback_trials,
+                                                          tare=tare)
                     say(f"| {cloth} | {k} | {sr:.2f} | {am:.1f} ± {asd:.1f} | {pf} | {gf} |")
             say()
         for cloth in CLOTHS:
             if cloth == "gray_towel":
                 continue
-            test = collect(seed + 1000, cloth, a.test_per_label, stride=a.stride)
+            test = collect(seed + 1000, cloth, a.test_per_label, stride=a.stride, tare=tare)
             tcm, tba = transfer(gray, test)
             say(f"Trained on gray towel, tested on {cloth} ({len(test.labels)} episodes): "
                 f"balanced accuracy {tba:.3f}")

@@ -24,9 +24,6 @@ def test_feedback_tactile_beats_open_loop_and_random_heights_at_one_layer(tmp_pa
     assert feedback.success_rate >= 0.9
     for other in (FIXED_OPEN_LOOP, RANDOM_TACTILE):
         assert rows[other].success_rate < feedback.success_rate
-    # Fixed-Open-Loop is far below; Random-Tactile (~90 % here against ~99 %) is below in every
-    # seed tried, but 100 trials give Fisher's test only ~70 % power for that gap, so its p
-    # depends on the draw (the schedule's order is one): not asserted
-    assert rows[FIXED_OPEN_LOOP].p_vs_reference < 0.05
+        assert rows[other].p_vs_reference < 0.05, other
     # Random-Tactile fails as in the paper: mostly by ending on a wrong "1 layer"
     assert rows[RANDOM_TACTILE].prediction_failures > rows[RANDOM_TACTILE].grasp_failures

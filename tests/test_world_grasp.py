@@ -36,7 +36,9 @@ def many(world, height, n, **kw):
 def test_more_layers_the_deeper_the_grasp():
     world = World(seed=2, clock=ManualClock(), start=START)
     heights = [0.245, 0.241, 0.239, 0.237, 0.235, 0.233, 0.231, 0.228]
-    means = [np.mean([t["layers_pinched"] for t in many(world, h, 150, final_lift=False)])
+    # the layers the fingertip got under (a crumpled lowest layer counts): from
+    # 0.233 down that is all three, and the 5 % crumples are their own test below
+    means = [np.mean([t["layers_pinched"] + t["crumpled"] for t in many(world, h, 150, final_lift=False)])
              for h in heights]
     assert all(a <= b for a, b in zip(means, means[1:])), means
     assert means[0] == 0 and means[-1] > 2.8
@@ -179,3 +181,60 @@ def test_a_start_pose_that_is_not_three_finite_numbers_is_refused(start):
 
     with pytest.raises(ValueError, match="sim.start .* must be 3 finite numbers"):
         World(seed=0, start=start)
+
+
+def test_two_layers_close_above_the_third_drag_its_edge_in_felt_but_not_held():
+    # why two layers sometimes read as three (the paper's Table I: 2 -> 3 = 0.100)
+    world = World(seed=12, clock=ManualClock(), start=START)
+    dragged, two = [], 0
+    for t in many(world, 0.2348, 600):
+        if t["layers_pinched"] == 2:
+            two += 1
+            if t["dragged"]:
+                dragged.append(t)
+    assert 0.05 < len(dragged) / two < 0.5
+    assert all(0.0 < t["dragged"] <= 1.0 and t["layers_held"] <= 2 for t in dragged)
+    high = [t for t in many(world, 0.2365, 300, final_lift=False) if t["layers_pinched"] == 2]
+    assert high and not any(t["dragged"] for t in high)      # far above the third: no drag
+
+
+def test_a_dragged_edge_makes_two_layers_feel_like_three(monkeypatch):
+    from hw_daemons.world import get_cloth
+    from hw_daemons.world.tactile import TactileModel
+
+    monkeypatch.setattr("hw_daemons.world.tactile.PARTIAL_MAX", 0.0)   # three fully seated
+    model, gray = TactileModel(), get_cloth("gray_towel")
+
+    def mean_pattern(layers, dragged=0.0, n=200):
+        rng = np.random.default_rng(layers)
+        return np.mean([model.draw(gray, layers, 0.0, rng, dragged=dragged).start_uT
+                        for _ in range(n)], axis=0)
+    two, three, two_dragged = mean_pattern(2), mean_pattern(3), mean_pattern(2, dragged=1.0)
+    assert np.linalg.norm(two_dragged - three) < np.linalg.norm(two - three)
+
+
+def test_letting_go_of_two_layers_shuts_the_gap_below_the_second_until_relaid():
+    # the paper's Fig. 4: after an action the gap between the second and third
+    # layers is smaller, so later attempts of a trial catch two layers less often
+    def two_layer_rate(released_before, n=500):
+        world = World(seed=13, clock=ManualClock(), start=START)
+        hits = 0
+        for _ in range(n):
+            world.reset_stack()
+            for _ in range(released_before):
+                grasp(world, 0.2315, final_lift=False)        # three layers, let go
+            hits += grasp(world, 0.2352, final_lift=False)["layers_pinched"] == 2
+        return hits / n
+
+    first, later = two_layer_rate(0), two_layer_rate(2)
+    assert later < first - 0.15
+    world = World(seed=14, clock=ManualClock(), start=START)
+    b0 = world.ground_truth()["stack"]["boundaries_m"]
+    grasp(world, 0.2315, final_lift=False)
+    shut = world.ground_truth()["stack"]
+    assert shut["gap_shut_m"] > 0 and shut["boundaries_m"][2] > b0[2]
+    assert shut["boundaries_m"][:2] == b0[:2]
+    grasp(world, 0.245, final_lift=False)                       # nothing pinched: nothing shuts
+    assert world.ground_truth()["stack"]["gap_shut_m"] == shut["gap_shut_m"]
+    world.reset_stack()                                         # the operator re-lays the stack
+    assert world.ground_truth()["stack"]["gap_shut_m"] == 0

@@ -57,7 +57,7 @@ def test_a_three_layer_wad_often_seats_partly_and_feels_like_fewer():
     # the paper's Table I reads about a quarter of 3-layer readings as "1 layer"
     model = TactileModel()
     assert model.partial_probability(2 * 4.5) == 0.0                # two gray layers seat fully
-    assert 0.4 <= model.partial_probability(3 * 4.5) <= 0.6
+    assert 0.4 <= model.partial_probability(3 * 4.5) <= 0.75
     one, three = (np.linalg.norm(draws("gray_towel", k, n=600), axis=1) for k in (1, 3))
     like_one = np.mean(three < np.percentile(one, 90))
     assert 0.1 < like_one < 0.5

@@ -1,10 +1,11 @@
 """The paper's cloths and the properties the simulated world needs of them.
 
 Numbers are millimetres, probabilities or dimensionless gains. They were
-calibrated (``bench/sim_classifier_study.py``, ``docs/simulator.md``) so that
-the gray towel reproduces the paper's open-loop and classifier results; the
-unseen cloths differ in thickness, compliance, slipperiness, stiffness and
-surface texture, as the paper describes them.
+calibrated (``bench/paper_comparison.py``, ``bench/sim_classifier_study.py``,
+``docs/simulator.md``) so that the simulated lab reproduces the paper's
+Tables I-III: the gray towel its open-loop, random and feedback results and
+its classifier; the unseen cloths differ in thickness, compliance,
+slipperiness, stiffness and surface texture, as the paper describes them.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ class Cloth:
         away (0–1); deeper layers are pressed less (see ``stack.py``).
     press_mm : float
         How far the top layer, lifted by the finger, presses the second layer
-        down and narrows the gap below it (the paper's two-layer difficulty).
+        down onto the third: the 2/3 capture boundary rises by this much (the
+        paper's two-layer difficulty).
     edge_waviness_mm : float
         Std of the edge height along the stack's edge: where along the edge
         the finger enters changes the effective height from grasp to grasp.
@@ -45,6 +47,10 @@ class Cloth:
     seat_mm : float
         Where the cloth's edge seats on the skin, across the edge, relative to
         the gray towel (mm): thicker or stiffer cloth sits further out.
+    shut_mm : float
+        How much further the gap under the second layer shuts each time a grasp
+        of two or more layers lets go (the released second layer falls back
+        onto the third): later attempts of a trial catch two layers less often.
     """
 
     name: str
@@ -58,17 +64,18 @@ class Cloth:
     stiffness: float
     texture_uT: float
     seat_mm: float = 0.0
+    shut_mm: float = 0.0
 
 
-GRAY_TOWEL = Cloth("gray_towel", thickness_mm=4.5, compliance=0.65, press_mm=0.45,
-                   edge_waviness_mm=1.1, crumple=0.05, slip=0.03, slip_growth=2.0,
-                   stiffness=0.35, texture_uT=25.0)
-WHITE_TOWEL = Cloth("white_towel", thickness_mm=5.0, compliance=0.62, press_mm=0.45,
-                    edge_waviness_mm=1.3, crumple=0.08, slip=0.04, slip_growth=2.2,
-                    stiffness=0.25, texture_uT=200.0, seat_mm=1.0)
+GRAY_TOWEL = Cloth("gray_towel", thickness_mm=4.5, compliance=0.8, press_mm=1.8,
+                   edge_waviness_mm=0.5, crumple=0.05, slip=0.05, slip_growth=2.0,
+                   stiffness=0.35, texture_uT=25.0, shut_mm=1.0)
+WHITE_TOWEL = Cloth("white_towel", thickness_mm=5.0, compliance=0.62, press_mm=1.2,
+                    edge_waviness_mm=1.3, crumple=0.08, slip=0.12, slip_growth=3.0,
+                    stiffness=0.25, texture_uT=50.0, seat_mm=0.5, shut_mm=0.6)
 PATTERNED_CLOTH = Cloth("patterned_cloth", thickness_mm=3.5, compliance=0.30, press_mm=0.4,
-                        edge_waviness_mm=1.0, crumple=0.12, slip=0.10, slip_growth=2.5,
-                        stiffness=0.6, texture_uT=200.0, seat_mm=-1.0)
+                        edge_waviness_mm=1.0, crumple=0.12, slip=0.14, slip_growth=5.0,
+                        stiffness=0.6, texture_uT=50.0, seat_mm=-1.0)
 
 #: The cloths by lab name; gray towel is the training cloth.
 CLOTHS: dict[str, Cloth] = {c.name: c for c in (GRAY_TOWEL, WHITE_TOWEL, PATTERNED_CLOTH)}

@@ -15,9 +15,15 @@ from .stack import Stack
 
 #: Std (m) of each boundary's own jitter, on top of the edge waviness; the
 #: k-th boundary jitters k times as much (deeper edges are pressed and less defined).
-BOUNDARY_JITTER = 0.0003
+BOUNDARY_JITTER = 0.0001
 #: Of a multi-layer slip, the chance that all layers go (else only the lowest).
 SLIP_ALL = 0.25
+#: A fingertip that slides in under two layers close above the third (the gap
+#: there is pressed nearly shut) drags the third layer's edge in against the
+#: pad: with probability DRAG_MAX at the 2/3 boundary, falling linearly to 0
+#: DRAG_ZONE_M above it. The edge is felt (DRAG_FELT of a layer) but not
+#: pinched: the lift leaves it behind. Why two layers sometimes read as three.
+DRAG_MAX, DRAG_ZONE_M, DRAG_FELT = 1.0, 0.0007, (0.7, 1.0)
 
 
 @dataclass(frozen=True)
@@ -28,6 +34,7 @@ class Pinch:
     entry_z: float
     effective_z: float
     crumpled: bool
+    dragged: float = 0.0     # how much of the next layer's edge was dragged in (felt, not held)
 
 
 def decide_pinch(stack: Stack, entry_z: float | None, rng: np.random.Generator) -> Pinch:
@@ -47,11 +54,13 @@ def decide_pinch(stack: Stack, entry_z: float | None, rng: np.random.Generator) 
     -----
     Where along the edge the finger enters moves the effective height by the
     cloth's edge waviness; each boundary also jitters a little. If the finger
-    reaches under two or more layers, the lowest may crumple back.
+    reaches under two or more layers, the lowest may crumple back. Under two
+    layers close above the third, it may drag the third's edge in (felt only).
     """
     cloth = stack.cloth
     wave, crumple_draw = rng.normal(0.0, cloth.edge_waviness_mm * 1e-3), rng.random()
     jitter = rng.normal(0.0, BOUNDARY_JITTER, stack.max_pinch) * np.arange(1, stack.max_pinch + 1)
+    drag_draw, drag_felt = rng.random(), rng.uniform(*DRAG_FELT)
     if entry_z is None:
         return Pinch(0, float("nan"), float("nan"), False)
     z = entry_z + wave
@@ -61,7 +70,11 @@ def decide_pinch(stack: Stack, entry_z: float | None, rng: np.random.Generator) 
     crumpled = layers >= 2 and crumple_draw < cloth.crumple
     if crumpled:
         layers -= 1
-    return Pinch(layers, float(entry_z), float(z), bool(crumpled))
+    dragged = 0.0
+    if layers == 2 and not crumpled and len(b) > 2:
+        p_drag = DRAG_MAX * max(0.0, 1.0 - (z - b[2]) / DRAG_ZONE_M)
+        dragged = drag_felt if drag_draw < p_drag else 0.0
+    return Pinch(layers, float(entry_z), float(z), bool(crumpled), float(dragged))
 
 
 def slip_probability(cloth: Cloth, layers: int) -> float:

@@ -7,21 +7,27 @@ Geometry, all absolute z in metres (the frame of the ``[heights]`` config):
   ``t * (1 - compliance * PRESS_DECAY**(k-1))`` of its thickness ``t``;
 - a fingertip sliding in at height h enters the nearest gap: above the top
   (0 layers) or below layer k (k layers). The capture boundary between
-  "k-1" and "k" layers is therefore half-way through layer k, lowered by the
-  cloth's ``press_mm`` for k = 2 and raised by it for k = 3 (the lifted top
-  layer presses the second one down and narrows the gap below it, so the
-  two-layer band is narrower than the one-layer band). The bottom layer lies flat on the table and has no gap below it, so
-  at most ``n - 1`` layers can be pinched.
+  "k-1" and "k" layers is therefore half-way through layer k;
+- the lifted top layer presses the second one down onto the third and shuts
+  the gap below it: a fingertip aimed near that gap no longer finds it and
+  slides under the third layer too, so the boundary between "2" and "3"
+  rises by the cloth's ``press_mm``. That is why two layers are harder than
+  one (the paper's Fig. 4);
+- each grasp of two or more layers that lets go leaves the second layer
+  fallen back onto the third: the gap shuts a little more (``shut_mm``, see
+  ``Stack.released``) until the operator re-lays the stack, so the later
+  attempts of a trial catch two layers less often;
+- the bottom layer lies flat on the table and has no gap below it, so at most
+  ``n - 1`` layers can be pinched.
 
-For the gray towel (4 layers) the nominal boundaries are about 0.2385,
-0.2358, 0.2324 m: the lab's open-loop heights 0.237 / 0.235 / 0.228 sit in
-the 1 / 2 / 3 layer bands, and the feedback start 0.239 is above the stack's
-first boundary.
+For the gray towel (4 layers) the nominal boundaries are about 0.2375,
+0.2358, 0.2346 m: the lab's open-loop heights 0.237 / 0.235 / 0.228 sit in
+the 1 / 2 / 3 layer bands, and the feedback start 0.239 is above the stack.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -35,6 +41,9 @@ PRESS_DECAY = 0.55
 MAX_HEIGHT_VARIATION = 0.0015
 #: Per-layer thickness jitter (fraction), before fitting to the drawn top height.
 LAYER_JITTER = 0.08
+#: However shut the gap under the second layer, a fingertip between the 1/2 and
+#: 2/3 boundaries still catches two layers over at least this band (m).
+MIN_TWO_BAND = 0.0002
 
 
 def nominal_layer_thickness(cloth: Cloth, n_layers: int) -> np.ndarray:
@@ -61,6 +70,12 @@ class Stack:
 
     cloth: Cloth
     layer_thickness_m: tuple[float, ...]
+    gap_shut_m: float = 0.0
+
+    def released(self) -> "Stack":
+        """The stack after a grasp of two or more layers let go: the second layer,
+        fallen back onto the third, shuts the gap under it by the cloth's ``shut_mm``."""
+        return replace(self, gap_shut_m=self.gap_shut_m + self.cloth.shut_mm * 1e-3)
 
     @property
     def n_layers(self) -> int:
@@ -81,12 +96,11 @@ class Stack:
         t = np.asarray(self.layer_thickness_m)
         above = np.concatenate([[0.0], np.cumsum(t)[:-1]])   # cloth above layer k
         b = self.top_z - above - t / 2
-        # the lifted top layer presses the second down onto the third: the gap
-        # under the second layer narrows from both sides
-        press = self.cloth.press_mm * 1e-3
-        b[1] -= press
+        # the lifted top layer presses the second down onto the third and
+        # shuts the gap under it: aimed near it, the fingertip slides under the
+        # third too (and more so once released grasps have shut it further)
         if len(b) > 2:
-            b[2] += press
+            b[2] = min(b[2] + self.cloth.press_mm * 1e-3 + self.gap_shut_m, b[1] - MIN_TWO_BAND)
         return b[: self.max_pinch]
 
     def layers_below(self, z: float) -> int:
@@ -101,6 +115,7 @@ class Stack:
             "top_z": round(float(self.top_z), 6),
             "layer_thickness_m": [round(float(t), 6) for t in self.layer_thickness_m],
             "boundaries_m": [round(float(b), 6) for b in self.boundaries()],
+            "gap_shut_m": round(float(self.gap_shut_m), 6),
         }
 
 

@@ -12,8 +12,12 @@ mean contact-minus-rest change of a real ReSkin board pressed by a probe at
   thickness sets the force (``F_REF``, ``F_POWER``); the real skin saturates
   with force, as the real data do, so thick wads look alike;
 - **thick wads are unreliable**: a wad of >= 9 mm sometimes seats only partly
-  (the skin feels a thinner one), and several layers fold unevenly (a random
-  per-grasp offset) — why three layers are the hardest class, as in the paper;
+  (the skin feels a thinner one, pressed irregularly at the pad's rim: a
+  random per-grasp offset) — why three layers are the hardest class and are
+  read as one or two, as in the paper's Table I;
+- **a dragged edge**: two layers pinched close above the third may drag the
+  third's edge in against the pad (``grasp.decide_pinch``): felt, not held —
+  why two layers are sometimes read as three;
 - **what cloth**: where its edge seats on the skin, a surface-texture
   signature and a shear (stiffness) term, so unseen cloths look different;
 - **within a grasp**: the wad relaxes (force falls, exponentially) and the
@@ -50,7 +54,7 @@ SPREAD_BASE_MM, SPREAD_PER_MM = 1.5, 0.2
 #: T mm; the skin then feels a fraction PARTIAL_FELT (uniform range) of it.
 #: This is why the paper's Table I reads a quarter of 3-layer readings as
 #: "1 layer": a grasp that deep, read as 1, ends a Random-Tactile trial early.
-PARTIAL_FROM_MM, PARTIAL_PER_MM, PARTIAL_MAX = 9.0, 4.0, 0.6
+PARTIAL_FROM_MM, PARTIAL_PER_MM, PARTIAL_MAX = 9.0, 4.0, 0.7
 PARTIAL_FELT = (0.1, 0.7)
 #: Squeeze force for a total cloth thickness T (mm): F_REF * (T / T_REF) ** F_POWER.
 #: The fingers close to a fixed position and a thicker wad stiffens as it is
@@ -59,8 +63,8 @@ PARTIAL_FELT = (0.1, 0.7)
 F_REF, T_REF, F_POWER, F_STALL = 2.6, 4.5, 1.2, 8.0
 #: Texture signature fills in with squeezed thickness over this scale (mm).
 T_FILL = 8.0
-#: Contact centre spread grows with the wad's thickness (mm per mm).
-CENTRE_STD_PER_MM = 0.2
+#: Contact centre spread grows with the felt wad's thickness (mm per mm).
+CENTRE_STD_PER_MM = 0.05
 #: Grasp-to-grasp firmness (lognormal sigma) for cloth and for bare fingers.
 FIRMNESS_SIGMA, FINGER_FIRMNESS_SIGMA = 0.10, 0.08
 #: Shear on the skin per unit stiffness and pinched layer (µT), and its grasp-to-grasp std.
@@ -73,7 +77,10 @@ SETTLE_TAU_S = 0.4
 RELAX_PER_MM, RELAX_MAX, FINGER_RELAX = 0.05, 0.6, 0.02
 #: A wad of several layers folds unevenly and presses the chips unevenly: a
 #: per-grasp random offset of UNEVEN_UT * (layers - 1) ** UNEVEN_POWER per channel.
-UNEVEN_UT, UNEVEN_POWER = 18.0, 2.0
+UNEVEN_UT, UNEVEN_POWER = 1.0, 2.0
+#: A wad held partly at the pad's rim presses the chips irregularly: a further
+#: per-grasp random offset of this size per channel.
+RIM_UNEVEN_UT = 10.0
 #: A thicker wad shifts more while held: wander grows as layers ** WANDER_POWER.
 WANDER_FRACTION, WANDER_POWER = 0.01, 1.5
 
@@ -171,8 +178,13 @@ class TactileModel:
         return float(np.clip((squeezed_mm - PARTIAL_FROM_MM) / PARTIAL_PER_MM, 0.0, PARTIAL_MAX))
 
     def draw(self, cloth: Cloth, layers: int, t_close: float,
-             rng: np.random.Generator) -> GraspContact:
-        """A new grasp's contact (a fixed number of draws from ``rng``)."""
+             rng: np.random.Generator, dragged: float = 0.0) -> GraspContact:
+        """A new grasp's contact (a fixed number of draws from ``rng``).
+
+        ``dragged`` is how much of one more layer (0–1) the slide dragged in
+        against the pad without pinching it (see ``grasp.decide_pinch``): the
+        skin feels it, the lift leaves it behind.
+        """
         centre_noise = rng.normal(size=2)
         firm = rng.normal()
         tex_gain, shear_gain = rng.uniform(0.7, 1.3), rng.normal(1.0, SHEAR_GAIN_STD)
@@ -188,10 +200,14 @@ class TactileModel:
             end = self.bank.pattern(centre, FINGER_SPREAD_MM, force * (1 - FINGER_RELAX))
         else:
             wad_mm = squeezed_mm = layers * cloth.thickness_mm
-            if partial_draw < self.partial_probability(wad_mm):
+            partial = partial_draw < self.partial_probability(wad_mm)
+            if partial:
                 squeezed_mm *= felt_fraction
+            squeezed_mm += dragged * cloth.thickness_mm
             force = self.squeeze_force(squeezed_mm) * np.exp(FIRMNESS_SIGMA * firm)
-            centre_std = CLOTH_CENTRE_STD_MM + CENTRE_STD_PER_MM * wad_mm   # the whole wad sits
+            # the felt part of the wad sits like a wad that thick (a partly seated
+            # wad's lower layers are held at the rim)
+            centre_std = CLOTH_CENTRE_STD_MM + CENTRE_STD_PER_MM * squeezed_mm
             centre = (np.asarray(CLOTH_CENTRE_MM) + [cloth.seat_mm, 0.0]
                       + np.array([CLOTH_ACROSS_STD_MM, centre_std]) * centre_noise)
             spread = SPREAD_BASE_MM + SPREAD_PER_MM * squeezed_mm
@@ -202,7 +218,8 @@ class TactileModel:
             cloth_terms = tex_gain * cloth.texture_uT * fill * _cloth_signature(cloth)
             shear_layers = squeezed_mm / cloth.thickness_mm   # the layers the skin bears
             cloth_terms = cloth_terms + shear_gain * SHEAR_UT * cloth.stiffness * shear_layers * SHEAR_DIRECTION
-            cloth_terms = cloth_terms + UNEVEN_UT * max(layers - 1, 0) ** UNEVEN_POWER * uneven
+            fold_uT = UNEVEN_UT * max(layers - 1, 0) ** UNEVEN_POWER + (RIM_UNEVEN_UT if partial else 0.0)
+            cloth_terms = cloth_terms + fold_uT * uneven
             start, end = start + cloth_terms, end + cloth_terms
         felt_layers = 1.0 if layers <= 0 else squeezed_mm / cloth.thickness_mm
         wander = WANDER_FRACTION * felt_layers ** WANDER_POWER * (np.abs(start) + 20.0) * wander_mix

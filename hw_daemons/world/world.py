@@ -63,6 +63,7 @@ class World:
         self._close_z: float | None = None
         self._lift_decided = False
         self._pinch: Pinch | None = None
+        self._grasped: Stack | None = None      # the stack the last close pinched
         self._held = 0
         self._slipped = False
         self._contact: GraspContact | None = None
@@ -102,13 +103,18 @@ class World:
             if closed:
                 entry = self._entry_z if self._ee[0] >= self.edge_x else None
                 self._pinch = decide_pinch(self.stack, entry, self._rng_grasp)
+                self._grasped = self.stack
                 self._held = self._pinch.layers
                 self._slipped = False
                 self._lift_decided = False
                 self._close_z = float(self._ee[2])
                 self._grasps += 1
-                self._contact = self._draw_contact()
+                self._contact = self._draw_contact(self._pinch.dragged)
             else:
+                # letting go of two or more layers leaves this laying of the stack
+                # changed (not a stack the operator has re-laid meanwhile)
+                if self._pinch is not None and self._pinch.layers >= 2 and self._grasped is self.stack:
+                    self.stack = self.stack.released()
                 self._contact = None
                 self._close_z = None
 
@@ -119,8 +125,9 @@ class World:
             self._held, self._slipped = held, True
             self._contact = self._draw_contact()   # what is left presses differently
 
-    def _draw_contact(self) -> GraspContact:
-        return self._tactile.draw(self.stack.cloth, self._held, self.clock.now(), self._rng_tactile)
+    def _draw_contact(self, dragged: float = 0.0) -> GraspContact:
+        return self._tactile.draw(self.stack.cloth, self._held, self.clock.now(), self._rng_tactile,
+                                  dragged=dragged)
 
     # -- what the simulated skin reads -----------------------------------------
     def tactile_delta(self) -> np.ndarray:
@@ -155,6 +162,7 @@ class World:
                 "layers_held": None if p is None else self._held,
                 "slipped": self._slipped,
                 "crumpled": None if p is None else p.crumpled,
+                "dragged": None if p is None else p.dragged,
                 "entry_height_m": None if p is None or np.isnan(p.entry_z) else p.entry_z,
                 "grasps": self._grasps,
                 "ee_position": [float(v) for v in self._ee],
