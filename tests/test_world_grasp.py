@@ -238,3 +238,15 @@ def test_letting_go_of_two_layers_shuts_the_gap_below_the_second_until_relaid():
     assert world.ground_truth()["stack"]["gap_shut_m"] == shut["gap_shut_m"]
     world.reset_stack()                                         # the operator re-lays the stack
     assert world.ground_truth()["stack"]["gap_shut_m"] == 0
+
+
+def test_the_soft_gray_top_layer_rides_over_a_fingertip_aimed_high_in_it():
+    # the lab's one-layer height 0.237 misses the gray towel's top layer a good part of the
+    # time (the paper's Fixed-Open-Loop 6/10 and Feedback-Tactile's 3.1 attempts from 0.239)
+    world = World(seed=15, clock=ManualClock(), start=START)
+    layers = [t["layers_pinched"] for t in many(world, 0.237, 400, final_lift=False)]
+    missed, one = layers.count(0) / len(layers), layers.count(1) / len(layers)
+    assert 0.3 < missed < 0.55 and one > missed
+    stack = world.stack
+    t1 = stack.layer_thickness_m[0]
+    assert stack.boundaries()[0] == pytest.approx(stack.top_z - t1 / 2 - 0.0002)

@@ -47,6 +47,11 @@ class Cloth:
     seat_mm : float
         Where the cloth's edge seats on the skin, across the edge, relative to
         the gray towel (mm): thicker or stiffer cloth sits further out.
+    ride_mm : float
+        How far below the middle of the top layer the fingertip must enter to
+        get under it: a soft top layer's edge, free above, bends down under
+        the tilted fingertip and rides over it (the 0/1 boundary falls by this
+        much; see ``stack.py``).
     shut_mm : float
         How much further the gap under the second layer shuts each time a grasp
         of two or more layers lets go (the released second layer falls back
@@ -65,11 +70,12 @@ class Cloth:
     texture_uT: float
     seat_mm: float = 0.0
     shut_mm: float = 0.0
+    ride_mm: float = 0.0
 
 
 GRAY_TOWEL = Cloth("gray_towel", thickness_mm=4.5, compliance=0.8, press_mm=1.8,
                    edge_waviness_mm=0.5, crumple=0.05, slip=0.05, slip_growth=2.0,
-                   stiffness=0.35, texture_uT=25.0, shut_mm=1.0)
+                   stiffness=0.35, texture_uT=25.0, shut_mm=1.0, ride_mm=0.2)
 WHITE_TOWEL = Cloth("white_towel", thickness_mm=5.0, compliance=0.62, press_mm=1.2,
                     edge_waviness_mm=1.3, crumple=0.08, slip=0.12, slip_growth=3.0,
                     stiffness=0.25, texture_uT=50.0, seat_mm=0.5, shut_mm=0.6)

@@ -7,7 +7,9 @@ Geometry, all absolute z in metres (the frame of the ``[heights]`` config):
   ``t * (1 - compliance * PRESS_DECAY**(k-1))`` of its thickness ``t``;
 - a fingertip sliding in at height h enters the nearest gap: above the top
   (0 layers) or below layer k (k layers). The capture boundary between
-  "k-1" and "k" layers is therefore half-way through layer k;
+  "k-1" and "k" layers is therefore half-way through layer k, except that a
+  soft top layer's free edge bends down under the tilted fingertip, which
+  must enter the cloth's ``ride_mm`` deeper to get under it;
 - the lifted top layer presses the second one down onto the third and shuts
   the gap below it: a fingertip aimed near that gap no longer finds it and
   slides under the third layer too, so the boundary between "2" and "3"
@@ -20,7 +22,7 @@ Geometry, all absolute z in metres (the frame of the ``[heights]`` config):
 - the bottom layer lies flat on the table and has no gap below it, so at most
   ``n - 1`` layers can be pinched.
 
-For the gray towel (4 layers) the nominal boundaries are about 0.2375,
+For the gray towel (4 layers) the nominal boundaries are about 0.2373,
 0.2358, 0.2346 m: the lab's open-loop heights 0.237 / 0.235 / 0.228 sit in
 the 1 / 2 / 3 layer bands, and the feedback start 0.239 is above the stack.
 """
@@ -96,6 +98,9 @@ class Stack:
         t = np.asarray(self.layer_thickness_m)
         above = np.concatenate([[0.0], np.cumsum(t)[:-1]])   # cloth above layer k
         b = self.top_z - above - t / 2
+        # a soft top layer's free edge bends down under the fingertip: it must
+        # enter a little deeper to get under it
+        b[0] -= self.cloth.ride_mm * 1e-3
         # the lifted top layer presses the second down onto the third and
         # shuts the gap under it: aimed near it, the fingertip slides under the
         # third too (and more so once released grasps have shut it further)
