@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from analysis.logs import SessionLog
 from station.app import make_app
 from station.engine import Engine
@@ -44,7 +46,9 @@ async def test_first_run_offers_the_bootstrap_shows_progress_and_says_what_it_di
         await until(pilot, lambda: app.engine is not None, "engine attached")
         assert app.engine.model is not None
         assert (tmp_path / "models" / "tactile_knn.skops").is_file()
-    assert any("trained a kNN on 8 simulated gray_towel episodes" in m for m in shown)
+    # at least the planned 8 (2 a label): it goes on until every label has its 2
+    trained = [m for m in shown if re.search(r"trained a kNN on \d+ simulated gray_towel episodes", m)]
+    assert trained and int(re.search(r"on (\d+) simulated", trained[0]).group(1)) >= 8, shown
     assert any(m.startswith("New session") for m in shown)
 
 
