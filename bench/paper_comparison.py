@@ -13,13 +13,18 @@ the 100-fold episode-grouped cross-validation of each seed's bootstrap training
 set (``analysis.cv.cross_validate``) against the paper's confusion matrix and
 the bands of docs/simulator.md.
 
-The image cells (Random-Image, Feedback-Image) show "not run yet" until the
-station has image methods.
+The image cells (Random-Image, Feedback-Image on the gray towel, Feedback-Image
+on the unseen cloths) use each seed's bootstrapped image classifier
+(``station.bootstrap.ensure_image_model`` on ``SimRig(seed + 20_000, camera=True)``,
+as ``singulate station --study``: simulated gray-towel episodes with the camera's
+frames, ResNet-18 at 64 px, 5 epochs); ``--no-image`` runs the 10 tactile cells only
+(they then show "not run").
 
 Usage (from the repo root)::
 
     .venv/bin/python bench/paper_comparison.py                    # 3 seeds x 100 trials
     .venv/bin/python bench/paper_comparison.py --seeds 3 4 5 --trials 50 --workers 2
+    .venv/bin/python bench/paper_comparison.py --no-image          # the tactile cells only
 """
 
 from __future__ import annotations
@@ -39,16 +44,18 @@ from scipy.stats import binomtest
 from analysis.cv import cross_validate
 from analysis.dataset import load_dataset
 from analysis.results import results_from_records
+from analysis.vocabulary import FEEDBACK_IMAGE, METHODS, RANDOM_IMAGE
 from analysis.session_state import fold_session
-from station.bootstrap import ensure_model
+from station.bootstrap import ensure_image_model, ensure_model
 from station.policies import FEEDBACK_TACTILE, FIXED_OPEN_LOOP, RANDOM_TACTILE, TACTILE_METHODS
 from station.rig_sim import SimRig
 from station.study import run_study
 
-RANDOM_IMAGE, FEEDBACK_IMAGE = "Random-Image", "Feedback-Image"
 GRAY, UNSEEN = "gray_towel", ("white_towel", "patterned_cloth")
 #: The bootstrap's rig seed is the trial seed plus this (as ``singulate station --study``).
 BOOTSTRAP_SEED_OFFSET = 10_000
+#: The image bootstrap's rig seed is the trial seed plus this (as ``singulate station --study``).
+IMAGE_BOOTSTRAP_SEED_OFFSET = 20_000
 
 
 @dataclass(frozen=True)
@@ -112,15 +119,27 @@ def bootstrap(seed: int, root: Path):
     return model, report, load_dataset(logs, cloth=GRAY).with_baselines()
 
 
-def run_seed(model, seed: int, trials: int, workers: int) -> tuple[list[dict], list[dict]]:
-    """Trial records of the tactile plan for one seed (gray: every method; unseen: Feedback),
-    and the attempts of those trials with their sealed fields opened (see ``opened_attempts``)."""
-    plan = [([GRAY], list(TACTILE_METHODS)), (list(UNSEEN), [FEEDBACK_TACTILE])]
+def image_bootstrap(seed: int, root: Path):
+    """The station's bootstrapped image classifier for ``seed`` (its own simulated episodes)."""
+    logs, models = root / f"seed{seed}" / "logs", root / f"seed{seed}" / "models"
+    return ensure_image_model(SimRig(seed=seed + IMAGE_BOOTSTRAP_SEED_OFFSET, camera=True), logs, models)
+
+
+def run_seed(model, seed: int, trials: int, workers: int,
+             image_model=None) -> tuple[list[dict], list[dict]]:
+    """Trial records of the paper's plan for one seed (gray: every method; unseen: the feedback
+    methods; without ``image_model`` the tactile methods only), and the attempts of those trials
+    with their sealed fields opened (see ``opened_attempts``)."""
+    if image_model is None:
+        plan = [([GRAY], list(TACTILE_METHODS)), (list(UNSEEN), [FEEDBACK_TACTILE])]
+    else:
+        plan = [([GRAY], list(METHODS)), (list(UNSEEN), [FEEDBACK_IMAGE, FEEDBACK_TACTILE])]
     records: list[dict] = []
     attempts: list[dict] = []
     for cloths, methods in plan:
         study = run_study(model, target_ks=(1, 2), cloths=cloths, methods=methods,
-                          trials_per_method=trials, seed=seed, workers=workers)
+                          trials_per_method=trials, seed=seed, workers=workers,
+                          image_model=image_model)
         records += study.records if not records else study.records[1:]
         attempts += opened_attempts(study.records)
     return [{**r, "id": i} for i, r in enumerate(records)], attempts
@@ -154,7 +173,7 @@ def comparison_table(pooled: dict, per_seed: list[dict]) -> tuple[str, int, int]
         pf_paper = "-" if c.prediction_failures is None else str(c.prediction_failures)
         row = pooled.get((c.cloth, c.k, c.method))
         if row is None:
-            lines.append(head + f"| not run yet | | | {_fmt_att(c.attempts)} | | "
+            lines.append(head + f"| not run | | | {_fmt_att(c.attempts)} | | "
                          f"{pf_paper} / {c.grasp_failures} | |")
             continue
         ran += 1
@@ -171,12 +190,13 @@ def comparison_table(pooled: dict, per_seed: list[dict]) -> tuple[str, int, int]
 
 
 def window_confusion(attempts: list[dict]) -> str:
-    """Per cloth: the trials' window decisions against the layers really pinched (rows)."""
+    """Per cloth and classifier (tactile / image): the trials' window decisions against the
+    layers really pinched (rows)."""
     per: dict[str, np.ndarray] = {}
     for r in attempts:
         truth = r.get("sim_truth")
         if truth and truth.get("layers_pinched") is not None and r.get("decision") is not None:
-            m = per.setdefault(truth["cloth"], np.zeros((4, 4)))
+            m = per.setdefault(f"{truth['cloth']} ({r.get('classifier') or 'tactile'})", np.zeros((4, 4)))
             m[min(int(truth["layers_pinched"]), 3), int(r["decision"])] += 1
     lines = ["| cloth | pinched | attempts | decided 0 | 1 | 2 | 3 |", "|---|---|---:|---:|---:|---:|---:|"]
     for cloth, m in per.items():
@@ -225,6 +245,8 @@ def main(argv=None) -> int:
     p.add_argument("--trials", type=int, default=100, help="trials per cell and seed (default 100)")
     p.add_argument("--workers", type=int, default=1, help="processes per study (default 1)")
     p.add_argument("--no-table-i", action="store_true", help="skip the cross-validation of Table I")
+    p.add_argument("--no-image", action="store_true",
+                   help="the tactile cells only (no image bootstrap, no image methods)")
     args = p.parse_args(argv)
     if args.trials < 1 or args.workers < 1:
         p.error("--trials and --workers must be >= 1")
@@ -240,8 +262,14 @@ def main(argv=None) -> int:
         datasets.append(ds)
         print(f"seed {seed}: bootstrap {report.message} "
               f"(labels {report.episodes_per_label}) in {time.perf_counter() - t:.0f} s", flush=True)
+        image_model = None
+        if not args.no_image:
+            t = time.perf_counter()
+            image_model, image_report = image_bootstrap(seed, root)
+            print(f"seed {seed}: image bootstrap {image_report.message} in "
+                  f"{time.perf_counter() - t:.0f} s", flush=True)
         t = time.perf_counter()
-        records, attempts = run_seed(model, seed, args.trials, args.workers)
+        records, attempts = run_seed(model, seed, args.trials, args.workers, image_model)
         all_attempts += attempts
         per_seed.append(rows_by_cell(records))
         print(f"seed {seed}: trials in {time.perf_counter() - t:.0f} s", flush=True)
@@ -255,7 +283,7 @@ def main(argv=None) -> int:
     print(table)
     print()
     print(f"{inside} of {ran} simulated cells inside the paper's 95 % Wilson interval "
-          f"({len(PAPER_CELLS) - ran} not run yet)")
+          f"({len(PAPER_CELLS) - ran} not run)")
     print()
     print("## Window decisions in these trials (every method), by the layers really pinched")
     print()
