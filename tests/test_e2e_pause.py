@@ -39,7 +39,8 @@ async def test_daemons_gone_mid_trial_pause_the_run_until_back_and_resumed(tmp_p
             daemons.proc.kill()                                  # the robot PC's daemons die
             daemons.stop()                                       # (a SIGTERM would halt the arm first)
             await until(pilot, lambda: engine.state == "paused", "run paused", limit=6000)
-            assert "PAUSED" in str(app.banner.render())
+            # the banner is redrawn by the UI after the engine paused: wait for it, don't race it
+            await until(pilot, lambda: "PAUSED" in str(app.banner.render()), "pause banner")
             await pilot.press("r")                               # refused: still gone
             await pilot.pause()
             assert engine.state == "paused"
