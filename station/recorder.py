@@ -73,7 +73,27 @@ class _StreamBuffer:
             return False, None
         return True, first
 
+    #: The arrays every message of the stream carries (its data, then ``t_mono``).
+    required: tuple[str, ...] = ()
+
     def feed_message(self, msg) -> None:
+        """Add one ``StreamMessage``: a batch of the stream (``_feed_arrays``), a heartbeat
+        (to the liveness), anything else ignored; a batch lacking an array is counted."""
+        if msg.topic.startswith("hb."):
+            if self.liveness is not None:
+                self.liveness.observe(msg)
+            return
+        if msg.topic != self.topic:
+            return
+        a = msg.arrays
+        if any(name not in a for name in self.required):
+            self._reject(f"{msg.topic} seq {msg.seq} from {msg.src}: missing arrays {'/'.join(self.required)}")
+            return
+        ok, first = self._first_index(msg)
+        if ok:
+            self._feed_arrays(a, first)
+
+    def _feed_arrays(self, arrays: dict, first_index: int | None) -> None:
         raise NotImplementedError
 
     # ------------------------------------------------------------ thread
@@ -215,21 +235,10 @@ class Recorder(_StreamBuffer):
             self._drop_old()
             self._cond.notify_all()
 
-    def feed_message(self, msg) -> None:
-        """Add one ``StreamMessage`` (a ``reskin`` batch or a heartbeat)."""
-        if msg.topic.startswith("hb."):
-            if self.liveness is not None:
-                self.liveness.observe(msg)
-            return
-        if msg.topic != self.topic:
-            return
-        a = msg.arrays
-        if "b" not in a or "t_mono" not in a:
-            self._reject(f"{msg.topic} seq {msg.seq} from {msg.src}: missing arrays b/t_mono")
-            return
-        ok, first = self._first_index(msg)
-        if ok:
-            self.feed(a["b"], a.get("temp"), a["t_mono"], a.get("t_wall"), first)
+    required = ("b", "t_mono")
+
+    def _feed_arrays(self, a: dict, first_index: int | None) -> None:
+        self.feed(a["b"], a.get("temp"), a["t_mono"], a.get("t_wall"), first_index)
 
     # ------------------------------------------------------------ windows
 
@@ -353,18 +362,11 @@ class FrameRecorder(_StreamBuffer):
     def _forget(self, batch) -> None:
         self._n -= len(batch.t_mono)
 
-    def feed_message(self, msg) -> None:
-        """Add one ``StreamMessage`` of the ``camera`` stream (others are ignored)."""
-        if msg.topic != self.topic:
-            return
-        a = msg.arrays
-        if "frame" not in a or "t_mono" not in a:
-            self._reject(f"{msg.topic} seq {msg.seq} from {msg.src}: missing arrays frame/t_mono")
-            return
-        ok, first = self._first_index(msg)
-        if ok:
-            frames = a["frame"]
-            self.feed(frames[None] if getattr(frames, "ndim", 0) == 3 else frames, a["t_mono"], first)
+    required = ("frame", "t_mono")
+
+    def _feed_arrays(self, a: dict, first_index: int | None) -> None:
+        frames = a["frame"]
+        self.feed(frames[None] if getattr(frames, "ndim", 0) == 3 else frames, a["t_mono"], first_index)
 
     def watch(self, callback: Callable[[np.ndarray, np.ndarray], None]) -> Callable[[], None]:
         """Call ``callback(frames, t_mono)`` for every batch from now on; returns the stop function."""

@@ -117,3 +117,23 @@ def test_tail_is_the_newest_seconds():
     t = rec.tail(0.5)
     assert t.t_mono[-1] == rec.latest_t() and t.b[-1, 0] == 799
     assert len(t) == 201  # readings 599..799: both ends of the half second
+
+
+def test_stream_messages_without_their_arrays_are_counted_for_both_recorders():
+    # the ReSkin and camera recorders share one message path (_StreamBuffer.feed_message)
+    from hw_daemons.protocol import StreamMessage
+    from station.recorder import FrameRecorder
+
+    b, temp, t, tw = batch(0, 40)
+    rec = Recorder()
+    rec.feed_message(StreamMessage("reskin", "reskin", 0, 0.0, 0.0, {"b": b, "t_mono": t}, {"first_index": 0}))
+    rec.feed_message(StreamMessage("reskin", "reskin", 1, 0.0, 0.0, {"b": b}, {}))
+    rec.feed_message(StreamMessage("reskin", "reskin", 2, 0.0, 0.0, {"b": b, "t_mono": t}, {"first_index": "x"}))
+    rec.feed_message(StreamMessage("arm", "franka", 0, 0.0, 0.0, {}, {}))            # not its stream
+    assert rec.received == 40 and rec.malformed == 2
+    cam = FrameRecorder()
+    frame = np.zeros((4, 6, 3), np.uint8)
+    cam.feed_message(StreamMessage("camera", "camera", 0, 0.0, 0.0, {"frame": frame, "t_mono": t[:1]}, {}))
+    cam.feed_message(StreamMessage("camera", "camera", 1, 0.0, 0.0, {"t_mono": t[:1]}, {}))
+    cam.feed_message(StreamMessage("hb.camera", "camera", 0, 0.0, 0.0, {}, {}))       # no liveness: ignored
+    assert cam.received == 1 and cam.malformed == 1 and "missing arrays frame/t_mono" in cam.last_error
