@@ -62,7 +62,7 @@ add_config_arguments(CONFIG)
 def config_from(args):
     sim = args.sim or not args.config
     cfg = load_config(args.config, sim=sim)
-    if getattr(args, "base_port", None):
+    if getattr(args, "base_port", None) is not None:      # 0 is refused by the config, not ignored
         cfg.set("network.base_port", args.base_port)
     return cfg
 

@@ -125,6 +125,7 @@ def test_a_bad_override_names_the_command_line_and_changes_nothing():
     (["--speed", "0"], "'sim.speed' = 0.0 must be > 0"),
     (["--cloth", "silk"], "'sim.cloth' = 'silk' is not a known cloth"),
     (["--seed", "-5"], "'sim.seed' = -5 must be 0 or more"),
+    (["--base-port", "0"], "'network.base_port' = 0 must be 1-65526"),   # 0 is a value, not "not given"
 ])
 def test_daemons_command_line_overrides_give_one_line_not_a_traceback(capsys, argv, needle):
     from hw_daemons.cli import CONFIG, add_daemons_arguments, run_daemons
