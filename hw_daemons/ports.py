@@ -13,8 +13,13 @@ def free_port() -> int:
 
 
 def port_free(port: int) -> bool:
-    """Whether TCP ``port`` on 127.0.0.1 can be bound now (no daemon holds it)."""
+    """Whether TCP ``port`` on 127.0.0.1 can be bound now (no daemon holds it).
+
+    Bound as ZeroMQ binds, with SO_REUSEADDR: connections of stopped daemons left in
+    TIME_WAIT on the port (60 s) do not stop the next start, so they do not count.
+    """
     with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("127.0.0.1", port))
         except OSError:
