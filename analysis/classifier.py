@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import zipfile
 from dataclasses import dataclass, field
 from importlib import metadata as _metadata
@@ -554,8 +555,7 @@ class TactileModel:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the model as a skops archive (no pickle); readers never see a half-written file."""
-        import skops.io as sio
-
+        sio = _skops_io()
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         state = {"format": FILE_FORMAT, "format_version": FILE_FORMAT_VERSION,
@@ -626,6 +626,34 @@ def fit_model(X, y, kind: str = "knn", params: dict | None = None, training: dic
 
 # --------------------------------------------------------------------------- loading
 
+# scikit-learn's array-API shims for other array libraries: importing one imports that library.
+_OTHER_ARRAY_SHIMS = tuple(f"sklearn.externals.array_api_compat.{lib}" for lib in ("torch", "cupy", "dask"))
+
+
+def _skops_io():
+    """``skops.io``, imported without importing torch (or cupy, dask) along with it.
+
+    On its first import skops lists scikit-learn's estimators (``all_estimators()``), whose
+    ``pkgutil.walk_packages`` imports every sklearn package, the torch shim above included: where
+    torch is installed (the image and test extras) that cost the station ~0.5 GB and seconds with
+    the GIL held at its first model load. No estimator lives in those shims and the walk skips a
+    package whose import raises ImportError, so while skops imports they are marked unimportable
+    (None in ``sys.modules``), and afterwards importable again.
+    """
+    if "skops.io" in sys.modules:
+        return sys.modules["skops.io"]
+    blocked = [name for name in _OTHER_ARRAY_SHIMS if name not in sys.modules]
+    for name in blocked:
+        sys.modules[name] = None
+    try:
+        import skops.io
+    finally:
+        for name in blocked:
+            if name in sys.modules and sys.modules[name] is None:
+                del sys.modules[name]
+    return skops.io
+
+
 def load_model(path: str | os.PathLike) -> TactileModel:
     """Load a model file written by ``TactileModel.save``; only ``TRUSTED_TYPES`` are rebuilt.
 
@@ -636,7 +664,7 @@ def load_model(path: str | os.PathLike) -> TactileModel:
         never holds, is damaged, or was made for another feature layout or
         file format (the message says which).
     """
-    import skops.io as sio
+    sio = _skops_io()
     from skops.io.exceptions import UntrustedTypesFoundException
 
     path = Path(path)

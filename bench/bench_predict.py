@@ -8,8 +8,8 @@ raw readings) on 95 % of the synthetic paper-sized dataset (18,838 readings,
 consecutive readings drawn from the held-out episodes, each with its
 episode's baseline readings, as the station calls ``model.decide(b, baseline)``.
 Also times the first load in a fresh interpreter (imports of scikit-learn and
-skops included: what the station pays once at start). Target: a window
-decided in < 5 ms.
+skops included: what the station pays once at start) and that process's RSS,
+and whether torch came along (it must not). Target: a window decided in < 5 ms.
 """
 
 from __future__ import annotations
@@ -33,9 +33,12 @@ from synthetic_episodes import synthetic_dataset  # noqa: E402
 from analysis.classifier import MODEL_KINDS, fit_model, load_model  # noqa: E402
 
 
-# the first load in a new interpreter: imports (numpy, scikit-learn, skops) and the file
+# the first load in a new interpreter: imports (numpy, scikit-learn, skops) and the file; then the
+# process's RSS (MB) and whether torch came along (it must not: analysis.classifier._skops_io)
 FRESH_LOAD = ("import sys, time; t = time.perf_counter(); from analysis.classifier import load_model; "
-              "load_model(sys.argv[1]); print(time.perf_counter() - t)")
+              "load_model(sys.argv[1]); s = time.perf_counter() - t; "
+              "rss = int(open('/proc/self/statm').read().split()[1]) * 4096 / 2**20; "
+              "print(s, rss, 'torch' in sys.modules)")
 
 
 def main(argv=None) -> int:
@@ -63,11 +66,14 @@ def main(argv=None) -> int:
         for kind in args.kinds:
             model = fit_model(train.X, train.y, kind, tare=args.tare, baseline=train.baseline_rows())
             path = model.save(Path(tmp) / f"{kind}.skops")
-            fresh = []
+            fresh, fresh_rss, torch = [], [], False
             for _ in range(3):
                 r = subprocess.run([sys.executable, "-c", FRESH_LOAD, str(path)], capture_output=True, text=True,
                                    check=True)
-                fresh.append(float(r.stdout))
+                s, rss, imported = r.stdout.split()
+                fresh.append(float(s))
+                fresh_rss.append(float(rss))
+                torch = torch or imported == "True"
             loads = []
             for _ in range(10):
                 t = time.perf_counter()
@@ -85,6 +91,8 @@ def main(argv=None) -> int:
             out["kinds"][kind] = {"file_kb": round(path.stat().st_size / 1024), "load_ms_median": round(
                 float(np.median(loads)) * 1e3, 2),
                 "first_load_fresh_process_ms_median": round(float(np.median(fresh)) * 1e3),
+                "first_load_fresh_process_rss_mb_median": round(float(np.median(fresh_rss))),
+                "first_load_imported_torch": torch,
                 "decide_ms_median": round(float(np.median(lat)), 3),
                 "decide_ms_p95": round(float(np.percentile(lat, 95)), 3),
                 "decide_ms_max": round(float(lat.max()), 3),

@@ -187,6 +187,7 @@ class _StationWatch:
             "skin_index": skin.get("index"), "looks": self.looks, "not_alive": self.not_alive,
             "not_alive_at": self.not_alive_at, "index_minus_received": self.skew,
             "threads": sorted(t.name for t in threading.enumerate()),
+            "torch_imported": "torch" in sys.modules,
         }
         tmp = self.path.with_suffix(".tmp")
         tmp.write_text(json.dumps(state))
@@ -340,7 +341,8 @@ def supervise(args) -> dict:
     say = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
     say(f"soak: {args.minutes:g} min, work folder {work}")
     samples: list[dict] = []
-    result: dict = {"work": str(work), "minutes": args.minutes, "started_utc": _utc()}
+    result: dict = {"work": str(work), "minutes": args.minutes, "methods": list(args.methods),
+                    "started_utc": _utc()}
     daemons = DaemonProcess(config_path, log_path=work / "daemons.log").start()
     hb = HeartbeatWatch(config)
     tail = LogTail(logs)
@@ -533,6 +535,12 @@ def verdict(r: dict) -> list[dict]:
             q = fds[len(fds) // 4:]
             check(f"{proc} open fds flat (last 3/4)", f"{fds[0]} -> {min(q)}..{max(q)} -> {fds[-1]}",
                   (max(q) - min(q) <= 4) if long_enough else None)
+    # a tactile station has no use for torch (~0.5 GB): it came along with skops once (docs/reliability.md)
+    from analysis.vocabulary import IMAGE
+
+    image = any(m in IMAGE for m in r.get("methods") or [])
+    check("station never imported torch (tactile methods only)", f"torch imported: {st.get('torch_imported')}",
+          None if image or "torch_imported" not in st else not st["torch_imported"])
     received, missed = st.get("readings_received") or 0, (st.get("readings_missed") or 0)
     check("station readings missed (recorder gaps + subscriber seq gaps) = 0",
           f"{received:,} received, {missed} readings + {st.get('messages_missed')} messages missed, "

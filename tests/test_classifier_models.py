@@ -292,3 +292,29 @@ def test_forest_window_search_equals_sklearn_where_the_trees_tie():
     Xq = np.round(rng.normal(0, 2, (2000, 15)) + X[rng.integers(0, 800, 2000)])
     model = fit_model(X, y, "rf", {"n_estimators": 4, "min_samples_leaf": 3})
     np.testing.assert_array_equal(model.predict(Xq), model.pipeline.predict(model_input(Xq)))
+
+
+def test_loading_and_saving_a_model_do_not_import_torch(model_file, tmp_path):
+    """skops builds its trusted-type list by walking every scikit-learn package, torch's
+    array-API shim included: torch (~0.5 GB, seconds with the GIL held) must stay out of a
+    station that only uses a tactile model -- and importable by one that wants it."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec("torch") is None:
+        pytest.skip("torch is not installed here (the test extra installs it): nothing could import it")
+    script = (
+        "import sys\n"
+        "from analysis.classifier import load_model\n"
+        f"model = load_model({str(model_file)!r})\n"
+        "after_load = 'torch' in sys.modules\n"
+        f"model.save({str(tmp_path / 'again.skops')!r})\n"
+        "after_save = 'torch' in sys.modules\n"
+        "import sklearn.externals.array_api_compat.torch\n"   # the shim is importable again
+        "print(after_load, after_save, 'torch' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "False", "True"], "torch imported by load/save: " + out.stdout

@@ -17,7 +17,7 @@ from station.rig_sim import SimRig
 
 #: the checks a 10 s run can decide (the others are timing: slopes, late heartbeats, stale looks)
 DECIDED = ("readings missed", "none missed", "no daemon thread died", "recorder thread alive",
-           "every trial logged", "summary reads every record")
+           "never imported torch", "every trial logged", "summary reads every record")
 
 
 def test_a_short_soak_passes_every_check_it_can_judge(tmp_path):
