@@ -1,10 +1,14 @@
 """The wire format shared by every daemon and client.
 
-Streams are ZeroMQ multipart messages ``[topic, header, buf0, buf1, ...]``:
-the header is a msgpack map and every array travels as its raw C-order bytes,
-described in the header by name, dtype and shape (no pickle anywhere).
-Commands and replies are single msgpack frames. Every message carries
-``PROTOCOL_VERSION``; a mismatch is a clear error, never a guess.
+Streams are ZeroMQ multipart messages ``[topic, header, data, big0, ...]``:
+the header is a msgpack map describing every array by name, dtype and shape;
+the arrays travel as their raw C-order bytes (no pickle anywhere). The small
+ones (at most ``PACK_BYTES`` each, every array of a ReSkin batch) are packed
+one after the other in the one ``data`` frame, each starting at a multiple
+of 8 bytes; a bigger one (a camera frame) has a frame of its own after it.
+Commands and replies are single msgpack frames. Every message carries its
+version (``STREAM_VERSION``, ``PROTOCOL_VERSION``); a mismatch is a clear
+error, never a guess.
 """
 
 from __future__ import annotations
@@ -17,7 +21,12 @@ from typing import Any
 import msgpack
 import numpy as np
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 1   # command requests and replies
+# Stream messages. 2: the small arrays packed in one data frame (1, until 2026-12-15: a frame
+# each; ZeroMQ's cost is per frame, and a ReSkin reading had six).
+STREAM_VERSION = 2
+PACK_BYTES = 65536     # an array of at most this many bytes travels in the data frame
+_ALIGN = 8             # each array in the data frame starts at a multiple of this (the widest dtype)
 
 # Error codes of command replies (see docs/architecture.md).
 BAD_REQUEST = "bad_request"
@@ -86,11 +95,11 @@ def _unpack(data: bytes, what: str) -> Any:
         raise ProtocolError(f"{what}: not valid msgpack ({exc.__class__.__name__}: {exc})") from None
 
 
-def check_version(header: dict, what: str) -> None:
+def check_version(header: dict, what: str, version: int = PROTOCOL_VERSION) -> None:
     v = header.get("v")
-    if v != PROTOCOL_VERSION:
+    if v != version:
         raise ProtocolError(
-            f"{what}: protocol version {v!r}, this side speaks {PROTOCOL_VERSION}"
+            f"{what}: protocol version {v!r}, this side speaks {version}"
             " (update singulate on both machines)",
             VERSION_MISMATCH,
         )
@@ -133,7 +142,7 @@ class StreamMessage:
         header = _unpack(bytes(frames[1]), f"{what} header")
         if not isinstance(header, dict):
             raise ProtocolError(f"{what}: header is not a map")
-        check_version(header, what)
+        check_version(header, what, STREAM_VERSION)
         check_plain(header, f"{what} header", MAX_STREAM_DEPTH)
         try:
             specs = header["arrays"]
@@ -141,23 +150,31 @@ class StreamMessage:
             t_mono, t_wall = float(header["t_mono"]), float(header["t_wall"])
         except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise ProtocolError(f"{what}: header lacks or garbles {clip(str(exc))}") from None
-        bufs = frames[2:]
-        if not isinstance(specs, list) or len(specs) != len(bufs):
+        if not isinstance(specs, list):
+            raise ProtocolError(f"{what}: header's arrays is not a list")
+        if len(frames) < 3:
+            raise ProtocolError(f"{what}: no data frame after the header")
+        data, big = frames[2], frames[3:]
+        data = data if isinstance(data, (bytes, memoryview)) else bytes(data)
+        specs = [_array_spec(spec, what) for spec in specs]
+        sizes = [_nbytes(dtype, shape) for _, dtype, shape in specs]
+        packed = sum(-(-n // _ALIGN) * _ALIGN for n in sizes if n <= PACK_BYTES)
+        n_big = sum(n > PACK_BYTES for n in sizes)
+        if len(data) != packed or len(big) != n_big:
             raise ProtocolError(
-                f"{what}: header describes {len(specs) if isinstance(specs, list) else '?'}"
-                f" arrays, message carries {len(bufs)} buffers"
+                f"{what}: header describes {len(specs)} arrays, {packed} bytes packed and {n_big} big;"
+                f" message carries a data frame of {len(data)} bytes and {len(big)} more frame(s)"
             )
-        arrays = {}
-        for spec, buf in zip(specs, bufs):
-            name, dtype, shape = _array_spec(spec, what)
-            expected = dtype.itemsize
-            for n in shape:
-                expected *= n  # Python ints: no overflow
+        arrays, at, big = {}, 0, iter(big)
+        for (name, dtype, shape), n in zip(specs, sizes):
+            if n <= PACK_BYTES:
+                arrays[name] = np.frombuffer(data, dtype, n // dtype.itemsize, at).reshape(shape)
+                at += -(-n // _ALIGN) * _ALIGN
+                continue
+            buf = next(big)
             raw = buf if isinstance(buf, (bytes, memoryview)) else bytes(buf)
-            if len(raw) != expected:
-                raise ProtocolError(
-                    f"{what}: array {brief(name)} {shape} {dtype.str} needs {expected} bytes, got {len(raw)}"
-                )
+            if len(raw) != n:
+                raise ProtocolError(f"{what}: array {brief(name)} {shape} {dtype.str} needs {n} bytes, got {len(raw)}")
             arrays[name] = np.frombuffer(raw, dtype=dtype).reshape(shape)
         fields = header.get("fields") or {}
         if not isinstance(fields, dict):
@@ -167,13 +184,13 @@ class StreamMessage:
 
 def encode_stream(topic: str, src: str, seq: int, t_mono: float, t_wall: float,
                   arrays: dict[str, np.ndarray], fields: dict[str, Any]) -> list:
-    """A stream message's frames ``[topic, header, buf0, ...]`` (what ``StreamMessage.encode`` gives).
+    """A stream message's frames ``[topic, header, data, big0, ...]`` (what ``StreamMessage.encode`` gives).
 
     A publisher calls it for every batch (400 times a second for the ReSkin), so
-    the array descriptions, the same from one batch to the next, are packed
-    once and kept (``_packed_specs``).
+    the array descriptions and the data frame's padding, the same from one batch
+    to the next, are worked out once and kept (``_layout``).
     """
-    specs, bufs = [], []
+    specs, small, big = [], [], []
     for name, arr in arrays.items():
         a = arr if isinstance(arr, np.ndarray) else np.asarray(arr)
         dt = _WIRE_NAME.get(a.dtype)
@@ -184,29 +201,46 @@ def encode_stream(topic: str, src: str, seq: int, t_mono: float, t_wall: float,
             if dt is None:
                 raise ProtocolError(f"array {name!r}: dtype {a.dtype.str} can't go on the wire")
         specs.append((name, dt, a.shape))
-        # a small array is copied out (C order, whatever its strides): cheaper than numpy's
-        # buffer export, and ZeroMQ copies a small frame anyway; a big one is sent from its memory
-        bufs.append(a.tobytes() if a.nbytes <= _COPY_BYTES else np.ascontiguousarray(a).data.cast("B"))
-    head = _pack({"v": PROTOCOL_VERSION, "src": src, "seq": int(seq), "t_mono": float(t_mono),
+        # a small array is copied out (C order, whatever its strides) into the data frame;
+        # a big one is sent from its own memory
+        if a.nbytes <= PACK_BYTES:
+            small.append(a.tobytes())
+        else:
+            big.append(np.ascontiguousarray(a).data.cast("B"))
+    packed_specs, pads = _layout(tuple(specs))
+    head = _pack({"v": STREAM_VERSION, "src": src, "seq": int(seq), "t_mono": float(t_mono),
                   "t_wall": float(t_wall), "fields": fields})
     # the header is that map plus "arrays": a fixmap (6 entries) whose first byte counts them
-    return [topic.encode(), bytes((head[0] + 1,)) + head[1:] + _packed_specs(tuple(specs)), *bufs]
+    header = bytes((head[0] + 1,)) + head[1:] + packed_specs
+    if pads:   # each array padded to a multiple of _ALIGN bytes
+        small = [part for b, pad in zip(small, pads) for part in (b, pad) if part]
+    return [topic.encode(), header, b"".join(small), *big]
 
 
-_COPY_BYTES = 65536
-_SPECS_KEPT = 64
-_specs_cache: dict[tuple, bytes] = {}
+_LAYOUTS_KEPT = 64
+_layouts: dict[tuple, tuple[bytes, tuple]] = {}
 
 
-def _packed_specs(specs: tuple) -> bytes:
-    """The header entry ``"arrays": [{"name", "dtype", "shape"}, ...]``, packed (key and value)."""
-    packed = _specs_cache.get(specs)
-    if packed is None:
+def _layout(specs: tuple) -> tuple[bytes, tuple]:
+    """For ``(name, dtype, shape)`` specs: the header entry ``"arrays": [{"name", "dtype", "shape"},
+    ...]`` packed (key and value), and the zero bytes after each small array (empty when none has any)."""
+    kept = _layouts.get(specs)
+    if kept is None:
         packed = _pack("arrays") + _pack([{"name": n, "dtype": dt, "shape": list(shape)} for n, dt, shape in specs])
-        if len(_specs_cache) >= _SPECS_KEPT:   # bounded: shapes that vary (batch sizes) come and go
-            _specs_cache.clear()
-        _specs_cache[specs] = packed
-    return packed
+        sizes = [_nbytes(np.dtype(dt), shape) for _, dt, shape in specs]
+        pads = tuple(b"\0" * (-n % _ALIGN) for n in sizes if n <= PACK_BYTES)
+        kept = (packed, pads if any(pads) else ())
+        if len(_layouts) >= _LAYOUTS_KEPT:   # bounded: shapes that vary (batch sizes) come and go
+            _layouts.clear()
+        _layouts[specs] = kept
+    return kept
+
+
+def _nbytes(dtype: np.dtype, shape: tuple[int, ...]) -> int:
+    n = dtype.itemsize
+    for k in shape:
+        n *= k  # Python ints: no overflow
+    return n
 
 
 def _array_spec(spec: Any, what: str) -> tuple[str, np.dtype, tuple[int, ...]]:

@@ -3,7 +3,7 @@
 Never a crash, a hang or unbounded growth: decoding gives a value or a
 ``ProtocolError`` with a bounded message; a live daemon answers every fuzzed
 request with a well-formed reply and still answers ``ping`` and ``stop``.
-About 15 s of CI time together (the example counts below).
+About 20 s of CI time together (the example counts below).
 """
 
 import time
@@ -45,38 +45,45 @@ def mutated(data: bytes, cuts: list[tuple[int, int]]) -> bytes:
 
 # ---------------------------------------------------------------- streams
 
-dtypes = st.one_of(st.sampled_from(["<f4", "<f8", "|u1", "<i2", "<u8", "|b1", "|O", ">f4", "<c8", "", "f4"]), plain)
+wire = st.sampled_from(sorted(P._WIRE_DTYPES))
+dtypes = st.one_of(wire, wire, wire, st.sampled_from(["|O", ">f4", "<c8", "", "f4"]), plain)
 shapes = st.one_of(st.lists(st.integers(-3, 40), max_size=4), st.lists(st.integers(-3, 40), max_size=4), plain)
 specs = st.lists(st.fixed_dictionaries({"name": st.one_of(st.text(max_size=5), plain), "dtype": dtypes,
                                         "shape": shapes}), max_size=3)
 
 
 def _claimed_bytes(spec) -> int | None:
-    """What a naive reader computes for a spec: |prod(shape)| * itemsize, when that is small."""
+    """What a naive reader computes for a spec: |prod(shape)| * itemsize, when that is not huge."""
     try:
         n = abs(int(np.prod([int(x) for x in spec["shape"]]))) * np.dtype(spec["dtype"]).itemsize
     except Exception:
         return None
-    return n if n <= 4096 else None
+    return n if n <= 2 * P.PACK_BYTES else None
 
 
 @st.composite
 def stream_frames(draw):
-    def mostly(good, bad=plain):  # mostly well-formed, so the fuzz reaches the arrays and fields
-        return draw(st.one_of(good, good, good, bad))
+    def mostly(good, bad=plain):  # mostly well-formed, so the fuzz reaches the layout, arrays and fields
+        return draw(bad) if draw(st.integers(0, 9)) == 9 else draw(good)
 
-    header = {"v": mostly(st.just(1), st.sampled_from([2, "1", None])), "src": mostly(st.text(max_size=6)),
+    header = {"v": mostly(st.just(P.STREAM_VERSION), st.sampled_from([1, 3, "2", None])),
+              "src": mostly(st.text(max_size=6)),
               "seq": mostly(st.integers(0, 2**63)), "t_mono": mostly(st.floats()), "t_wall": draw(st.floats()),
               "arrays": mostly(specs), "fields": mostly(st.dictionaries(st.text(max_size=6), plain, max_size=3))}
-    for key in draw(st.lists(st.sampled_from(list(header)), max_size=1)):
-        header.pop(key, None)
-    bufs = []
-    for spec in header.get("arrays") if isinstance(header.get("arrays"), list) else []:
-        size = _claimed_bytes(spec)  # often the size the header claims, so decoding gets past the length check
-        bufs.append(b"\0" * size if size is not None and draw(st.booleans()) else draw(st.binary(max_size=200)))
+    if draw(st.integers(0, 5)) == 5:
+        header.pop(draw(st.sampled_from(list(header))))
+    arrays = header.get("arrays") if isinstance(header.get("arrays"), list) else []
+    sizes = [_claimed_bytes(spec) for spec in arrays]
+    if None not in sizes and draw(st.booleans()):
+        # often the layout the header claims (the small arrays padded in the data frame, a frame
+        # for each big one), so decoding gets past the layout check to the arrays themselves
+        bufs = [b"\0" * sum(-(-n // 8) * 8 for n in sizes if n <= P.PACK_BYTES),
+                *(b"\0" * n for n in sizes if n > P.PACK_BYTES)]
+    else:
+        bufs = draw(st.lists(st.binary(max_size=200), max_size=len(arrays) + 1))
     bufs += draw(st.lists(st.binary(max_size=50), max_size=1))
-    frames = [draw(st.one_of(st.just(b"reskin"), st.binary(max_size=10))), packb(header), *bufs]
-    if draw(st.booleans()):
+    frames = [mostly(st.just(b"reskin"), st.binary(max_size=10)), packb(header), *bufs]
+    if draw(st.integers(0, 3)) == 3:
         frames[1] = mutated(frames[1], draw(st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)),
                                                      max_size=3)))
     return frames
@@ -94,6 +101,47 @@ def test_stream_decoding_gives_a_message_or_a_protocol_error(frames):
     assert all(isinstance(a, np.ndarray) for a in msg.arrays.values())
 
 
+good_specs = st.lists(st.fixed_dictionaries({
+    "name": st.text(max_size=5), "dtype": wire,
+    "shape": st.one_of(st.lists(st.integers(0, 9), max_size=3), st.just([300, 250]), st.just([70000]))}),
+    max_size=4)
+
+
+@st.composite
+def layouts(draw):
+    """Well-formed headers, with data and big-array frames of the right sizes or a few bytes off,
+    one missing or one too many."""
+    arrays = draw(good_specs)
+    head = {"v": P.STREAM_VERSION, "src": "reskin", "seq": 0, "t_mono": 0.0, "t_wall": 0.0, "fields": {},
+            "arrays": arrays}
+    sizes = [int(np.prod(spec["shape"])) * np.dtype(spec["dtype"]).itemsize for spec in arrays]
+    data = sum(-(-n // 8) * 8 for n in sizes if n <= P.PACK_BYTES)
+    bufs = [data, *(n for n in sizes if n > P.PACK_BYTES)]
+    off = draw(st.lists(st.integers(-9, 9), min_size=len(bufs), max_size=len(bufs)))
+    if draw(st.booleans()):   # sizes a few bytes off
+        bufs = [max(0, n + d) for n, d in zip(bufs, off)]
+    if draw(st.integers(0, 3)) == 3:   # a frame missing or one too many
+        bufs = bufs[:-1] if draw(st.booleans()) else bufs + [draw(st.integers(0, 100))]
+    return [b"reskin", packb(head), *(bytes(n) for n in bufs)], sizes
+
+
+@FAST
+@given(layouts())
+def test_the_data_frame_layout_decodes_exactly_or_is_a_protocol_error(case):
+    frames, sizes = case
+    right = [sum(-(-n // 8) * 8 for n in sizes if n <= P.PACK_BYTES), *(n for n in sizes if n > P.PACK_BYTES)]
+    try:
+        msg = P.StreamMessage.decode(frames)
+    except P.ProtocolError as exc:
+        assert [len(f) for f in frames[2:]] != right, f"a right layout refused: {exc}"
+        assert len(str(exc)) < 600
+        return
+    assert [len(f) for f in frames[2:]] == right, "a wrong layout decoded"
+    names = [spec["name"] for spec in msgpack.unpackb(frames[1])["arrays"]]
+    assert list(msg.arrays) == list(dict.fromkeys(names))
+    assert all(a.flags.aligned for a in msg.arrays.values())
+
+
 @FAST
 @given(st.lists(st.binary(max_size=64), max_size=5))
 def test_stream_decoding_of_raw_bytes(frames):
@@ -103,13 +151,43 @@ def test_stream_decoding_of_raw_bytes(frames):
         pass
 
 
+WIRE_DTYPES = sorted(P._WIRE_DTYPES)
+wire_arrays = st.dictionaries(
+    st.text(max_size=5),
+    st.tuples(st.sampled_from(WIRE_DTYPES),
+              st.one_of(st.lists(st.integers(0, 7), max_size=3),        # small: in the data frame
+                        st.just([300, 250]), st.just([9000, 8]))),      # big: a frame of their own
+    max_size=5)
+
+
 @FAST
 @given(st.floats(allow_nan=False, allow_infinity=False), st.integers(0, 2**62),
-       st.dictionaries(st.text(max_size=6), scalars, max_size=4), st.integers(0, 6))
-def test_what_a_publisher_encodes_decodes_the_same(t, seq, fields, n):
-    b = np.arange(n * 15, dtype=np.float32).reshape(n, 15)
-    msg = P.StreamMessage.decode(P.StreamMessage("reskin", "reskin", seq, t, t, {"b": b}, fields).encode())
-    assert msg.seq == seq and msg.t_mono == t and np.array_equal(msg.arrays["b"], b)
+       st.dictionaries(st.text(max_size=6), scalars, max_size=4), wire_arrays, st.integers(0, 2**32 - 1))
+def test_what_a_publisher_encodes_decodes_the_same(t, seq, fields, described, seed):
+    rng = np.random.default_rng(seed)
+    arrays = {name: rng.integers(0, 256, int(np.prod(shape)) * np.dtype(dt).itemsize, np.uint8)
+              .view(dt).reshape(shape) for name, (dt, shape) in described.items()}
+    frames = P.StreamMessage("reskin", "reskin", seq, t, t, arrays, fields).encode()
+    small = [a.nbytes for a in arrays.values() if a.nbytes <= P.PACK_BYTES]
+    assert len(frames) == 3 + len(arrays) - len(small)
+    assert len(frames[2]) == sum(-(-n // 8) * 8 for n in small)
+    msg = P.StreamMessage.decode([bytes(f) for f in frames])
+    assert msg.seq == seq and msg.t_mono == t and msg.arrays.keys() == arrays.keys()
+    for name, a in arrays.items():   # bit for bit (NaN payloads included), aligned
+        out = msg.arrays[name]
+        assert out.dtype == a.dtype and out.shape == a.shape and out.tobytes() == a.tobytes()
+        assert out.flags.aligned
+
+
+@FAST
+@given(wire_arrays)
+def test_a_message_in_the_version_1_layout_is_a_version_mismatch(described):
+    arrays = {name: np.zeros(shape, dt) for name, (dt, shape) in described.items()}
+    head = {"v": 1, "src": "reskin", "seq": 0, "t_mono": 0.0, "t_wall": 0.0, "fields": {},
+            "arrays": [{"name": k, "dtype": dt, "shape": shape} for k, (dt, shape) in described.items()]}
+    with pytest.raises(P.ProtocolError) as e:
+        P.StreamMessage.decode([b"reskin", packb(head), *(a.tobytes() for a in arrays.values())])
+    assert e.value.code == P.VERSION_MISMATCH
 
 
 # ---------------------------------------------------------------- commands

@@ -50,7 +50,7 @@ def test_the_header_is_plain_msgpack_whatever_the_arrays_and_the_kept_descriptio
         fields = {"n": seq, "health": {"stuck": False}}
         frames = P.StreamMessage("reskin", "src", seq, 1.5, 2.5, arrays, fields).encode()
         header = msgpack.unpackb(frames[1])
-        assert header == {"v": P.PROTOCOL_VERSION, "src": "src", "seq": seq, "t_mono": 1.5, "t_wall": 2.5,
+        assert header == {"v": P.STREAM_VERSION, "src": "src", "seq": seq, "t_mono": 1.5, "t_wall": 2.5,
                           "fields": fields,
                           "arrays": [{"name": k, "dtype": np.asarray(a).dtype.newbyteorder("<").str
                                       if np.asarray(a).dtype.byteorder == ">" else np.asarray(a).dtype.str,
@@ -65,14 +65,67 @@ def test_the_header_is_plain_msgpack_whatever_the_arrays_and_the_kept_descriptio
     ([b"x"], "frame"),
     ([b"x", b"\xc1garbage"], "msgpack"),
     ([b"x", msgpack.packb({"v": 99, "src": "s", "seq": 0, "t_mono": 0, "t_wall": 0, "arrays": []})], "version"),
-    ([b"x", msgpack.packb({"v": 1, "src": "s", "seq": 0, "t_mono": 0, "t_wall": 0,
-                           "arrays": [{"name": "a", "dtype": "<f4", "shape": [4]}]}), b"\0" * 15], "needs 16 bytes"),
-    ([b"x", msgpack.packb({"v": 1, "src": "s", "seq": 0, "t_mono": 0, "t_wall": 0,
+    ([b"x", msgpack.packb({"v": 2, "src": "s", "seq": 0, "t_mono": 0, "t_wall": 0,
+                           "arrays": [{"name": "a", "dtype": "<f4", "shape": [4]}]}), b"\0" * 15],
+     "16 bytes packed .* data frame of 15 bytes"),
+    ([b"x", msgpack.packb({"v": 2, "src": "s", "seq": 0, "t_mono": 0, "t_wall": 0,
+                           "arrays": [{"name": "a", "dtype": "<f4", "shape": [3]}]}), b"\0" * 12],
+     "16 bytes packed"),   # 12 bytes padded to 16
+    ([b"x", msgpack.packb({"v": 2, "src": "s", "seq": 0, "t_mono": 0, "t_wall": 0,
+                           "arrays": [{"name": "a", "dtype": "|u1", "shape": [70000]}]}), b"", b"\0" * 69999],
+     "needs 70000 bytes, got 69999"),
+    ([b"x", msgpack.packb({"v": 2, "src": "s", "seq": 0, "t_mono": 0, "t_wall": 0,
                            "arrays": [{"name": "a", "dtype": "|O", "shape": [1]}]}), b"\0" * 8], "dtype"),
 ])
 def test_malformed_stream_messages_are_clear_errors(frames, needle):
     with pytest.raises(P.ProtocolError, match=needle):
         P.StreamMessage.decode(frames)
+
+
+def reskin_batch(n: int) -> dict:
+    rng = np.random.default_rng(n)
+    return {"b": rng.normal(size=(n, 15)).astype(np.float32), "temp": rng.normal(size=(n, 5)).astype(np.float32),
+            "t_mono": rng.normal(size=n), "t_wall": rng.normal(size=n)}
+
+
+def test_a_batchs_small_arrays_travel_in_one_data_frame_each_at_a_multiple_of_8_bytes():
+    for n in (1, 2, 3):
+        arrays = reskin_batch(n)
+        frames = P.StreamMessage("reskin", "reskin", 0, 1.0, 2.0, arrays, {"n": n}).encode()
+        assert len(frames) == 3   # topic, header, data: no frame per array
+        pad = lambda a: a.tobytes() + b"\0" * (-a.nbytes % 8)
+        assert bytes(frames[2]) == b"".join(pad(a) for a in arrays.values())
+        out = P.StreamMessage.decode([bytes(f) for f in frames])
+        for k, a in arrays.items():
+            assert np.array_equal(out.arrays[k], a) and out.arrays[k].flags.aligned
+    # a big array (a camera frame) has a frame of its own after the data frame, its small ones in it
+    frame = np.zeros((480, 640, 3), np.uint8)
+    frames = P.StreamMessage("camera", "camera", 0, 1.0, 2.0, {"frame": frame, "t_mono": np.array([1.0])}).encode()
+    assert len(frames) == 4 and len(frames[2]) == 8 and len(frames[3]) == frame.nbytes
+
+
+def version_1_message(arrays: dict) -> list[bytes]:
+    """A stream message as singulate wrote them before the data frame: one frame per array."""
+    head = {"v": 1, "src": "reskin", "seq": 0, "t_mono": 1.0, "t_wall": 2.0, "fields": {"n": 1},
+            "arrays": [{"name": k, "dtype": a.dtype.str, "shape": list(a.shape)} for k, a in arrays.items()]}
+    return [b"reskin", msgpack.packb(head), *(a.tobytes() for a in arrays.values())]
+
+
+def test_a_stream_message_of_the_other_version_is_a_version_mismatch_the_subscriber_counts():
+    old = version_1_message(reskin_batch(1))
+    with pytest.raises(P.ProtocolError) as e:
+        P.StreamMessage.decode(old)
+    assert e.value.code == P.VERSION_MISMATCH and "version 1" in str(e.value)
+    endpoint = ep()
+    raw = zmq.Context.instance().socket(zmq.PUB)
+    raw.bind(endpoint)
+    with Subscriber(endpoint, ["reskin"]) as sub:
+        time.sleep(0.3)
+        raw.send_multipart(old)
+        raw.send_multipart(P.StreamMessage("reskin", "reskin", 1, 0, 0, reskin_batch(1)).encode())
+        msg = sub.recv(timeout=2)
+        assert msg is not None and msg.seq == 1 and sub.malformed == 1 and "version 1" in sub.last_error
+    raw.close(0)
 
 
 def test_version_mismatch_has_its_own_code():

@@ -26,7 +26,7 @@ from tests.helpers import REPO, free_base_port, free_port, write_sim_config
 
 
 def header(**over) -> bytes:
-    h = {"v": 1, "src": "reskin", "seq": 0, "t_mono": 1.0, "t_wall": 2.0,
+    h = {"v": P.STREAM_VERSION, "src": "reskin", "seq": 0, "t_mono": 1.0, "t_wall": 2.0,
          "arrays": [{"name": "b", "dtype": "<f4", "shape": [1, 15]}], "fields": {"n": 1}}
     h.update(over)
     return msgpack.packb(h, use_bin_type=True)
@@ -36,7 +36,7 @@ def spec(**over):
     return [{"name": "b", "dtype": "<f4", "shape": [1, 15], **over}]
 
 
-GOOD_BUF = b"\0" * 60
+GOOD_BUF = b"\0" * 64   # the data frame: one (1, 15) float32 array, padded to a multiple of 8 bytes
 ROGUE = [
     ("shape [-1, -1]", [b"reskin", header(arrays=spec(shape=[-1, -1])), b"\0" * 4]),
     ("shape [-1, -15] (positive product)", [b"reskin", header(arrays=spec(shape=[-1, -15])), GOOD_BUF]),
@@ -52,6 +52,11 @@ ROGUE = [
     ("spec a string", [b"reskin", header(arrays=["b"]), GOOD_BUF]),
     ("arrays a map", [b"reskin", header(arrays={"b": 1}), GOOD_BUF]),
     ("buffer too short", [b"reskin", header(), b"\0" * 59]),
+    ("data frame without its padding", [b"reskin", header(), b"\0" * 60]),
+    ("no data frame", [b"reskin", header()]),
+    ("a big array's frame missing", [b"reskin", header(arrays=spec(shape=[1000, 1000])), b""]),
+    ("a frame too many", [b"reskin", header(), GOOD_BUF, GOOD_BUF]),
+    ("the old layout (version 1)", [b"reskin", header(v=1), b"\0" * 60]),
     ("t_mono a string", [b"reskin", header(t_mono="abc"), GOOD_BUF]),
     ("t_mono a list", [b"reskin", header(t_mono=[1]), GOOD_BUF]),
     ("seq a string", [b"reskin", header(seq="x"), GOOD_BUF]),
