@@ -33,7 +33,7 @@ import numpy as np
 from analysis.classifier import Decision, software_version
 
 __all__ = ["ImageConfig", "PAPER", "SMALL", "ImageModel", "ImageModelError", "load_image_model",
-           "train_image_model", "WindowDecider", "N_PARAMETERS", "resnet18_4"]
+           "train_image_model", "WindowDecider", "N_PARAMETERS", "resnet18_4", "PRECISIONS"]
 
 LAYER_CLASSES = (0, 1, 2, 3)
 #: Trainable parameters of ResNet-18 with a 4-class head (the paper's count).
@@ -42,6 +42,14 @@ N_PARAMETERS = 11_178_564
 MEAN, STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 MODEL_KIND = "resnet18"
 FORMAT = "singulate-image-model/1"
+#: How a loaded model predicts: float32 (as trained), bf16 (checked against float32), or auto
+#: (bf16 where the device computes it natively and the check passes, else float32).
+PRECISIONS = ("auto", "float32", "bf16")
+#: Check frames a trained model file carries (their float32 logits beside them) ...
+N_CHECK = 32
+#: ... and bf16 is refused when more than this share of them change class (1 of 32).
+CHECK_MAX_CHANGED = 1 / 32
+_CHECK_KEYS = ("check.frames", "check.logits")
 
 
 class ImageModelError(Exception):
@@ -159,7 +167,7 @@ class ImageModel:
     kind = MODEL_KIND
 
     def __init__(self, net, config: ImageConfig, metadata: dict | None = None, device: str | None = None,
-                 bf16: bool = False):
+                 check: tuple[np.ndarray, np.ndarray] | None = None):
         import torch
 
         self.config = config.check()
@@ -167,14 +175,70 @@ class ImageModel:
         self.device = _device(device)
         torch.set_num_threads(self.config.threads)
         self.net = net.to(self.device).eval()
-        # bf16 predictions: channels-last bfloat16 arithmetic (AMX / AVX-512 BF16 on the CPU, tensor
-        # cores on a GPU), several times faster; the logits round differently, so docs/benchmarks.md
-        # says how often the class changes. Training always runs in float32.
-        self.bf16 = bool(bf16)
-        if self.bf16:
-            self.net = self.net.to(memory_format=torch.channels_last)
+        # (prepared frames (n, 3, resize, resize) uint8, their float32 logits (n, 4)): what a bf16
+        # model must reproduce (``use_precision``); saved with the model, None for an old file
+        self.check = check
+        self.precision, self.precision_note = "float32", "float32"
+        self._fast = None          # the bf16 network (batch norms folded, channels last) or None
         self.classes = np.asarray(LAYER_CLASSES, np.int64)
         self._lock = threading.Lock()
+
+    # -------------------------------------------------------------- precision
+    def use_precision(self, precision: str = "auto", source: str = "the model") -> str:
+        """Predict in ``precision`` (``PRECISIONS``) when the check allows it; returns the one line
+        that says what was chosen (also ``precision_note``).
+
+        bf16 folds the batch norms into the convolutions, casts the network to bfloat16 and runs
+        it channels-last (AMX / AVX-512 BF16 on a CPU, tensor cores on a GPU): 4x faster a
+        frame than float32 here. Its logits round differently, so it is used only when the
+        classes it gives the model's check frames are the float32 classes recorded in the file
+        for all but ``CHECK_MAX_CHANGED`` of them; otherwise (or without check frames) the model
+        stays float32 and the line says why. ``auto`` asks for bf16 only where the device
+        computes it natively. Training and evaluation always use the float32 network.
+        """
+        if precision not in PRECISIONS:
+            raise ValueError(f"image precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
+        self.precision, self._fast = "float32", None
+        native = _native_bf16(self.device)
+        if precision == "float32" or (precision == "auto" and not native):
+            why = "" if precision == "float32" else f" (bf16 not native on this {self.device.type.upper()})"
+            self.precision_note = f"float32{why}"
+            return self.precision_note
+        if self.check is None:
+            self.precision_note = (f"float32 (bf16 refused: {source} has no check frames to compare "
+                                   "with float32; retrain it to use bf16)")
+            return self.precision_note
+        frames, logits = self.check
+        fast = _bf16_network(self.net)
+        got = self._predict_logits(fast, frames)
+        changed = int(np.sum(got.argmax(1) != logits.argmax(1)))
+        allowed = int(len(frames) * CHECK_MAX_CHANGED)
+        diff = float(np.max(np.abs(got - logits))) if len(frames) else 0.0
+        if changed > allowed:
+            self.precision_note = (f"float32 (bf16 refused: it changes the class of {changed} of "
+                                   f"{len(frames)} check frames of {source}, at most {allowed} allowed)")
+            return self.precision_note
+        self.precision, self._fast = "bf16", fast
+        self.precision_note = (f"bf16{'' if native else ' (emulated: slower than native)'}: "
+                               f"{len(frames) - changed} of {len(frames)} check frames agree with "
+                               f"float32 (largest logit change {diff:.3g})")
+        return self.precision_note
+
+    @property
+    def bf16(self) -> bool:
+        return self.precision == "bf16"
+
+    def _predict_logits(self, net, prepared: np.ndarray, batch: int = 32) -> np.ndarray:
+        import torch
+
+        out = []
+        with self._lock, torch.inference_mode():
+            for i in range(0, len(prepared), batch):
+                x = self._input(prepared[i:i + batch])
+                if net is not self.net:      # the bf16 network takes bfloat16, channels last
+                    x = x.to(torch.bfloat16).contiguous(memory_format=torch.channels_last)
+                out.append(net(x).float().cpu().numpy())
+        return np.concatenate(out) if out else np.empty((0, len(LAYER_CLASSES)), np.float32)
 
     @property
     def n_parameters(self) -> int:
@@ -196,17 +260,8 @@ class ImageModel:
         return self.predict_prepared(prepared, batch)
 
     def predict_prepared(self, prepared: np.ndarray, batch: int = 32) -> np.ndarray:
-        import torch
-
-        out = np.empty(len(prepared), np.int64)
-        with self._lock, torch.inference_mode(), torch.autocast(self.device.type, dtype=torch.bfloat16,
-                                                                enabled=self.bf16):
-            for i in range(0, len(prepared), batch):
-                x = self._input(prepared[i:i + batch])
-                if self.bf16:
-                    x = x.contiguous(memory_format=torch.channels_last)
-                out[i:i + batch] = self.net(x).float().argmax(1).cpu().numpy()
-        return self.classes[out]
+        net = self._fast if self._fast is not None else self.net
+        return self.classes[self._predict_logits(net, prepared, batch).argmax(1)]
 
     def decide(self, frames) -> Decision:
         """The window decision: mode of the per-frame predictions (ties: fewest layers)."""
@@ -229,11 +284,36 @@ class ImageModel:
         meta = {**self.metadata, "format": FORMAT, "kind": self.kind, "classes": list(LAYER_CLASSES),
                 "preprocessing": self.config.preprocessing(), "n_parameters": self.n_parameters}
         state = {k: v.detach().to("cpu").contiguous() for k, v in self.net.state_dict().items()}
+        if self.check is not None:
+            import torch
+
+            state["check.frames"] = torch.from_numpy(np.ascontiguousarray(self.check[0]))
+            state["check.logits"] = torch.from_numpy(np.ascontiguousarray(self.check[1], np.float32))
+            meta["check"] = {"n": int(len(self.check[0])), "max_changed": CHECK_MAX_CHANGED}
         tmp = path.with_name(path.name + ".tmp")
         save_file(state, str(tmp), metadata={"singulate": json.dumps(meta, sort_keys=True)})
         os.replace(tmp, path)  # readers never see a half-written model
         self.metadata = meta
         return path
+
+
+def _native_bf16(device) -> bool:
+    """Whether ``device`` computes bfloat16 in hardware (else torch emulates it, slower than float32)."""
+    import torch
+
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+
+
+def _bf16_network(net):
+    """An inference copy of ``net``: batch norms folded into the convolutions (torch.fx), bfloat16
+    weights, channels-last (measured: twice as fast as autocast, which re-casts every weight
+    at every call)."""
+    import torch
+    from torch.fx.experimental.optimization import fuse
+
+    return fuse(net.eval()).to(torch.bfloat16).to(memory_format=torch.channels_last).eval()
 
 
 def _decision(pred: np.ndarray) -> Decision:
@@ -400,8 +480,15 @@ def read_metadata(path: str | os.PathLike) -> dict:
     return meta
 
 
-def load_image_model(path: str | os.PathLike, device: str | None = None, bf16: bool = False) -> ImageModel:
-    """Load a model file written by :meth:`ImageModel.save` (safetensors: no code runs); ``bf16``: see ImageModel."""
+def load_image_model(path: str | os.PathLike, device: str | None = None,
+                     precision: str = "float32") -> ImageModel:
+    """Load a model file written by :meth:`ImageModel.save` (safetensors: no code runs).
+
+    ``precision`` (``PRECISIONS``): see :meth:`ImageModel.use_precision`; bf16 that does not
+    pass the check is refused and the model predicts in float32 (``precision_note`` says why).
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"image precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
     from safetensors import SafetensorError
     from safetensors.torch import load_file, safe_open
 
@@ -428,13 +515,25 @@ def load_image_model(path: str | os.PathLike, device: str | None = None, bf16: b
                              resize=int(pre["resize"]), size=int(pre["size"])).check()
     except (KeyError, TypeError, ValueError) as exc:
         raise ImageModelError(f"{path}: bad preprocessing metadata ({exc})") from None
+    check = None
+    if all(k in state for k in _CHECK_KEYS):
+        frames, logits = state.pop("check.frames").numpy(), state.pop("check.logits").numpy()
+        if (frames.dtype != np.uint8 or frames.shape[1:] != (3, config.resize, config.resize)
+                or logits.shape != (len(frames), len(LAYER_CLASSES))):
+            raise ImageModelError(f"{path}: check frames {tuple(frames.shape)} / logits {tuple(logits.shape)} "
+                                  f"do not fit the preprocessing ({config.resize} px)")
+        check = (frames, logits.astype(np.float32))
+    for k in _CHECK_KEYS:
+        state.pop(k, None)
     net = resnet18_4()
     try:
         net.load_state_dict(state, strict=True)
     except RuntimeError as exc:
         first = str(exc).splitlines()[0]
         raise ImageModelError(f"{path}: weights do not fit ResNet-18 with 4 classes ({first})") from None
-    return ImageModel(net, config, meta, device, bf16=bf16)
+    model = ImageModel(net, config, meta, device, check=check)
+    model.use_precision(precision, source=path.name)
+    return model
 
 
 def load_pretrained(net, path: str | os.PathLike) -> dict:
@@ -583,6 +682,8 @@ def train_image_model(frame_set, config: ImageConfig = PAPER, pretrained: str | 
         if stop is not None and stop.is_set():
             break
     report.seconds = time.monotonic() - t_start
+    pick = check_frames(frame_set.labels, va if va.size else tr, config.seed)
+    model.check = (x_all[pick], model._predict_logits(model.net, x_all[pick]))
     model.metadata = {"software_version": software_version(), "created": time.time(),
                       "training": {**frame_set.summary(), "train_episodes": report.train_episodes,
                                    "val_episodes": report.val_episodes, "epochs": len(report.history),
@@ -593,6 +694,17 @@ def train_image_model(frame_set, config: ImageConfig = PAPER, pretrained: str | 
                       "val": {"confusion": report.val_confusion, "classes": list(LAYER_CLASSES),
                               "balanced_accuracy": report.val_balanced_accuracy}}
     return model, report
+
+
+def check_frames(labels: np.ndarray, candidates: np.ndarray, seed: int, n: int = N_CHECK) -> np.ndarray:
+    """Up to ``n`` of ``candidates`` (frame indices; validation frames, else training ones) for the
+    bf16 check, as many of each class as there are, drawn with ``seed``."""
+    rng = np.random.default_rng(seed + 1)
+    per = [rng.permutation(candidates[labels[candidates] == c]) for c in LAYER_CLASSES]
+    pick = []
+    for i in range(max((len(p) for p in per), default=0)):      # round robin over the classes
+        pick.extend(int(p[i]) for p in per if i < len(p))
+    return np.sort(np.asarray(pick[:n], np.int64))
 
 
 def _evaluate(model: ImageModel, prepared: np.ndarray, labels, batch: int = 64) -> tuple[float, np.ndarray]:

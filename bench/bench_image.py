@@ -1,6 +1,14 @@
 """The image classifier's speed: a window decision, frame by frame, and training per epoch.
 
-    .venv/bin/python bench/bench_image.py [--size 224] [--windows 10] [--train-frames 64] [--device auto]
+    .venv/bin/python bench/bench_image.py
+
+**The target line** is the one starting ``WindowDecider (every frame)``: the
+median latency from a window's last frame to the decision over every frame of
+the window must be <= 50 ms on the CPU at the paper's 224 px (issue 12). By
+default it runs what the station runs by default: precision ``auto`` (bf16
+where the CPU computes it natively), one torch thread. Options:
+``[--precision auto|float32|bf16] [--size 224] [--windows 10] [--train-frames 64]
+[--threads 1] [--device auto] [--model FILE]``.
 
 Prints (docs/benchmarks.md, "Image classifier"), for a ResNet-18 of the given
 input size (224 = the paper's) on 640 x 480 simulated frames:
@@ -17,6 +25,10 @@ input size (224 = the paper's) on 640 x 480 simulated frames:
    simulated training set (``--set-frames``, default 800 = 200 episodes x 4).
 
 Runs torch with ``--threads`` (1 by default: the lab's machines are shared).
+Without ``--model`` the weights are untrained (the same speed as trained ones)
+and bf16 is not checked against float32 (an untrained network has no classes
+worth comparing); with ``--model`` the model is loaded as the station loads it,
+the check included, and the header says what the check found.
 """
 
 from __future__ import annotations
@@ -33,7 +45,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from analysis.image_model import PAPER, ImageModel, network_input, resnet18_4  # noqa: E402
+from analysis.image_model import PAPER, PRECISIONS, ImageModel, network_input, resnet18_4  # noqa: E402
 from hw_daemons.camera.render import CameraState, Renderer  # noqa: E402
 from hw_daemons.world import ManualClock, World  # noqa: E402
 
@@ -63,17 +75,19 @@ def main(argv=None) -> int:
     ap.add_argument("--set-frames", type=int, default=800, help="frames of the training set an epoch covers")
     ap.add_argument("--device", default="auto", help="auto (a GPU when present), cpu, cuda")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    ap.add_argument("--bf16", action="store_true", help="bfloat16 predictions (channels last, AMX on the CPU)")
+    ap.add_argument("--precision", choices=PRECISIONS, default="auto",
+                    help="auto (the station's default: bf16 where native), float32, bf16")
     ap.add_argument("--model", type=Path, help="a trained model file (default: untrained weights, same speed)")
     ap.add_argument("--agree-logs", type=Path,
                     help="with --model: how often bf16 and float32 predictions agree on these logs' frames")
     args = ap.parse_args(argv)
     import torch
 
+    frames = sim_frames(WINDOW_FRAMES)
     if args.model is not None:
         from analysis.image_model import load_image_model
 
-        model = load_image_model(args.model, device=args.device, bf16=args.bf16)
+        model = load_image_model(args.model, device=args.device, precision=args.precision)
         cfg = model.config
         if args.agree_logs is not None:
             from analysis.frames import load_frame_set
@@ -81,15 +95,19 @@ def main(argv=None) -> int:
             fs = load_frame_set(args.agree_logs, prepare=model.prepare)
             exact = load_image_model(args.model, device=args.device)
             same = float(np.mean(model.predict_prepared(fs.frames) == exact.predict_prepared(fs.frames)))
-            print(f"bf16 and float32 predictions agree on {100 * same:.2f} % of {len(fs.labels)} frames")
+            print(f"{model.precision} and float32 predictions agree on {100 * same:.2f} % of "
+                  f"{len(fs.labels)} frames")
     else:
         cfg = replace(PAPER, size=args.size, resize=max(args.size, round(args.size * 8 / 7)), threads=args.threads)
-        model = ImageModel(resnet18_4(), cfg, device=args.device, bf16=args.bf16)
+        model = ImageModel(resnet18_4(), cfg, device=args.device)
+        # untrained: its own float32 logits on these frames stand in for a file's check frames
+        prepared = model.prepare(frames[:4])
+        model.check = (prepared, model._predict_logits(model.net, prepared))
+        model.use_precision(args.precision, source="the untrained network")
     torch.set_num_threads(args.threads)
     print(f"# bench_image  {time.strftime('%Y-%m-%d %H:%M')}  load {os.getloadavg()[0]:.2f}  "
           f"device {model.device}  input {cfg.size} px (crop {cfg.crop} -> {cfg.resize})  "
-          f"{'bf16' if model.bf16 else 'float32'}  {args.threads} thread(s)  torch {torch.__version__}")
-    frames = sim_frames(WINDOW_FRAMES)
+          f"{model.precision_note}  {args.threads} thread(s)  torch {torch.__version__}")
     model.predict(frames[:4])  # warm up
 
     for b in (1, 4):

@@ -108,20 +108,27 @@ def is_image_model(path: str | Path) -> bool:
     return Path(path).suffix == IMAGE_MODEL_SUFFIX
 
 
-def load_any_model(path: str | Path):
-    """``("image", model)`` for an image model file, ``("tactile", model)`` otherwise."""
+def load_any_model(path: str | Path, image_precision: str = "auto"):
+    """``("image", model)`` for an image model file (predicting in ``image_precision``, see
+    ``analysis.image_model.PRECISIONS``), ``("tactile", model)`` otherwise."""
     if is_image_model(path):
         from analysis.image_model import load_image_model
-        return "image", load_image_model(path)
+        return "image", load_image_model(path, precision=image_precision)
     from analysis.classifier import load_model
     return "tactile", load_model(path)
 
 
-def describe_image_model(path: str | Path, model) -> str:
-    """One line about an image model: file, input size, training data, validation score."""
+def describe_image_model(path: str | Path, model=None) -> str:
+    """One line about an image model: file, input size, training data, validation score, and (a
+    loaded ``model``) how it predicts; without ``model`` from the file's metadata alone."""
     import time
 
-    meta = getattr(model, "metadata", None) or {}
+    if model is None:
+        from analysis.image_model import read_metadata
+        meta = read_metadata(path)
+        size = (meta.get("preprocessing") or {}).get("size", "?")
+    else:
+        meta, size = getattr(model, "metadata", None) or {}, model.config.size
     training = meta.get("training") or {}
     per = training.get("episodes_per_class") or {}
     counts = " ".join(f"{c}:{n}" for c, n in sorted(per.items())) or "?"
@@ -129,11 +136,12 @@ def describe_image_model(path: str | Path, model) -> str:
     score = (meta.get("val") or {}).get("balanced_accuracy")
     when = time.strftime("%Y-%m-%d %H:%M", time.localtime(Path(path).stat().st_mtime)) \
         if Path(path).exists() else "?"
-    return (f"{Path(path).name} ({when}): image ResNet-18, {model.config.size} px; trained on "
+    return (f"{Path(path).name} ({when}): image ResNet-18, {size} px; trained on "
             f"{training.get('episodes', '?')} episodes of {cloths} (per label {counts}), "
             f"{training.get('epochs', '?')} epochs"
             + (f"; validation balanced accuracy {score:.2f} ({training.get('val_episodes')} episodes)"
-               if isinstance(score, (int, float)) else "; no validation score"))
+               if isinstance(score, (int, float)) else "; no validation score")
+            + ("" if model is None else f"; predicts in {model.precision_note}"))
 
 
 def describe_model(path: str | Path, model) -> str:
@@ -241,12 +249,14 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                        progress: Callable[[int, int, str], None] | None = None, *,
                        n_per_label: int = 15, cloth: str = "gray_towel", seed: int = 0,
                        operator: str = "bootstrap", control: RunControl | None = None,
-                       max_episodes: int | None = None, retrain: bool = False, config=None):
+                       max_episodes: int | None = None, retrain: bool = False, config=None,
+                       precision: str = "auto"):
     """Load the newest image classifier, or (simulator) collect episodes with camera frames and
     train one, as ``ensure_model`` does for the tactile one.
 
     The rig must film (``rig.has_camera``). ``config`` is the ``analysis.image_model.ImageConfig``
-    to train with (default: the bootstrap's budget, ``_bootstrap_image_config``).
+    to train with (default: the bootstrap's budget, ``_bootstrap_image_config``); ``precision``
+    how the model then predicts (``analysis.image_model.PRECISIONS``; the report's message says it).
     Returns ``(model, BootstrapReport)``; ``NotSimulated`` on a real robot without a model.
     """
     from analysis.frames import load_frame_set
@@ -255,9 +265,10 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     say = progress or (lambda done, total, message: None)
     existing = None if retrain else find_image_model(models_dir)
     if existing is not None:
-        model = load_image_model(existing)
-        say(1, 1, f"loaded the image classifier {existing}")
-        return model, BootstrapReport(existing, False, message=f"loaded {existing}")
+        model = load_image_model(existing, precision=precision)
+        message = f"loaded the image classifier {existing}; predicts in {model.precision_note}"
+        say(1, 1, message)
+        return model, BootstrapReport(existing, False, message=message)
     if not rig.simulated:
         raise NotSimulated(f"no image classifier in {models_dir}: on a real robot, collect and label "
                            "training episodes with the camera on, then train one "
@@ -274,13 +285,14 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                           f"({config.epochs} epochs, {config.size} px)")
     model, train = train_image_model(frame_set, config)
     path = model.save(Path(models_dir) / DEFAULT_IMAGE_MODEL_NAME)
+    model.use_precision(precision, source=path.name)
     score = train.val_balanced_accuracy
     message = (f"trained an image ResNet-18 ({config.size} px, {config.epochs} epochs, "
                f"{train.seconds:.0f} s) on {frame_set.n_episodes} simulated {cloth} episodes "
                f"({len(frame_set.labels)} frames; labels 0/1/2/3: "
                f"{'/'.join(str(counts[label]) for label in LABELS)}) from session {session_dir.name}"
                + (f"; validation balanced accuracy {score:.2f}" if score is not None else "")
-               + f"; saved {path}")
+               + f"; saved {path}; predicts in {model.precision_note}")
     short = _short(counts, n_per_label)
     message += _short_warning(short, n_per_label, max_episodes)
     say(total, total, message)

@@ -49,6 +49,7 @@ def run(args) -> int:
                                  auto_judge=args.auto_judge, logs_dir=args.logs,
                                  models_dir=args.models, model_path=args.model,
                                  image_model_path=args.image_model,
+                                 image_precision=args.image_precision,
                                  session=args.session, operator=args.operator,
                                  pause_timeout=args.pause_timeout, interrupts=interrupts)
         except HeadlessError as exc:
@@ -78,7 +79,7 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
                  methods: Sequence[str] = TACTILE_METHODS, trials_per_method: int = 10,
                  seed: int | None = None, auto_judge: bool = True, logs_dir: str | Path = "logs",
                  models_dir: str | Path = "models", model_path: str | Path | None = None,
-                 image_model_path: str | Path | None = None,
+                 image_model_path: str | Path | None = None, image_precision: str = "auto",
                  session: str | None = None, operator: str = "headless",
                  pause_timeout: float = 30.0, rig=None,
                  ask: Callable[[str], str] = input, say: Callable[[str], None] | None = None,
@@ -163,7 +164,7 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
             else:
                 model = None  # open loop only: the classifier is not needed
             image_model = _image_model(rig, methods, image_model_path, logs_dir, models_dir,
-                                       control, say)
+                                       control, say, image_precision)
         except (ModelFileError, ImageModelError, NotSimulated) as exc:
             raise HeadlessError(str(exc)) from None
         logs_dir = Path(logs_dir)
@@ -187,9 +188,10 @@ def run_headless(config, *, target_ks: Sequence[int] = (1,), cloths: Sequence[st
             rig.close()
 
 
-def _image_model(rig, methods, path, logs_dir, models_dir, control, say):
+def _image_model(rig, methods, path, logs_dir, models_dir, control, say, precision: str = "auto"):
     """The image classifier when an image method is asked for: ``path``, else the newest in
-    ``models_dir``, else (simulator) a bootstrap; None when no image method runs."""
+    ``models_dir``, else (simulator) a bootstrap; None when no image method runs. It predicts in
+    ``precision`` (``--image-precision``), said in one line."""
     from analysis.image_model import load_image_model
     from station.bootstrap import ensure_image_model, find_image_model
 
@@ -197,14 +199,16 @@ def _image_model(rig, methods, path, logs_dir, models_dir, control, say):
         return None
     found = path or find_image_model(models_dir)
     if found is not None:
-        say(f"image classifier {found}")
-        return load_image_model(found)
+        model = load_image_model(found, precision=precision)
+        say(f"image classifier {found}; predicts in {model.precision_note}")
+        return model
     if not rig.simulated:
         raise HeadlessError(f"no image classifier in {models_dir}: give --image-model FILE "
                             "(singulate analysis train-image makes one)")
     say("no image classifier yet: collecting simulated training episodes with the camera (bootstrap)")
     model, report = ensure_image_model(rig, logs_dir, models_dir,
-                                       lambda d, t, m: say(f"  [{d}/{t}] {m}"), control=control)
+                                       lambda d, t, m: say(f"  [{d}/{t}] {m}"), control=control,
+                                       precision=precision)
     say(report.message)
     return model
 

@@ -248,7 +248,8 @@ class StationStartup:
     def __init__(self, rig, config, *, logs_dir: str | Path, models_dir: str | Path,
                  session: str | None = None, cloth: str | None = None, operator: str = "",
                  n_per_label: int = 8, ready_timeout: float = 20.0,
-                 model_path: str | Path | None = None, image_model_path: str | Path | None = None):
+                 model_path: str | Path | None = None, image_model_path: str | Path | None = None,
+                 image_precision: str = "auto"):
         self.rig, self.config = rig, config
         self.logs_dir, self.models_dir = Path(logs_dir), Path(models_dir)
         self.session, self.cloth, self.operator = session, cloth, operator
@@ -261,6 +262,7 @@ class StationStartup:
         self.image_model = None
         self.image_model_name = ""
         self.image_model_path = None if image_model_path is None else Path(image_model_path)
+        self.image_precision = image_precision      # --image-precision
         self.engine = None
         self.said: list[str] = []      # what start-up did, in the operator's words
 
@@ -354,7 +356,7 @@ class StationStartup:
         from station.bootstrap import describe_image_model, describe_model, load_any_model
 
         try:
-            kind, model = load_any_model(path)
+            kind, model = load_any_model(path, self.image_precision)
         except Exception as exc:
             self._say(f"Classifier {path} could not be loaded: {exc}", "error")
             return False
@@ -386,7 +388,7 @@ class StationStartup:
         """The classifier dialog (ctrl+o): the model files newest first with what they are;
         load one, or (simulator) bootstrap a new one."""
         from station.bootstrap import (describe_image_model, describe_model, image_model_files,
-                                       load_any_model, model_files)
+                                       is_image_model, load_any_model, model_files)
         from station.screens.model import ModelScreen
 
         trial = self.engine.experiments.current_trial if self.engine is not None else None
@@ -397,9 +399,11 @@ class StationStartup:
         listed = []
         for path in model_files(self.models_dir) + image_model_files(self.models_dir):
             try:
+                if is_image_model(path):        # its metadata says enough; loading it runs its check
+                    listed.append((path, describe_image_model(path)))
+                    continue
                 kind, model = load_any_model(path)
-                describe = describe_image_model if kind == "image" else describe_model
-                listed.append((path, describe(path, model)))
+                listed.append((path, describe_model(path, model)))
             except Exception as exc:
                 listed.append((path, f"{path.name}: cannot be loaded ({exc})"))
 
@@ -473,7 +477,7 @@ def _run_app(config, args, rig, ready_timeout: float, interrupts: Interrupts) ->
     startup = StationStartup(rig, config, logs_dir=args.logs, models_dir=args.models,
                              session=args.session, cloth=args.cloth[0], operator=args.operator,
                              ready_timeout=ready_timeout, model_path=args.model,
-                             image_model_path=args.image_model)
+                             image_model_path=args.image_model, image_precision=args.image_precision)
     app = make_app(config, rig=rig, log_folder=args.logs, on_start=startup)
 
     def on_signal(name: str) -> None:

@@ -37,6 +37,11 @@ def session_options() -> argparse.ArgumentParser:
     g.add_argument("--image-model", type=Path, default=None, metavar="FILE",
                    help="image classifier file for the image methods (default: the newest "
                         "*.safetensors in --models; a --study in the simulator trains one if none exists)")
+    g.add_argument("--image-precision", choices=["auto", "float32", "bf16"], default="auto",
+                   help="how the image classifier predicts: bf16 is 4x faster on a CPU with AMX / "
+                        "AVX-512 BF16 and is used only when the model's check frames get the same "
+                        "classes as in float32; auto (default) = bf16 where the CPU or GPU has it, "
+                        "else float32; said in one line at start")
     g.add_argument("--session", default=None, metavar="NAME",
                    help="resume this session (or start it under this name); without it the "
                         "station offers to resume the last one")

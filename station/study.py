@@ -259,10 +259,14 @@ def _study_image_model(args):
     from analysis.image_model import load_image_model
     from station.bootstrap import ensure_image_model
 
+    precision = getattr(args, "image_precision", "auto")
     if getattr(args, "image_model", None) is not None:
-        return load_image_model(args.image_model)
+        model = load_image_model(args.image_model, precision=precision)
+        print(f"image classifier {args.image_model}; predicts in {model.precision_note}", file=sys.stderr)
+        return model
     model, report = ensure_image_model(SimRig(seed=args.seed + 20_000, camera=True),
-                                       args.logs or Path("logs"), args.models, _progress_printer("image bootstrap"))
+                                       args.logs or Path("logs"), args.models, _progress_printer("image bootstrap"),
+                                       precision=precision)
     print(report.message, file=sys.stderr)
     return model
 

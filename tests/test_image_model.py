@@ -222,3 +222,60 @@ def test_the_log_refuses_an_episode_whose_frames_reference_is_malformed(tmp_path
         with pytest.raises(ValueError, match="frames"):
             log.append({"type": "episode", "cloth": "gray_towel", "label": 1, "frames": bad})
     log.close()
+
+
+# ---------------------------------------------------------------- bf16, checked against float32
+
+def test_a_trained_model_file_carries_check_frames_with_their_float32_classes(trained, tmp_path):
+    fs, model, _ = trained
+    path = model.save(tmp_path / "checked.safetensors")
+    back = load_image_model(path)                     # float32 unless asked
+    assert back.precision == "float32"
+    frames, logits = back.check
+    assert frames.dtype == np.uint8 and frames.shape[1:] == (3, TINY.resize, TINY.resize)
+    assert 8 <= len(frames) <= 32 and logits.shape == (len(frames), 4)
+    # the stored classes are the float32 model's on those frames
+    assert np.array_equal(back.predict_prepared(frames), logits.argmax(1))
+    assert back.metadata["check"]["n"] == len(frames)
+
+
+def test_bf16_is_used_when_its_classes_agree_with_float32_on_the_check_frames(trained, tmp_path):
+    fs, model, _ = trained
+    path = model.save(tmp_path / "checked.safetensors")
+    fast = load_image_model(path, precision="bf16")
+    assert fast.precision == "bf16"
+    assert "bf16" in fast.precision_note and "agree with float32" in fast.precision_note
+    exact = load_image_model(path)
+    frames, _ = exact.check
+    same = np.mean(fast.predict_prepared(frames) == exact.predict_prepared(frames))
+    assert same >= 1 - 1 / 32
+    auto = load_image_model(path, precision="auto")   # this CPU computes bfloat16 natively (AMX)
+    assert auto.precision == ("bf16" if torch.cpu._is_avx512_bf16_supported() else "float32")
+    with pytest.raises(ValueError, match="precision"):
+        load_image_model(path, precision="fp8")
+
+
+def test_bf16_is_refused_in_one_line_when_it_disagrees_or_cannot_be_checked(trained, tmp_path):
+    from safetensors.torch import load_file, save_file
+    from safetensors import safe_open
+
+    fs, model, _ = trained
+    path = model.save(tmp_path / "checked.safetensors")
+    tensors = load_file(str(path))
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata()
+    # the recorded float32 logits say another class for every frame: bf16 cannot match them
+    logits = tensors["check.logits"]
+    tensors["check.logits"] = logits.roll(1, dims=1)
+    save_file(tensors, str(tmp_path / "differs.safetensors"), metadata=meta)
+    refused = load_image_model(tmp_path / "differs.safetensors", precision="bf16")
+    assert refused.precision == "float32"
+    note = refused.precision_note
+    assert "\n" not in note and "bf16 refused" in note and "differs.safetensors" in note
+    assert f"of {len(logits)} check frames" in note and "at most" in note
+    # a file from before the check (no check frames): bf16 refused, float32 used
+    old = {k: v for k, v in tensors.items() if not k.startswith("check.")}
+    save_file(old, str(tmp_path / "old.safetensors"), metadata=meta)
+    back = load_image_model(tmp_path / "old.safetensors", precision="bf16")
+    assert back.precision == "float32" and back.check is None
+    assert "no check frames" in back.precision_note and "\n" not in back.precision_note

@@ -213,3 +213,30 @@ def test_frames_that_cannot_be_written_pause_the_run_and_are_written_on_continue
     frames, _ = read_frames(eng.log.path, ep["frames"])
     assert len(frames) == 10
     eng.close()
+
+
+def test_the_image_precision_option_reaches_the_loaded_model_and_is_said_in_one_line(trained, tmp_path):
+    """``--image-precision``: bf16 when the model's check frames agree with float32, said at start."""
+    from station.cli import build_parser
+    from station.headless import _image_model
+    from station.options import normalize
+    from station.study import _study_image_model
+
+    _, _, _, image_model, _ = trained
+    path = image_model.save(tmp_path / "image.safetensors")
+    said = []
+    model = _image_model(SimRig(seed=1), [RANDOM_IMAGE], path, tmp_path, tmp_path, None, said.append,
+                         precision="bf16")
+    assert model.precision == "bf16"
+    assert len(said) == 1 and f"image classifier {path}" in said[0] and "predicts in bf16" in said[0]
+    model = _image_model(SimRig(seed=1), [RANDOM_IMAGE], path, tmp_path, tmp_path, None, said.append,
+                         precision="float32")
+    assert model.precision == "float32" and said[-1].endswith("predicts in float32")
+    args = normalize(build_parser("station").parse_args(
+        ["station", "--study", "--image-model", str(path), "--image-precision", "float32"]),
+        operator="study", logs=None)
+    assert args.image_precision == "float32" and _study_image_model(args).precision == "float32"
+    default = build_parser("station").parse_args(["station", "--headless"])
+    assert default.image_precision == "auto"
+    with pytest.raises(SystemExit):
+        build_parser("station").parse_args(["station", "--image-precision", "fp8"])

@@ -232,6 +232,10 @@ async def test_the_newest_image_classifier_is_loaded_beside_the_tactile_one_and_
         assert app.engine.image_model is startup.image_model is not None
         assert any(m.startswith("Image classifier loaded: image_resnet18_gray.safetensors")
                    for m in startup.said)
+        # the same line says how it predicts: this file has no check frames, so not in bf16
+        line = next(m for m in startup.said if m.startswith("Image classifier loaded"))
+        assert "predicts in float32 (bf16 refused" in line and "no check frames" in line
+        assert startup.image_model.precision == "float32"
         assert IMAGE <= set(app.engine.experiments.methods)
         await pilot.press("ctrl+o")
         await screen_shown(pilot, app, "ModelScreen")
