@@ -239,7 +239,7 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                f"{'/'.join(str(counts[label]) for label in LABELS)}) from session "
                f"{session_dir.name}; saved {path}")
     message += _short_warning(short, n_per_label, max_episodes)
-    total = sum(counts.values()) + 1
+    total = progress_total(n_per_label)
     say(total, total, message)
     return model, BootstrapReport(path, True, session_dir.name, dataset.n_episodes,
                                   dataset.n_readings, counts, short, message)
@@ -280,7 +280,7 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     session_dir, counts = _bootstrap_session(rig, logs_dir, f"bootstrap_images_{cloth}", cloth,
                                              operator, seed, control, n_per_label, max_episodes, say)
     frame_set = load_frame_set(session_dir, cloth=cloth, prepare=lambda f: prepare_frames(f, config))
-    total = sum(counts.values()) + 1
+    total = progress_total(n_per_label)
     say(total - 1, total, f"training the image classifier on {len(frame_set.labels)} frames "
                           f"({config.epochs} epochs, {config.size} px)")
     model, train = train_image_model(frame_set, config)
@@ -331,31 +331,43 @@ def _layers(n) -> str:
     return f"{n} layer" + ("" if n == 1 else "s")
 
 
+def progress_total(n_per_label: int) -> int:
+    """The bootstrap's progress steps: each label's ``n_per_label`` episodes, then the training."""
+    return len(LABELS) * n_per_label + 1
+
+
 def _collect(engine, cloth: str, n_per_label: int, max_episodes: int, say) -> dict[int, int]:
     """The planned batch, then one episode per short label a round until none is short.
 
-    Returns the kept episodes per recorded label. Raises ``RigInterrupted``
-    when the run control's stop ended the collection early.
+    Progress counts what the collection waits for: the episodes that filled a label still
+    short (``sum(min(count, n_per_label))`` of ``progress_total``), so an episode whose label
+    is full already (an aim at 2 layers that pinched 3) does not move the bar, and the bar
+    never sits near its end while labels are still short. Returns the kept episodes per
+    recorded label. Raises ``RigInterrupted`` when the run control's stop ended the
+    collection early.
     """
     def have() -> dict[int, int]:
         c = engine.collection.episode_counts().get(cloth, {})
         return {label: c.get(label, 0) for label in LABELS}
 
     collected, batch, aim = 0, n_per_label, list(LABELS)
-    total = min(len(LABELS) * n_per_label, max_episodes) + 1
+    total = progress_total(n_per_label)
     while aim and collected < max_episodes:
         before = collected
         for view in engine.collection.collect_batch(batch, aim, label_from_truth=True):
             collected += 1
-            say(collected, total, f"episode {collected}: aimed at {_layers(view.intended_layers)}, "
-                f"labelled {view.label} from the simulator's ground truth")
+            counts = have()
+            short = [f"{_layers(label)} ({counts[label]} of {n_per_label})"
+                     for label in LABELS if counts[label] < n_per_label]
+            say(sum(min(n, n_per_label) for n in counts.values()), total,
+                f"episode {collected}: aimed at {_layers(view.intended_layers)}, "
+                f"labelled {view.label} from the simulator's ground truth; "
+                + (f"still short: {', '.join(short)}" if short else f"every label has its {n_per_label}"))
             if collected >= max_episodes:
                 break
         if engine.control.stopped or collected == before:   # the batch ended at once: stopped
             raise RigInterrupted("bootstrap stopped before the training set was complete")
         counts = have()
         aim = [label for label in LABELS if counts[label] < n_per_label]
-        missing = sum(n_per_label - counts[label] for label in aim)
-        total = max(total, min(collected + missing, max_episodes) + 1)
         batch = 1
     return have()

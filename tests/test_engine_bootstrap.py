@@ -72,3 +72,24 @@ def test_warns_when_a_label_falls_short(tmp_path):
     assert report.trained and report.episodes == 6
     assert report.short and all(report.episodes_per_label[label] < 3 for label in report.short)
     assert "warning" in report.message and "fewer than 3" in report.message
+
+
+def test_the_progress_bar_counts_what_the_bootstrap_waits_for(tmp_path):
+    # The bar planned 4 x 8 episodes but the collection goes on until every label has 8
+    # (~42 here), so it sat near 90 % for a while. Its total is now fixed (each label's 8,
+    # then the training) and an episode moves it only when its label was still short.
+    seen = []
+    model, report = ensure_model(SimRig(seed=1000), tmp_path / "logs", tmp_path / "models",
+                                 lambda done, total, msg: seen.append((done, total, msg)),
+                                 n_per_label=8)
+    assert report.episodes > 32                            # it topped up short labels
+    assert {total for _, total, _ in seen} == {4 * 8 + 1}  # the total never moves
+    labels = [e.label for e in read_logs(tmp_path / "logs").episodes()]
+    have, expected = {0: 0, 1: 0, 2: 0, 3: 0}, []
+    for label in labels:
+        have[label] += 1
+        expected.append(sum(min(n, 8) for n in have.values()))
+    assert [done for done, _, _ in seen[:len(labels)]] == expected
+    assert seen[-1][0] == seen[-1][1]
+    # the step line says what is still missing
+    assert any("still short" in msg for _, _, msg in seen[:len(labels)])
