@@ -1,13 +1,21 @@
 """Camera frames beside a session log: one file per episode or attempt, referenced by its record.
 
 Frames are too big for the log's JSON lines (0.9 MB a 640 x 480 frame), so
-they go into ``<session>/frames/<name>.npz`` (numpy's zip of raw arrays, no
-pickle: ``frame`` (n, h, w, 3) uint8 RGB and ``t_mono`` (n,) float64; stored
-without compression: a camera's noisy frames deflate to only ~0.6 of their
-size at ~20 MB/s, too slow between two grasps), and the record that owns them
-(an ``episode``, an ``attempt``) carries a reference::
+they go into ``<session>/frames/<name>.npz`` (numpy's zip of arrays, no
+pickle: ``frame`` (n, h, w, 3) uint8 RGB and ``t_mono`` (n,) float64), and the
+record that owns them (an ``episode``, an ``attempt``) carries a reference::
 
-    "frames": {"file": "frames/<name>.npz", "n": 8, "shape": [480, 640, 3], "sha256": "..."}
+    "frames": {"file": "frames/<name>.npz", "n": 8, "shape": [360, 360, 3], "sha256": "...",
+               "crop": {"side": 360, "of": [480, 640]}}
+
+What is stored is the writer's choice (the station's: ``[daemons.camera]
+record_crop`` and ``record_compress``); readers get whatever was stored, so
+old files read as before. ``crop=360`` keeps the square around the frame's
+centre that the image classifier crops anyway (``analysis.image_model``: the
+paper's 360 x 360 around the sensor): 0.42 of a 640 x 480 frame, and the
+classifier's input from it is the same picture. ``compress=True`` deflates
+the file (level 1): a camera's noisy frames shrink only to ~0.6 of their size,
+at a CPU cost between two grasps, so it is off by default.
 
 An attempt's frames show the gripper's height, so while its trial is sealed
 they are too: ``write_frames(..., seal=(secret, label))`` encrypts the file
@@ -44,6 +52,8 @@ FRAMES_DIR = "frames"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,120}$")
 #: A reference may hold at most this many frames (a 10 s episode at 60 frames/s).
 MAX_FRAMES = 600
+#: The smallest crop a writer may keep (px).
+MIN_CROP = 16
 
 
 class FramesError(Exception):
@@ -62,8 +72,32 @@ def _sha256(path: Path) -> str:
 SEALED_MAGIC = b"SINGULATE-SEALED-FRAMES/1\n"
 
 
+def centre_square(frames: np.ndarray, side: int, centre: tuple[int, int] | None = None) -> np.ndarray:
+    """The ``side`` x ``side`` square of (n, h, w, 3) frames around ``centre`` (u, v; default the
+    frame's centre), moved inside the frame; a frame smaller than ``side`` gives its shorter side.
+    The image classifier's crop (``analysis.image_model.prepare_frames``) is this one."""
+    n, h, w = frames.shape[:3]
+    side = min(int(side), h, w)
+    cu, cv = (w // 2, h // 2) if centre is None else centre
+    left = int(np.clip(cu - side // 2, 0, w - side))
+    top = int(np.clip(cv - side // 2, 0, h - side))
+    return frames[:, top:top + side, left:left + side]
+
+
+def _savez(f, frames: np.ndarray, t_mono: np.ndarray, compress: bool) -> None:
+    if not compress:
+        np.savez(f, frame=frames, t_mono=t_mono)
+        return
+    # np.savez_compressed deflates at level 6: 3x slower than level 1 for the same ~0.6
+    with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+        for key, array in (("frame", frames), ("t_mono", t_mono)):
+            with z.open(f"{key}.npy", "w", force_zip64=True) as out:
+                np.lib.format.write_array(out, np.ascontiguousarray(array), allow_pickle=False)
+
+
 def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.ndarray,
-                 name: str | None = None, seal: tuple[str, str] | None = None) -> dict:
+                 name: str | None = None, seal: tuple[str, str] | None = None,
+                 crop: int = 0, compress: bool = False) -> dict:
     """Write frames durably beside the session's log; returns the reference for the record.
 
     Parameters
@@ -78,6 +112,11 @@ def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.
     seal : (secret, label), optional
         Encrypt the file with a trial's secret (``label`` names the attempt, e.g.
         ``frames|<trial>|<n>``): an attempt's frames while its trial is sealed.
+    crop : int
+        Keep only the ``crop`` x ``crop`` square around each frame's centre (``centre_square``;
+        the reference says ``"crop": {"side", "of"}``); 0 keeps the whole frame.
+    compress : bool
+        Deflate the npz (level 1).
     """
     frames = np.asarray(frames)
     t_mono = np.asarray(t_mono, dtype=np.float64)
@@ -87,6 +126,11 @@ def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.
         raise FramesError(f"t_mono has shape {t_mono.shape}, frames {frames.shape[0]}")
     if not 0 < frames.shape[0] <= MAX_FRAMES:
         raise FramesError(f"{frames.shape[0]} frames: a reference holds 1..{MAX_FRAMES}")
+    if crop and not MIN_CROP <= crop:
+        raise FramesError(f"frames crop {crop} px: must be 0 (the whole frame) or >= {MIN_CROP}")
+    whole = [int(s) for s in frames.shape[1:3]]
+    if crop:
+        frames = np.ascontiguousarray(centre_square(frames, crop))
     name = name or f"f-{uuid.uuid4().hex[:16]}"
     if not _NAME.match(name):
         raise FramesError(f"frames file name {name!r} must be letters, digits, '.', '_' or '-'")
@@ -99,12 +143,12 @@ def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.
     try:
         with open(tmp, "wb") as f:
             if seal is None:
-                np.savez(f, frame=frames, t_mono=t_mono)
+                _savez(f, frames, t_mono, compress)
             else:
                 from analysis.allocation import seal_bytes
 
                 plain = io.BytesIO()
-                np.savez(plain, frame=frames, t_mono=t_mono)
+                _savez(plain, frames, t_mono, compress)
                 f.write(SEALED_MAGIC + seal_bytes(seal[0], seal[1], plain.getvalue()))
             f.flush()
             os.fsync(f.fileno())
@@ -120,6 +164,8 @@ def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.
         raise FramesError(f"cannot write frames to {final}: {exc.strerror or exc}") from None
     ref = {"file": f"{FRAMES_DIR}/{final.name}", "n": int(frames.shape[0]),
            "shape": [int(s) for s in frames.shape[1:]], "sha256": digest}
+    if crop:
+        ref["crop"] = {"side": int(frames.shape[1]), "of": whole}
     if seal is not None:
         ref.update(sealed=True, label=seal[1])
     return ref

@@ -31,6 +31,7 @@ from typing import Callable
 import numpy as np
 
 from analysis.classifier import Decision, software_version
+from analysis.frames import centre_square
 
 __all__ = ["ImageConfig", "PAPER", "SMALL", "ImageModel", "ImageModelError", "load_image_model",
            "train_image_model", "WindowDecider", "N_PARAMETERS", "resnet18_4", "PRECISIONS"]
@@ -331,12 +332,7 @@ def prepare_frames(frames, config: ImageConfig) -> np.ndarray:
         frames = frames[None]
     if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[3] != 3:
         raise ValueError(f"frames must be (n, h, w, 3) uint8 RGB, got {frames.shape} {frames.dtype}")
-    n, h, w, _ = frames.shape
-    side = min(config.crop, h, w)
-    cu, cv = (w // 2, h // 2) if config.centre is None else config.centre
-    left = int(np.clip(cu - side // 2, 0, w - side))
-    top = int(np.clip(cv - side // 2, 0, h - side))
-    x = torch.from_numpy(np.ascontiguousarray(frames[:, top:top + side, left:left + side])).permute(0, 3, 1, 2)
+    x = torch.from_numpy(np.ascontiguousarray(centre_square(frames, config.crop, config.centre))).permute(0, 3, 1, 2)
     x = F.resize(x, [config.resize, config.resize], antialias=True)
     return x.contiguous().numpy()
 

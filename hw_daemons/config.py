@@ -310,6 +310,10 @@ def _pixels(v) -> str | None:
     return None if 16 <= v <= 4096 else "must be 16..4096 px"
 
 
+def _record_crop(v) -> str | None:
+    return None if v == 0 or 16 <= v <= 4096 else "must be 0 (the whole frame) or 16..4096 px"
+
+
 @dataclass(frozen=True)
 class Camera(DaemonSection):
     backend: str = key("opencv", "opencv | sim", one_of("opencv", "sim"))
@@ -320,6 +324,12 @@ class Camera(DaemonSection):
     fps: float = key(30.0, "frame rate asked of the camera", _fps)
     sim_fps: float = key(50.0, "sim: frames per simulated second (the simulated ReSkin's 400 Hz / 8, the "
                                "paper's ratio)", _fps)
+    # what the station keeps of the frames it records with episodes and attempts (analysis/frames.py)
+    record_crop: int = key(360, "station: keep this square (px) around each recorded frame's centre, the "
+                                "part the image classifier crops (the paper's 360 x 360); 0 keeps the "
+                                "whole frame", _record_crop)
+    record_compress: bool = key(False, "station: deflate recorded frames files (a camera's noisy frames "
+                                       "shrink only to ~0.6, at a CPU cost between grasps)")
 
 
 @dataclass(frozen=True)

@@ -211,8 +211,16 @@ class Engine:
             return None
         written: dict = {}
 
+        # [daemons.camera] record_crop / record_compress: how much of each frame is kept (the
+        # config's defaults also without a config: the bootstrap's engine has none)
+        from hw_daemons.config import Camera
+
+        crop = int(self.config.get("daemons.camera.record_crop", Camera.record_crop))
+        compress = bool(self.config.get("daemons.camera.record_compress", Camera.record_compress))
+
         def write() -> None:
-            written["ref"] = write_frames(folder, frames.frames, frames.t_mono, seal=seal)
+            written["ref"] = write_frames(folder, frames.frames, frames.t_mono, seal=seal,
+                                          crop=crop, compress=compress)
         try:
             write()
         except FramesError as exc:

@@ -279,3 +279,47 @@ def test_bf16_is_refused_in_one_line_when_it_disagrees_or_cannot_be_checked(trai
     back = load_image_model(tmp_path / "old.safetensors", precision="bf16")
     assert back.precision == "float32" and back.check is None
     assert "no check frames" in back.precision_note and "\n" not in back.precision_note
+
+
+# ---------------------------------------------------------------- recorded frames' size
+
+def _camera_frames(n=3, h=480, w=640):
+    rng = np.random.default_rng(1)
+    frames = rng.integers(0, 256, (n, h, w, 3), dtype=np.uint8)
+    frames[:, h // 2 - 30:h // 2 + 30, w // 2 - 30:w // 2 + 30] = 200   # the sensor, in the centre
+    return frames
+
+
+def test_frames_can_be_stored_as_the_classifiers_crop_and_it_sees_the_same_picture(tmp_path):
+    from analysis.image_model import PAPER
+
+    frames = _camera_frames()
+    ref = write_frames(tmp_path, frames, np.arange(3) * 0.02, crop=360)
+    assert ref["shape"] == [360, 360, 3] and ref["crop"] == {"side": 360, "of": [480, 640]}
+    got, _ = read_frames(tmp_path, ref)                   # readers need nothing new
+    assert got.shape == (3, 360, 360, 3)
+    assert np.array_equal(got, frames[:, 60:420, 140:500])   # the square around the frame's centre
+    for cfg in (PAPER, SMALL):                           # the classifier's input is the same
+        assert np.array_equal(prepare_frames(got, cfg), prepare_frames(frames, cfg))
+    small = write_frames(tmp_path, _camera_frames(2, 120, 160), np.arange(2.0), crop=360)
+    assert small["shape"] == [120, 120, 3]                # a frame smaller than the crop: its shorter side
+    whole = write_frames(tmp_path, frames, np.arange(3.0), crop=0)
+    assert whole["shape"] == [480, 640, 3] and "crop" not in whole
+    assert (tmp_path / ref["file"]).stat().st_size < 0.45 * (tmp_path / whole["file"]).stat().st_size
+    with pytest.raises(FramesError, match="crop"):
+        write_frames(tmp_path, frames, np.arange(3.0), crop=8)
+
+
+def test_frames_can_be_stored_compressed_sealed_or_not_and_read_as_before(tmp_path):
+    frames = np.zeros((4, 120, 160, 3), np.uint8)
+    frames[:, :, :80] = 90                               # a picture that deflates well
+    plain = write_frames(tmp_path, frames, np.arange(4.0))
+    packed = write_frames(tmp_path, frames, np.arange(4.0), compress=True)
+    assert (tmp_path / packed["file"]).stat().st_size < 0.2 * (tmp_path / plain["file"]).stat().st_size
+    assert np.array_equal(read_frames(tmp_path, packed)[0], frames)
+    sealed = write_frames(tmp_path, frames, np.arange(4.0), compress=True, crop=100,
+                          seal=("ab" * 16, "frames|t1|1"))
+    with pytest.raises(FramesError, match="sealed"):
+        read_frames(tmp_path, sealed)
+    got, t = read_frames(tmp_path, sealed, secret="ab" * 16)
+    assert got.shape == (4, 100, 100, 3) and np.array_equal(got, frames[:, 10:110, 30:130])

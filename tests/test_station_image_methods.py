@@ -61,7 +61,8 @@ def test_the_stations_episodes_keep_camera_frames_beside_the_log(trained):
     for ep in eps:
         ref = ep.record["frames"]
         frames, t = read_frames(logs / "train", ref)
-        assert frames.shape == (10, 120, 160, 3) and ref["n"] == 10 and not ref.get("sealed")
+        # the classifier's crop by default ([daemons.camera] record_crop): 120 x 120 of 160 x 120
+        assert frames.shape == (10, 120, 120, 3) and ref["n"] == 10 and not ref.get("sealed")
         # the frames are of the recorded second, the gripper closed
         assert ep.record["t_close"] <= t[0] and t[-1] < ep.record["t_open"]
 
@@ -113,7 +114,7 @@ def test_an_image_method_trial_runs_end_to_end_blinded_and_the_results_include_i
             with pytest.raises(FramesError, match="sealed"):
                 read_frames(eng.log.path, ref)
             frames, times = read_frames(eng.log.path, ref, secret=secrets[t.trial])
-            assert frames.shape[1:] == (120, 160, 3) and len(frames) == ref["n"]
+            assert frames.shape[1:] == (120, 120, 3) and len(frames) == ref["n"]   # the crop kept
             if a["classifier"] == "image":
                 assert len(frames) == a["n_frames"]
     table = results_from_records(eng.log.records)
@@ -240,3 +241,35 @@ def test_the_image_precision_option_reaches_the_loaded_model_and_is_said_in_one_
     assert default.image_precision == "auto"
     with pytest.raises(SystemExit):
         build_parser("station").parse_args(["station", "--image-precision", "fp8"])
+
+
+def test_the_config_chooses_how_big_recorded_frames_are(tmp_path):
+    """``[daemons.camera] record_crop`` / ``record_compress``: what the station keeps of a frame."""
+    import zipfile
+
+    from hw_daemons.config import ConfigError
+
+    def episode_frames(name, **keys):
+        cfg = _config()
+        for key, value in keys.items():
+            cfg.set(f"daemons.camera.{key}", value)
+        eng = Engine.create(tmp_path / name, SimRig(seed=3, config=cfg, camera=True), cloth="gray_towel",
+                            operator="t", seed=3, session_id="s", config=cfg)
+        list(eng.collection.collect_batch(1, label_from_truth=True))
+        eng.close()
+        ep = read_logs(tmp_path / name).episodes()[0]
+        return ep.record["frames"], tmp_path / name / "s"
+
+    ref, session = episode_frames("default")               # the classifier's crop: 120 of 160 x 120
+    assert ref["shape"] == [120, 120, 3] and ref["crop"] == {"side": 120, "of": [120, 160]}
+    assert read_frames(session, ref)[0].shape[1:] == (120, 120, 3)
+    ref, _ = episode_frames("small", record_crop=64)
+    assert ref["shape"] == [64, 64, 3]
+    ref, session = episode_frames("whole", record_crop=0, record_compress=True)
+    assert ref["shape"] == [120, 160, 3] and "crop" not in ref
+    with zipfile.ZipFile(session / ref["file"]) as z:
+        assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_DEFLATED}
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[daemons.camera]\nrecord_crop = 8\n")
+    with pytest.raises(ConfigError, match="record_crop"):
+        load_config(bad)
