@@ -70,8 +70,10 @@ def station_main(args) -> int:
     from hw_daemons.world.cloth import CLOTHS
     from station.headless import HeadlessError, run_headless
     from station.interrupts import Interrupted, Interrupts
+    from station.memory import start_returning_free_memory
     from station.rig_daemons import DaemonRig
 
+    start_returning_free_memory()     # as `singulate station` does (station/cli.py)
     config = load_config(args.config, sim=True)
     rig = DaemonRig(config, simulated=True)
     watch = _StationWatch(rig, Path(args.status))
@@ -188,10 +190,19 @@ class _StationWatch:
             "not_alive_at": self.not_alive_at, "index_minus_received": self.skew,
             "threads": sorted(t.name for t in threading.enumerate()),
             "torch_imported": "torch" in sys.modules,
+            "malloc": _mallinfo(),
         }
         tmp = self.path.with_suffix(".tmp")
         tmp.write_text(json.dumps(state))
         os.replace(tmp, self.path)
+
+
+def _mallinfo() -> dict | None:
+    """The station's malloc figures (``station.memory.malloc_figures``) in MB."""
+    from station.memory import malloc_figures
+
+    m = malloc_figures()
+    return None if m is None else {k: round(v / 2**20, 1) for k, v in m.items()}
 
 
 # ------------------------------------------------------------------ the supervisor's views
@@ -214,7 +225,28 @@ def proc_sample(pid: int) -> dict | None:
     if rss is None:     # a zombie: exited, not yet reaped
         return None
     cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK   # utime + stime (fields 14, 15 of stat)
-    return {"rss_mb": rss, "cpu_s": cpu, "threads": threads, "fds": fds}
+    return {"rss_mb": rss, "cpu_s": cpu, "threads": threads, "fds": fds, **native_memory(pid)}
+
+
+def native_memory(pid: int) -> dict:
+    """Resident MB of the process's ``[heap]`` (glibc's main malloc arena) and of its unnamed
+    anonymous mappings (the other threads' arenas, large mallocs, Python's own arenas)."""
+    heap = anon = 0
+    name = None
+    try:
+        with open(f"/proc/{pid}/smaps") as f:
+            for line in f:
+                if line[0] in "0123456789abcdef" and "-" in line.split(" ", 1)[0]:
+                    parts = line.split()
+                    name = parts[5] if len(parts) > 5 else ""
+                elif line.startswith("Rss:"):
+                    if name == "[heap]":
+                        heap += int(line.split()[1])
+                    elif name == "":
+                        anon += int(line.split()[1])
+    except (FileNotFoundError, ProcessLookupError):
+        return {}
+    return {"heap_mb": round(heap / 1024, 1), "anon_mb": round(anon / 1024, 1)}
 
 
 class HeartbeatWatch:
@@ -434,7 +466,7 @@ def _sample(t0, prev, daemons_pid, station_pid, work, hb, tail) -> dict:
     beats = hb.snapshot()
     s["station_status"] = {k: st.get(k) for k in ("readings_received", "readings_missed", "messages_missed",
                                                    "malformed", "recorder_alive", "not_alive", "skin_index",
-                                                   "phase", "errors")}
+                                                   "phase", "errors", "malloc")}
     s["published"] = (beats.get("reskin", {}).get("last") or {}).get("index")
     s["hb_missed"] = sum(d["missed"] for d in beats.values())
     s["hb_late"] = sum(d["late"] for d in beats.values())
@@ -600,6 +632,18 @@ def report(r: dict) -> str:
         cpu = sorted(s[name]["cpu_percent"] for s in r["samples"] if s.get(name) and s[name]["cpu_percent"] is not None)
         if cpu:
             lines.append(f"{name} CPU: median {cpu[len(cpu) // 2]:.1f} % of a core ({cpu[0]:.1f}..{cpu[-1]:.1f})")
+    late = r["samples"][len(r["samples"]) // 4:]    # the last 3/4, as the memory slopes
+    for name in ("daemons", "station"):
+        heap = [s[name]["heap_mb"] for s in late if s.get(name) and "heap_mb" in s[name]]
+        anon = [s[name]["anon_mb"] for s in late if s.get(name) and "anon_mb" in s[name]]
+        if heap:
+            lines.append(f"{name} native memory over the last 3/4: [heap] {min(heap):.1f}..{max(heap):.1f} MB, "
+                         f"anonymous {min(anon):.1f}..{max(anon):.1f} MB")
+    malloc = [m for m in ((s.get("station_status") or {}).get("malloc") for s in late) if m]
+    if malloc:
+        lines.append("station malloc (mallinfo2) over the last 3/4: "
+                     + ", ".join(f"{k} {min(m[k] for m in malloc):.1f}..{max(m[k] for m in malloc):.1f}"
+                                 for k in ("arena", "free", "in_use", "mmap")) + " MB")
     drops = (r["samples"][-1]["daemon_drops"] if r["samples"] else {})
     lines.append("daemon-side drops (heartbeat 'drops', the daemon's own count): "
                  + ", ".join(f"{n} {d}" for n, d in sorted(drops.items())))

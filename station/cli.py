@@ -69,6 +69,9 @@ def _require_station(ui: bool = True) -> None:
 
 def _launch(fn: str, args) -> int:
     _require_station()
+    from station.memory import start_returning_free_memory
+
+    start_returning_free_memory()   # freed frames and kNN blocks back to the system, not kept in arenas
     launch = _optional("station.launch")
     if launch is None:
         print("singulate: the operator station is not part of this build", file=sys.stderr)
@@ -81,6 +84,9 @@ def _run_station(args) -> int:
     headless = study or getattr(args, "headless", False)
     _require_station(ui=not headless)
     if headless:
+        from station.memory import start_returning_free_memory
+
+        start_returning_free_memory()   # as _launch
         mod = _optional("station.study" if study else "station.headless")
         if mod is None:
             print("singulate station: headless runs are not part of this build", file=sys.stderr)

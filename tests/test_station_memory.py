@@ -1,0 +1,56 @@
+"""station.memory: the free pages glibc keeps inside its arenas go back to the system."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from station.memory import malloc_figures
+from tests.helpers import REPO
+
+# The station's pattern in small: camera frames through a 2 s ring, and between them the window's
+# temporaries and small records that stay. After the first large free glibc carves frames out of the
+# arena; once the stream stops, the freed frames stay resident there unless trimmed.
+FRAMES_THEN_QUIET = """
+import collections, sys
+import numpy as np
+from station.memory import return_free_memory
+
+def rss_mb():
+    return int(open('/proc/self/statm').read().split()[1]) * 4096 / 2**20
+
+rng = np.random.default_rng(0)
+ring = collections.deque(maxlen=100)
+keep = []
+for i in range(600):
+    ring.append(np.ones((480, 640, 3), np.uint8))
+    t = np.ones(int(rng.integers(20_000, 600_000)))
+    keep.append(np.ones(int(rng.integers(10, 3000))))
+    del t
+ring.clear()                      # the stream stopped: ~90 MB of frames freed
+before = rss_mb()
+if sys.argv[1] == "trim":
+    assert return_free_memory()
+print(round(before - rss_mb()))
+"""
+
+
+@pytest.mark.skipif(malloc_figures() is None, reason="malloc is not glibc's (>= 2.33) here")
+def test_freed_frames_leave_the_resident_memory_once_trimmed():
+    def released_mb(mode):
+        out = subprocess.run([sys.executable, "-c", FRAMES_THEN_QUIET, mode], cwd=REPO, capture_output=True,
+                             text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        return int(out.stdout)
+    assert released_mb("none") < 10       # glibc alone keeps the freed frames resident in its arena
+    assert released_mb("trim") > 60
+
+
+@pytest.mark.skipif(malloc_figures() is None, reason="malloc is not glibc's (>= 2.33) here")
+def test_the_trimming_thread_runs_beside_the_station():
+    from station.memory import start_returning_free_memory
+
+    thread = start_returning_free_memory(every_s=0.01)
+    assert thread is not None and thread.daemon and thread.is_alive()
