@@ -277,13 +277,23 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
         raise NotSimulated("the image classifier needs camera frames: enable [daemons.camera]")
     config = _bootstrap_image_config() if config is None else config
     max_episodes = 3 * len(LABELS) * n_per_label if max_episodes is None else int(max_episodes)
+    total = progress_total(n_per_label, config.epochs)
     session_dir, counts = _bootstrap_session(rig, logs_dir, f"bootstrap_images_{cloth}", cloth,
-                                             operator, seed, control, n_per_label, max_episodes, say)
+                                             operator, seed, control, n_per_label, max_episodes, say,
+                                             total)
     frame_set = load_frame_set(session_dir, cloth=cloth, prepare=lambda f: prepare_frames(f, config))
-    total = progress_total(n_per_label)
-    say(total - 1, total, f"training the image classifier on {len(frame_set.labels)} frames "
+    collected = total - config.epochs
+    say(collected, total, f"training the image classifier on {len(frame_set.labels)} frames "
                           f"({config.epochs} epochs, {config.size} px)")
-    model, train = train_image_model(frame_set, config)
+
+    def epoch_done(row) -> None:
+        say(collected + row["epoch"], total,
+            f"training the image classifier: epoch {row['epoch']} of {config.epochs}, "
+            f"loss {row['train_loss']:.3f} ({row['seconds']:.0f} s)")
+    stop = _Stopped(control)
+    model, train = train_image_model(frame_set, config, progress=epoch_done, stop=stop)
+    if stop.is_set():          # the E-STOP (or cancel) during training: no model is written
+        raise RigInterrupted("bootstrap stopped while the image classifier was training")
     path = model.save(Path(models_dir) / DEFAULT_IMAGE_MODEL_NAME)
     model.use_precision(precision, source=path.name)
     score = train.val_balanced_accuracy
@@ -301,7 +311,8 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
 
 
 def _bootstrap_session(rig: Rig, logs_dir, session_id: str, cloth: str, operator: str, seed: int,
-                       control, n_per_label: int, max_episodes: int, say) -> tuple[Path, dict]:
+                       control, n_per_label: int, max_episodes: int, say,
+                       total: int | None = None) -> tuple[Path, dict]:
     """Collect a bootstrap's labelled episodes in a session of their own; (its folder, counts)."""
     from station.engine import Engine
 
@@ -309,10 +320,20 @@ def _bootstrap_session(rig: Rig, logs_dir, session_id: str, cloth: str, operator
                            session_id=session_id, control=control)
     try:
         rig.set_cloth(cloth)
-        counts = _collect(engine, cloth, n_per_label, max_episodes, say)
+        counts = _collect(engine, cloth, n_per_label, max_episodes, say, total)
         return Path(engine.log.path), counts
     finally:
         engine.close()
+
+
+class _Stopped:
+    """The run control's stop as the ``threading.Event``-like ``stop`` that training polls."""
+
+    def __init__(self, control) -> None:
+        self.control = control
+
+    def is_set(self) -> bool:
+        return bool(self.control is not None and self.control.stopped)
 
 
 def _short(counts: dict, n_per_label: int) -> dict:
@@ -331,12 +352,14 @@ def _layers(n) -> str:
     return f"{n} layer" + ("" if n == 1 else "s")
 
 
-def progress_total(n_per_label: int) -> int:
-    """The bootstrap's progress steps: each label's ``n_per_label`` episodes, then the training."""
-    return len(LABELS) * n_per_label + 1
+def progress_total(n_per_label: int, training_steps: int = 1) -> int:
+    """The bootstrap's progress steps: each label's ``n_per_label`` episodes, then the training
+    (one step for the kNN, one per epoch for the image classifier)."""
+    return len(LABELS) * n_per_label + training_steps
 
 
-def _collect(engine, cloth: str, n_per_label: int, max_episodes: int, say) -> dict[int, int]:
+def _collect(engine, cloth: str, n_per_label: int, max_episodes: int, say,
+             total: int | None = None) -> dict[int, int]:
     """The planned batch, then one episode per short label a round until none is short.
 
     Progress counts what the collection waits for: the episodes that filled a label still
@@ -351,7 +374,7 @@ def _collect(engine, cloth: str, n_per_label: int, max_episodes: int, say) -> di
         return {label: c.get(label, 0) for label in LABELS}
 
     collected, batch, aim = 0, n_per_label, list(LABELS)
-    total = progress_total(n_per_label)
+    total = progress_total(n_per_label) if total is None else total
     while aim and collected < max_episodes:
         before = collected
         for view in engine.collection.collect_batch(batch, aim, label_from_truth=True):

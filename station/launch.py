@@ -249,7 +249,7 @@ class StationStartup:
                  session: str | None = None, cloth: str | None = None, operator: str = "",
                  n_per_label: int = 8, ready_timeout: float = 20.0,
                  model_path: str | Path | None = None, image_model_path: str | Path | None = None,
-                 image_precision: str = "auto"):
+                 image_precision: str = "auto", image_config=None):
         self.rig, self.config = rig, config
         self.logs_dir, self.models_dir = Path(logs_dir), Path(models_dir)
         self.session, self.cloth, self.operator = session, cloth, operator
@@ -263,6 +263,7 @@ class StationStartup:
         self.image_model_name = ""
         self.image_model_path = None if image_model_path is None else Path(image_model_path)
         self.image_precision = image_precision      # --image-precision
+        self.image_config = image_config            # the image bootstrap's training (None: its budget)
         self.engine = None
         self.said: list[str] = []      # what start-up did, in the operator's words
 
@@ -313,11 +314,18 @@ class StationStartup:
 
         self._bootstrap(then=self._open_session)
 
-    def _bootstrap(self, then=None, retrain: bool = False) -> None:
+    def _bootstrap(self, then=None, retrain: bool = False, kind: str = "tactile") -> None:
+        """The bootstrap dialog: collect simulated episodes and train the tactile classifier, or
+        (``kind="image"``, ctrl+o's ``i``) the image one on the episodes' camera frames."""
         from station.screens.bootstrap import BootstrapScreen
 
         def run(progress):
-            from station.bootstrap import ensure_model
+            from station.bootstrap import ensure_image_model, ensure_model
+            if kind == "image":
+                return ensure_image_model(self.rig, self.logs_dir, self.models_dir, progress,
+                                          n_per_label=self.n_per_label, control=self.app.control,
+                                          retrain=retrain, config=self.image_config,
+                                          precision=self.image_precision)
             return ensure_model(self.rig, self.logs_dir, self.models_dir, progress,
                                 n_per_label=self.n_per_label, control=self.app.control,
                                 retrain=retrain)
@@ -325,17 +333,23 @@ class StationStartup:
         def finished(model) -> None:
             screen_report = getattr(self, "_bootstrap_screen", None)
             report = getattr(screen_report, "report", None)
-            if model is not None:
-                self._set_model(model, Path(getattr(report, "model_path", "") or "").name
-                                or "bootstrap")
+            name = Path(getattr(report, "model_path", "") or "").name or "bootstrap"
+            if model is not None and kind == "image":
+                self._set_image_model(model, name)
+                self._say(getattr(report, "message", "") or "Image classifier trained.")
+            elif model is not None:
+                self._set_model(model, name)
                 self._say(getattr(report, "message", "") or "Classifier trained.")
+            elif kind == "image":
+                self._say("No image classifier: the image methods wait for one (ctrl+o loads a "
+                          "model or bootstraps again).", "warning")
             else:
                 self._say("No classifier: Collect works; the tactile methods need one "
                           "(ctrl+o loads a model or bootstraps again).", "warning")
             if then is not None:
                 then()
 
-        self._bootstrap_screen = BootstrapScreen(run, str(self.models_dir), self.n_per_label)
+        self._bootstrap_screen = BootstrapScreen(run, str(self.models_dir), self.n_per_label, kind)
         self.app.push_screen(self._bootstrap_screen, finished)
 
     def _load_image_model(self) -> None:
@@ -414,11 +428,12 @@ class StationStartup:
             if what == "load":
                 self._use_model(path)
             else:
-                self._bootstrap(retrain=True)
+                self._bootstrap(retrain=True, kind="image" if what == "bootstrap-image" else "tactile")
 
-        self.app.push_screen(ModelScreen(listed, self._classifiers(),
-                                         bool(getattr(self.rig, "simulated", False)),
-                                         str(self.models_dir)), chosen)
+        simulated = bool(getattr(self.rig, "simulated", False))
+        self.app.push_screen(ModelScreen(listed, self._classifiers(), simulated, str(self.models_dir),
+                                         can_bootstrap_image=simulated and bool(
+                                             getattr(self.rig, "has_camera", False))), chosen)
 
     # 3. session ----------------------------------------------------------------------
     def _open_session(self) -> None:

@@ -93,3 +93,24 @@ def test_the_progress_bar_counts_what_the_bootstrap_waits_for(tmp_path):
     assert seen[-1][0] == seen[-1][1]
     # the step line says what is still missing
     assert any("still short" in msg for _, _, msg in seen[:len(labels)])
+
+
+def test_the_image_bootstrap_reports_its_training_epochs_as_progress(tmp_path):
+    from dataclasses import replace
+
+    from analysis.image_model import SMALL
+    from hw_daemons.config import load_config
+    from station.bootstrap import ensure_image_model
+
+    cfg = load_config(sim=True)
+    cfg.set("daemons.camera.width", 160)
+    cfg.set("daemons.camera.height", 120)
+    tiny = replace(SMALL, epochs=3, batch=8, val_fraction=0.0, threads=1)
+    seen = []
+    model, report = ensure_image_model(SimRig(seed=6, config=cfg, camera=True), tmp_path / "logs",
+                                       tmp_path / "models", lambda d, t, m: seen.append((d, t, m)),
+                                       n_per_label=1, config=tiny)
+    assert report.trained and {t for _, t, _ in seen} == {4 + 3}    # 4 labels x 1, then 3 epochs
+    epochs = [(d, m) for d, _, m in seen if "training the image classifier: epoch" in m]
+    assert [d for d, _ in epochs] == [5, 6, 7] and "epoch 3 of 3" in epochs[-1][1]
+    assert seen[-1][0] == seen[-1][1] and "trained an image ResNet-18" in seen[-1][2]

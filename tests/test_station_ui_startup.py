@@ -242,3 +242,48 @@ async def test_the_newest_image_classifier_is_loaded_beside_the_tactile_one_and_
         text = screen_text(app)
         assert "tactile_knn.skops" in text and "image_resnet18_gray.safetensors" in text
         assert "image: image_resnet18_gray.safetensors" in text      # the loaded line names both
+
+
+def _small_camera_rig(seed: int = 2):
+    from hw_daemons.config import load_config
+
+    cfg = load_config(sim=True)
+    cfg.set("daemons.camera.width", 160)
+    cfg.set("daemons.camera.height", 120)
+    return SimRig(seed=seed, config=cfg, camera=True)
+
+
+async def test_ctrl_o_bootstraps_an_image_classifier_with_progress_and_says_what_it_did(tmp_path):
+    from dataclasses import replace
+
+    from analysis.image_model import SMALL
+    from analysis.vocabulary import IMAGE
+
+    (tmp_path / "models").mkdir()
+    _model_file(tmp_path)                         # a tactile classifier: no first-run dialog
+    tiny = replace(SMALL, epochs=2, batch=8, val_fraction=0.0, threads=1)
+    app, startup = startup_app(tmp_path, _small_camera_rig(), n_per_label=1, image_config=tiny)
+    async with app.run_test(size=SIZE) as pilot:
+        await until(pilot, lambda: app.engine is not None, "engine attached")
+        assert startup.image_model is None and not IMAGE & set(app.engine.experiments.methods)
+        await pilot.press("ctrl+o")
+        await screen_shown(pilot, app, "ModelScreen")
+        hint = str(app.screen.query_one(".hint").render())
+        assert "i: collect simulated episodes with camera frames" in hint
+        await pilot.press("i")
+        dialog = await screen_shown(pilot, app, "BootstrapScreen")
+        assert "No image classifier yet" in screen_text(app) and "ResNet-18" in screen_text(app)
+        await pilot.press("enter")
+        await until(pilot, lambda: dialog.state in ("done", "failed"), "image bootstrap", limit=12000)
+        assert dialog.state == "done", str(dialog.query_one("#bootstrap-text").render())
+        bar = dialog.query_one("#bootstrap-progress")
+        assert bar.total == 4 * 1 + tiny.epochs and bar.percentage == 1.0   # episodes, then epochs
+        assert "Image classifier trained and saved" in screen_text(app)
+        await pilot.press("enter")
+        await until(pilot, lambda: startup.image_model is not None, "image classifier in use")
+        assert app.engine.image_model is startup.image_model
+        assert IMAGE <= set(app.engine.experiments.methods)             # the image methods now run
+        line = next(m for m in startup.said if "trained an image ResNet-18" in m)
+        assert "\n" not in line and "predicts in" in line
+        assert (tmp_path / "models" / "image_resnet18_bootstrap.safetensors").is_file()
+        assert "image: image_resnet18_bootstrap.safetensors" in app.options.classifier

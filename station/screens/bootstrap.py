@@ -24,6 +24,9 @@ class BootstrapScreen(ModalScreen[object]):
         Shown in the offer.
     n_per_label : int
         Shown in the offer (episodes per label 0–3).
+    kind : str
+        ``"tactile"`` (the kNN, ``ensure_model``) or ``"image"`` (ResNet-18 on the camera's
+        frames, ``ensure_image_model``): what the texts say.
 
     Dismisses with the model, or ``None`` when the operator declined or it failed.
     """
@@ -35,6 +38,9 @@ class BootstrapScreen(ModalScreen[object]):
 
     TITLES = {"offer": "No classifier yet", "running": "Collecting a training set…",
               "done": "Classifier ready", "failed": "No classifier: the bootstrap stopped"}
+    IMAGE_TITLES = {"offer": "No image classifier yet", "running": "Collecting episodes with frames…",
+                    "done": "Image classifier ready",
+                    "failed": "No image classifier: the bootstrap stopped"}
 
     class Progress(Message):
         def __init__(self, done: int, total: int, text: str) -> None:
@@ -46,11 +52,13 @@ class BootstrapScreen(ModalScreen[object]):
             super().__init__()
             self.model, self.report, self.error = model, report, error
 
-    def __init__(self, run, models_dir: str, n_per_label: int) -> None:
+    def __init__(self, run, models_dir: str, n_per_label: int, kind: str = "tactile") -> None:
         super().__init__()
         self._run = run
         self.models_dir = models_dir
         self.n_per_label = n_per_label
+        self.kind = kind
+        self.titles = self.IMAGE_TITLES if kind == "image" else self.TITLES
         self.state = "offer"      # offer -> running -> done | failed
         self.model = None
         self.report = None
@@ -61,20 +69,29 @@ class BootstrapScreen(ModalScreen[object]):
 
     def compose(self) -> ComposeResult:
         with Vertical(classes="dialog", id="bootstrap-dialog"):
-            yield Label(self.TITLES["offer"], classes="dialog-title", id="bootstrap-title")
-            yield Static(
-                f"There is no trained tactile classifier in {self.models_dir}/. The station can "
-                f"collect a short simulated training set now ({self.n_per_label} episodes for each "
-                "of 0, 1, 2 and 3 layers on the gray towel, labelled from the simulator's ground "
-                "truth), train a kNN on it and save it, so trials can run.\n\n"
-                "Enter: collect and train    q: not now (training episodes and the "
-                "Fixed-Open-Loop method still work)    ctrl+q: quit", id="bootstrap-text")
+            yield Label(self.titles["offer"], classes="dialog-title", id="bootstrap-title")
+            yield Static(self._offer(), id="bootstrap-text")
             yield ProgressBar(total=4 * n + 1 if (n := self.n_per_label) else 1, id="bootstrap-progress",
                               show_eta=True)
             yield Static("", id="bootstrap-step", classes="hint")
             with Horizontal(classes="dialog-buttons"):
                 yield Button("Collect and train (Enter)", variant="primary", id="bootstrap-go")
                 yield Button("Not now (q)", id="bootstrap-no")
+
+    def _offer(self) -> str:
+        if self.kind == "image":
+            return (f"The station can collect simulated episodes with the camera's frames now "
+                    f"({self.n_per_label} episodes for each of 0, 1, 2 and 3 layers on the gray "
+                    "towel, labelled from the simulator's ground truth), train an image classifier "
+                    "on them (ResNet-18, 64 px, 5 epochs: minutes on a CPU) and save it in "
+                    f"{self.models_dir}/, so the image methods can run.\n\n"
+                    "Enter: collect and train    q: not now    ctrl+q: quit")
+        return (f"There is no trained tactile classifier in {self.models_dir}/. The station can "
+                f"collect a short simulated training set now ({self.n_per_label} episodes for each "
+                "of 0, 1, 2 and 3 layers on the gray towel, labelled from the simulator's ground "
+                "truth), train a kNN on it and save it, so trials can run.\n\n"
+                "Enter: collect and train    q: not now (training episodes and the "
+                "Fixed-Open-Loop method still work)    ctrl+q: quit")
 
     def action_accept(self) -> None:
         if self.state == "offer":
@@ -119,7 +136,7 @@ class BootstrapScreen(ModalScreen[object]):
 
     def _set_state(self, state: str) -> None:
         self.state = state
-        self.query_one("#bootstrap-title", Label).update(self.TITLES[state])
+        self.query_one("#bootstrap-title", Label).update(self.titles[state])
 
     def on_bootstrap_screen_finished(self, message: Finished) -> None:
         from station.screens.words import operator_message
@@ -133,8 +150,8 @@ class BootstrapScreen(ModalScreen[object]):
             why = operator_message(message.error)
             text.update(f"The bootstrap {why[0].lower() + why[1:]}.\n\nEnter: continue without "
                         "a classifier. Later, ctrl+o loads a model or bootstraps again.")
-            self.app.notify(f"No classifier: the bootstrap {why[0].lower() + why[1:]}.",
-                            severity="error")
+            self.app.notify(f"{self.titles['failed'].split(':')[0]}: the bootstrap "
+                            f"{why[0].lower() + why[1:]}.", severity="error")
             return
         self._set_state("done")
         self.query_one("#bootstrap-step", Static).update("")   # the report says it all, once
@@ -146,7 +163,8 @@ class BootstrapScreen(ModalScreen[object]):
         """Episodes per recorded label, and a warning for any label short of its count."""
         per = getattr(report, "episodes_per_label", None) or {}
         short = getattr(report, "short", None) or {}
-        lines = [("Classifier trained and saved", "bold"),
+        lines = [("Image classifier trained and saved" if self.kind == "image"
+                  else "Classifier trained and saved", "bold"),
                  f" ({getattr(report, 'model_path', '')}).\nEpisodes per label (from the "
                  "simulator's ground truth): "
                  + "   ".join(f"{label} layer{'' if label == 1 else 's'}: {n}"

@@ -15,8 +15,8 @@ from textual.widgets.option_list import Option
 
 
 class ModelScreen(ModalScreen[tuple | None]):
-    """Choose the classifier. Dismisses with ``("load", path)``, ``("bootstrap", None)`` or
-    ``None`` (ctrl+g: keep the one loaded).
+    """Choose the classifier. Dismisses with ``("load", path)``, ``("bootstrap", None)``,
+    ``("bootstrap-image", None)`` or ``None`` (ctrl+g: keep the one loaded).
 
     Parameters
     ----------
@@ -26,15 +26,20 @@ class ModelScreen(ModalScreen[tuple | None]):
         The file loaded now ("" when none).
     can_bootstrap : bool
         The daemons are simulated: offer to collect a training set and train one.
+    can_bootstrap_image : bool
+        ... and the camera films: offer the same for the image classifier.
     """
 
     BINDINGS = [Binding("enter", "load", "Load it"), Binding("b", "bootstrap", "Bootstrap"),
+                Binding("i", "bootstrap_image", "Image bootstrap"),
                 Binding("ctrl+g", "cancel", "Keep")]
 
     def __init__(self, models: list[tuple[Path, str]], loaded: str = "",
-                 can_bootstrap: bool = False, models_dir: str = "models") -> None:
+                 can_bootstrap: bool = False, models_dir: str = "models",
+                 can_bootstrap_image: bool = False) -> None:
         super().__init__()
         self.models, self.loaded, self.can_bootstrap = models, loaded, can_bootstrap
+        self.can_bootstrap_image = can_bootstrap_image
         self.models_dir = models_dir
 
     def compose(self) -> ComposeResult:
@@ -50,6 +55,9 @@ class ModelScreen(ModalScreen[tuple | None]):
             keys = ["Enter: load the highlighted one"] if self.models else []
             if self.can_bootstrap:
                 keys.append("b: collect a simulated training set and train a new one")
+            if self.can_bootstrap_image:
+                keys.append("i: collect simulated episodes with camera frames and train an image "
+                            "classifier")
             keys += ["ctrl+g: keep the one loaded", "ctrl+q: quit"]
             yield Static("    ".join(keys), classes="hint")
 
@@ -70,6 +78,10 @@ class ModelScreen(ModalScreen[tuple | None]):
     def action_bootstrap(self) -> None:
         if self.can_bootstrap:
             self.dismiss(("bootstrap", None))
+
+    def action_bootstrap_image(self) -> None:
+        if self.can_bootstrap_image:
+            self.dismiss(("bootstrap-image", None))
 
     def action_cancel(self) -> None:
         self.dismiss(None)
