@@ -14,7 +14,9 @@ backend on the pty's slave, publishing on 127.0.0.1) and this process as the
    receive time minus the writer's timestamp just before it wrote that
    frame (CLOCK_MONOTONIC is system-wide), p50 / p99 / max; and minus the
    reading's own ``t_mono`` (its arrival in the daemon).  The daemon's CPU
-   share over the phase (``/proc``, utime + stime) and per thread.
+   share over the phase (``/proc``, utime + stime) and per thread, with each
+   thread's context switches a reading (mostly wake-ups: one per message is
+   the least the device thread and ZeroMQ's I/O thread can do).
 
 The last two lines are issue 9's targets, with the load average over the
 400 Hz phase: daemon CPU at 400 Hz <= 5 % of a core, p99 arrival ->
@@ -95,15 +97,19 @@ def cpu_seconds(pid: int, tid: int | None = None) -> float:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
 
 
-def thread_cpu(pid: int, named: dict[str, int]) -> dict[str, float]:
-    """CPU seconds per thread of the daemon: its own (by name) and ZeroMQ's (by the OS name)."""
+def thread_cpu(pid: int, named: dict[str, int]) -> dict[str, tuple[float, int]]:
+    """CPU seconds and context switches (wake-ups, mostly) per thread of the daemon: its own
+    threads by name, ZeroMQ's by the OS name, the rest together."""
     out = {}
     by_tid = {tid: name for name, tid in named.items()}
     for tid in os.listdir(f"/proc/{pid}/task"):
         with open(f"/proc/{pid}/task/{tid}/comm") as f:
             comm = f.read().strip()
+        with open(f"/proc/{pid}/task/{tid}/status") as f:
+            switches = sum(int(line.split()[1]) for line in f if "ctxt_switches" in line)   # voluntary + not
         name = by_tid.get(int(tid), comm if comm.startswith("ZMQ") else "main+other")
-        out[name] = out.get(name, 0.0) + cpu_seconds(pid, int(tid))
+        cpu, sw = out.get(name, (0.0, 0))
+        out[name] = (cpu + cpu_seconds(pid, int(tid)), sw + switches)
     return out
 
 
@@ -150,7 +156,8 @@ def run_phase(data: bytes, rate: float, seconds: float, per_write: int) -> dict:
             t_mono_last.append(m.arrays["t_mono"])
         wall = time.monotonic() - wall0
         cpu = cpu_seconds(daemon.pid) - cpu0
-        threads = {k: (v - threads0.get(k, 0.0)) / wall for k, v in thread_cpu(daemon.pid, named).items()}
+        threads = {k: ((cpu - threads0.get(k, (0.0, 0))[0]) / wall, sw - threads0.get(k, (0.0, 0))[1])
+                   for k, (cpu, sw) in thread_cpu(daemon.pid, named).items()}
         writer.join(timeout=10)
         write_times = np.load(times_file)
         # final heartbeat with the daemon's counters
@@ -213,7 +220,9 @@ def main(argv=None) -> int:
     print(f"  daemon arrival (t_mono) -> subscriber p50 {pct(ld, 50):.2f} ms, p99 {pct(ld, 99):.2f} ms; "
           f"daemon CPU {100 * r['cpu_share']:.0f} % of a core; received {r['received']:,}/{r['written']:,}, "
           f"missed {r['missed_messages']}")
-    print("  daemon CPU by thread: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in sorted(r["threads"].items())))
+    n = max(r["received"], 1)
+    print("  daemon CPU by thread (and context switches a reading): "
+          + ", ".join(f"{k} {100 * cpu:.1f} % ({sw / n:.2f})" for k, (cpu, sw) in sorted(r["threads"].items())))
     ok = ok and r["received"] == r["written"] and r["missed_messages"] == 0
     print("PASS: no frame lost" if ok else "FAIL: frames lost")
     load = f"load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"

@@ -16,7 +16,7 @@ from __future__ import annotations
 import reprlib
 import threading
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
@@ -182,14 +182,47 @@ class StreamMessage:
         return cls(topic, src, seq, t_mono, t_wall, arrays, fields)
 
 
+class Layout(NamedTuple):
+    """How arrays of given ``(name, dtype, shape)`` specs travel: the header entry ``"arrays":
+    [{"name", "dtype", "shape"}, ...]`` packed (key and value), the zero bytes after each small
+    array (empty when none has any) and the data frame's size."""
+
+    specs: tuple
+    packed_specs: bytes
+    pads: tuple
+    data_bytes: int
+
+
+class Packed(NamedTuple):
+    """Small arrays already laid out as a stream's data frame (``layout(specs)``'s padding and size):
+    what a publisher gives ``encode_stream`` instead of the arrays when it has their bytes at hand."""
+
+    layout: Layout
+    data: bytes
+
+
 def encode_stream(topic: str, src: str, seq: int, t_mono: float, t_wall: float,
-                  arrays: dict[str, np.ndarray], fields: dict[str, Any]) -> list:
+                  arrays: dict[str, np.ndarray] | Packed, fields: dict[str, Any]) -> list:
     """A stream message's frames ``[topic, header, data, big0, ...]`` (what ``StreamMessage.encode`` gives).
 
     A publisher calls it for every batch (400 times a second for the ReSkin), so
     the array descriptions and the data frame's padding, the same from one batch
-    to the next, are worked out once and kept (``_layout``).
+    to the next, are worked out once and kept (``layout``).
     """
+    if type(arrays) is Packed:
+        kept, data, big = arrays.layout, arrays.data, ()
+        if len(data) != kept.data_bytes:
+            raise ProtocolError(f"packed arrays of {len(data)} bytes, their layout has {kept.data_bytes}")
+    else:
+        kept, data, big = _encode_arrays(arrays)
+    head = _pack({"v": STREAM_VERSION, "src": src, "seq": int(seq), "t_mono": float(t_mono),
+                  "t_wall": float(t_wall), "fields": fields})
+    # the header is that map plus "arrays": a fixmap (6 entries) whose first byte counts them
+    return [topic.encode(), bytes((head[0] + 1,)) + head[1:] + kept.packed_specs, data, *big]
+
+
+def _encode_arrays(arrays: dict) -> tuple[Layout, bytes, list]:
+    """The layout of ``arrays``, their data frame and the big ones' buffers."""
     specs, small, big = [], [], []
     for name, arr in arrays.items():
         a = arr if isinstance(arr, np.ndarray) else np.asarray(arr)
@@ -207,29 +240,26 @@ def encode_stream(topic: str, src: str, seq: int, t_mono: float, t_wall: float,
             small.append(a.tobytes())
         else:
             big.append(np.ascontiguousarray(a).data.cast("B"))
-    packed_specs, pads = _layout(tuple(specs))
-    head = _pack({"v": STREAM_VERSION, "src": src, "seq": int(seq), "t_mono": float(t_mono),
-                  "t_wall": float(t_wall), "fields": fields})
-    # the header is that map plus "arrays": a fixmap (6 entries) whose first byte counts them
-    header = bytes((head[0] + 1,)) + head[1:] + packed_specs
-    if pads:   # each array padded to a multiple of _ALIGN bytes
-        small = [part for b, pad in zip(small, pads) for part in (b, pad) if part]
-    return [topic.encode(), header, b"".join(small), *big]
+    kept = layout(tuple(specs))
+    if kept.pads:   # each array padded to a multiple of _ALIGN bytes
+        small = [part for b, pad in zip(small, kept.pads) for part in (b, pad) if part]
+    return kept, b"".join(small), big
 
 
 _LAYOUTS_KEPT = 64
-_layouts: dict[tuple, tuple[bytes, tuple]] = {}
+_layouts: dict[tuple, Layout] = {}
 
 
-def _layout(specs: tuple) -> tuple[bytes, tuple]:
-    """For ``(name, dtype, shape)`` specs: the header entry ``"arrays": [{"name", "dtype", "shape"},
-    ...]`` packed (key and value), and the zero bytes after each small array (empty when none has any)."""
+def layout(specs: tuple) -> Layout:
+    """The ``Layout`` of arrays with these ``(name, wire dtype, shape)`` specs (kept: the same
+    from one batch to the next)."""
     kept = _layouts.get(specs)
     if kept is None:
         packed = _pack("arrays") + _pack([{"name": n, "dtype": dt, "shape": list(shape)} for n, dt, shape in specs])
         sizes = [_nbytes(np.dtype(dt), shape) for _, dt, shape in specs]
         pads = tuple(b"\0" * (-n % _ALIGN) for n in sizes if n <= PACK_BYTES)
-        kept = (packed, pads if any(pads) else ())
+        data_bytes = sum(n + len(pad) for n, pad in zip((n for n in sizes if n <= PACK_BYTES), pads))
+        kept = Layout(specs, packed, pads if any(pads) else (), data_bytes)
         if len(_layouts) >= _LAYOUTS_KEPT:   # bounded: shapes that vary (batch sizes) come and go
             _layouts.clear()
         _layouts[specs] = kept

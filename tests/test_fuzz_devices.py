@@ -303,3 +303,34 @@ def test_config_file_of_any_bytes_is_a_config_or_one_clear_line(tmp_path_factory
         load_config(p)
     except ConfigError as exc:
         assert "raw.toml" in str(exc) and "\n" not in str(exc)
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.lists(st.floats(width=32, allow_nan=False, allow_infinity=False), min_size=15, max_size=15),
+                          st.lists(st.floats(10, 40, width=32), min_size=5, max_size=5)), min_size=1, max_size=8),
+       st.lists(st.floats(allow_nan=False), min_size=16, max_size=16))
+def test_a_few_frames_packed_straight_from_their_values_are_the_arrays_bytes(frames, times):
+    """The daemon packs a few frames' checked values straight into the stream's data frame
+    (``reskin.wire.packed_batch``): the same message, bit for bit, as the arrays give
+    (``batch_arrays``), signed zeros and float32's subnormals and extremes included."""
+    from hw_daemons import protocol as P
+    from hw_daemons.reskin.wire import batch_arrays, packed_batch
+
+    readings = np.empty((len(frames), 20), np.float32)
+    for row, (b, t) in zip(readings, frames):
+        row[0::4], row[[c for c in range(20) if c % 4]] = t, b
+    dec = FrameDecoder()
+    dec.feed(encode_binary(np.full((3, 20), 25.0, np.float32)))   # locked, as at 400 Hz
+    decoded = dec.feed(encode_binary(readings))
+    n = len(frames)
+    t_mono, t_wall = np.array(times[:n]), np.array(times[8:8 + n])
+    general = P.encode_stream("reskin", "reskin", 7, 1.0, 2.0, batch_arrays(decoded.readings, t_mono, t_wall), {"n": n})
+    if decoded.values is None:   # a frame with more than 5 zeros: the general path counted it
+        event("more than 5 zeros")
+        assert decoded.invalid_frames
+        return
+    packed = P.encode_stream("reskin", "reskin", 7, 1.0, 2.0,
+                             packed_batch(decoded.values, t_mono.tolist(), t_wall.tolist()), {"n": n})
+    assert packed == general
+    msg = P.StreamMessage.decode(packed)
+    assert msg.arrays["b"].tobytes() == readings[:, [c for c in range(20) if c % 4]].tobytes()

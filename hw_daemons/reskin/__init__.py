@@ -7,6 +7,9 @@
   ReadingBatch`` with host timestamps; survives unplug/replug.
 - :mod:`.sim` -- ``SimulatedSkin(seed, board, contact, clock)``: 400 Hz of
   realistic readings, also as frame bytes.
+- :mod:`.wire` -- a batch as the ``reskin`` stream's arrays
+  (``batch_arrays``), and the same bytes packed straight from a few decoded
+  frames' values (``packed_batch``: the daemon's 400 Hz path).
 - :mod:`.daemon` -- ``ReskinDaemon`` and ``build(config, world)`` for
   ``singulate daemons``.
 

@@ -30,8 +30,9 @@ import numpy as np
 from .. import protocol as P
 from ..daemon import CommandError, Daemon, DeviceError, RealClock, command
 from .driver import PortUnavailable, ReskinSerial
-from .framing import b_channels, temperatures
+from .framing import b_channels
 from .sim import SimulatedSkin
+from .wire import FEW, batch_arrays, packed_batch
 
 __all__ = ["ReskinDaemon", "build"]
 
@@ -120,31 +121,35 @@ class ReskinDaemon(Daemon):
             self.source.close()
 
     def poll(self) -> bool:
+        values = None
         if isinstance(self.source, ReskinSerial):
             readings, t_mono, t_wall = self._read_serial()
             worked = True  # read() already waited up to its timeout
+            if self._last_decoded is not None:
+                values = self._last_decoded.values
         else:
             readings, t_mono, t_wall = self._read_sim()
             worked = len(readings) > 0
         n = len(readings)
         if n == 0:
             return worked
-        b = b_channels(readings)   # the sources give float32 readings and float64 times, as the stream
         first = self.index
         self.index += n
-        with self._tare_lock:
-            if self._tare is not None:
-                self._tare.add(b, t_mono)
+        if self._tare is not None:   # set and cleared under the lock by cmd_tare: checked again under it
+            with self._tare_lock:
+                if self._tare is not None:
+                    self._tare.add(b_channels(readings), t_mono)
         if self.streaming.is_set():
             batch_health = {"stuck": self.health["stuck"], "locked": self.health["locked"]}
             if self._last_decoded is not None:  # serial: this batch's counts
                 batch_health["invalid_frames"] = self._last_decoded.invalid_frames
                 batch_health["dropped_bytes"] = self._last_decoded.dropped_bytes
-            self.publish(
-                {"b": b, "temp": temperatures(readings), "t_mono": t_mono, "t_wall": t_wall},
-                {"n": n, "first_index": first, "health": batch_health},
-                t_mono=t_mono.item(-1), t_wall=t_wall.item(-1),
-            )
+            # the sources give float32 readings and float64 times, as the stream; a few frames'
+            # checked values go straight into the message's bytes (reskin.wire)
+            arrays = (packed_batch(values, t_mono.tolist(), t_wall.tolist()) if values is not None and n <= FEW
+                      else batch_arrays(readings, t_mono, t_wall))
+            self.publish(arrays, {"n": n, "first_index": first, "health": batch_health},
+                         t_mono=t_mono.item(-1), t_wall=t_wall.item(-1))
         return True
 
     def _read_serial(self):

@@ -126,6 +126,10 @@ class Decoded:
     problems : list of str
         What went wrong and where (stream byte offsets since the decoder
         was made), at most ``MAX_PROBLEMS`` per feed, for logs and heartbeats.
+    values : list of tuple, or None
+        The readings' 20 values each as Python floats, when the binary
+        decoder's few-frame path read them so (the daemon packs them straight
+        into the stream's bytes, ``reskin.wire``); else None.
     """
 
     readings: np.ndarray
@@ -136,6 +140,7 @@ class Decoded:
     parse_errors: int = 0
     health: dict = field(default_factory=dict)
     problems: list = field(default_factory=list)
+    values: list | None = None
 
     def note(self, problem: str) -> None:
         if len(self.problems) < MAX_PROBLEMS:
@@ -386,7 +391,7 @@ class FrameDecoder:
         self._pending = buf[end:]
         self._offset += end
         self.totals["frames"] += n
-        return Decoded(readings, frames=n, health={"stuck": health.stuck, "locked": True})
+        return Decoded(readings, frames=n, health={"stuck": health.stuck, "locked": True}, values=frames)
 
     def _lose_boundary(self, out: Decoded, pos: int) -> None:
         # an expected \r\n is missing: lost the boundary
