@@ -14,8 +14,8 @@ backend on the pty's slave, publishing on 127.0.0.1) and this process as the
    receive time minus the writer's timestamp just before it wrote that
    frame (CLOCK_MONOTONIC is system-wide), p50 / p99 / max; and minus the
    reading's own ``t_mono`` (its arrival in the daemon).  The daemon's CPU
-   share over the phase (``/proc``, utime + stime) and per thread, with each
-   thread's context switches a reading (mostly wake-ups: one per message is
+   share over the phase (``/proc``, utime + stime) and per thread (user and
+   system time), with each thread's context switches a reading (mostly wake-ups: one per message is
    the least the device thread and ZeroMQ's I/O thread can do).
 
 The last two lines are issue 9's targets, with the load average over the
@@ -90,16 +90,21 @@ def write_frames(master: int, data: bytes, rate: float, seconds: float, per_writ
     np.save(out, times)
 
 
-def cpu_seconds(pid: int, tid: int | None = None) -> float:
+def cpu_times(pid: int, tid: int | None = None) -> tuple[float, float]:
+    """User and system CPU seconds of a process (or one of its threads)."""
     path = f"/proc/{pid}/stat" if tid is None else f"/proc/{pid}/task/{tid}/stat"
     with open(path) as f:
         fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
+    return int(fields[11]) / CLK_TCK, int(fields[12]) / CLK_TCK  # utime, stime
 
 
-def thread_cpu(pid: int, named: dict[str, int]) -> dict[str, tuple[float, int]]:
-    """CPU seconds and context switches (wake-ups, mostly) per thread of the daemon: its own
-    threads by name, ZeroMQ's by the OS name, the rest together."""
+def cpu_seconds(pid: int, tid: int | None = None) -> float:
+    return sum(cpu_times(pid, tid))
+
+
+def thread_cpu(pid: int, named: dict[str, int]) -> dict[str, tuple[float, float, int]]:
+    """User and system CPU seconds and context switches (wake-ups, mostly) per thread of the
+    daemon: its own threads by name, ZeroMQ's by the OS name, the rest together."""
     out = {}
     by_tid = {tid: name for name, tid in named.items()}
     for tid in os.listdir(f"/proc/{pid}/task"):
@@ -108,8 +113,9 @@ def thread_cpu(pid: int, named: dict[str, int]) -> dict[str, tuple[float, int]]:
         with open(f"/proc/{pid}/task/{tid}/status") as f:
             switches = sum(int(line.split()[1]) for line in f if "ctxt_switches" in line)   # voluntary + not
         name = by_tid.get(int(tid), comm if comm.startswith("ZMQ") else "main+other")
-        cpu, sw = out.get(name, (0.0, 0))
-        out[name] = (cpu + cpu_seconds(pid, int(tid)), sw + switches)
+        user, system = cpu_times(pid, int(tid))
+        u, s, sw = out.get(name, (0.0, 0.0, 0))
+        out[name] = (u + user, s + system, sw + switches)
     return out
 
 
@@ -130,8 +136,11 @@ def run_phase(data: bytes, rate: float, seconds: float, per_write: int) -> dict:
         word, _, names = daemon.stdout.readline().strip().partition(" ")
         assert word == "ready"
         named = json.loads(names)
-        while (m := sub.recv(timeout=5.0)) is None or m.topic != "hb.reskin":  # subscription is live
-            pass
+        live_by = time.monotonic() + 30   # the subscription is live once a heartbeat comes through
+        while (m := sub.recv(timeout=1.0)) is None or m.topic != "hb.reskin":
+            if time.monotonic() > live_by:   # e.g. a daemon of another stream version: every message malformed
+                raise SystemExit(f"no heartbeat from the daemon in 30 s ({sub.malformed} malformed messages;"
+                                 f" last: {sub.last_error})")
         writer = multiprocessing.get_context("fork").Process(
             target=write_frames, args=(master, data, rate, seconds, per_write, times_file))
         cpu0, wall0 = cpu_seconds(daemon.pid), time.monotonic()
@@ -156,8 +165,8 @@ def run_phase(data: bytes, rate: float, seconds: float, per_write: int) -> dict:
             t_mono_last.append(m.arrays["t_mono"])
         wall = time.monotonic() - wall0
         cpu = cpu_seconds(daemon.pid) - cpu0
-        threads = {k: ((cpu - threads0.get(k, (0.0, 0))[0]) / wall, sw - threads0.get(k, (0.0, 0))[1])
-                   for k, (cpu, sw) in thread_cpu(daemon.pid, named).items()}
+        threads = {k: tuple(b - a for a, b in zip(threads0.get(k, (0.0, 0.0, 0)), now))
+                   for k, now in thread_cpu(daemon.pid, named).items()}
         writer.join(timeout=10)
         write_times = np.load(times_file)
         # final heartbeat with the daemon's counters
@@ -220,9 +229,13 @@ def main(argv=None) -> int:
     print(f"  daemon arrival (t_mono) -> subscriber p50 {pct(ld, 50):.2f} ms, p99 {pct(ld, 99):.2f} ms; "
           f"daemon CPU {100 * r['cpu_share']:.0f} % of a core; received {r['received']:,}/{r['written']:,}, "
           f"missed {r['missed_messages']}")
-    n = max(r["received"], 1)
-    print("  daemon CPU by thread (and context switches a reading): "
-          + ", ".join(f"{k} {100 * cpu:.1f} % ({sw / n:.2f})" for k, (cpu, sw) in sorted(r["threads"].items())))
+    n, wall = max(r["received"], 1), r["wall_s"]
+    # idle, every reading is a message of its own; under load several wait and share one
+    print(f"  daemon CPU a message {1e6 * r['cpu_share'] * wall / max(r['messages'], 1):.0f} us, "
+          f"{n / max(r['messages'], 1):.2f} readings a message")
+    print("  daemon CPU by thread, % of a core (user + system; context switches a reading): " + ", ".join(
+        f"{k} {100 * (u + s) / wall:.1f} ({100 * u / wall:.1f} + {100 * s / wall:.1f}; {sw / n:.2f})"
+        for k, (u, s, sw) in sorted(r["threads"].items()) if u + s or sw))
     ok = ok and r["received"] == r["written"] and r["missed_messages"] == 0
     print("PASS: no frame lost" if ok else "FAIL: frames lost")
     load = f"load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"

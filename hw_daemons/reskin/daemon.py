@@ -146,10 +146,13 @@ class ReskinDaemon(Daemon):
                 batch_health["dropped_bytes"] = self._last_decoded.dropped_bytes
             # the sources give float32 readings and float64 times, as the stream; a few frames'
             # checked values go straight into the message's bytes (reskin.wire)
-            arrays = (packed_batch(values, t_mono.tolist(), t_wall.tolist()) if values is not None and n <= FEW
-                      else batch_arrays(readings, t_mono, t_wall))
+            if values is not None and n <= FEW:
+                t, t_w = t_mono.tolist(), t_wall.tolist()
+                arrays = packed_batch(values, t, t_w)
+            else:
+                t, t_w, arrays = t_mono, t_wall, batch_arrays(readings, t_mono, t_wall)
             self.publish(arrays, {"n": n, "first_index": first, "health": batch_health},
-                         t_mono=t_mono.item(-1), t_wall=t_wall.item(-1))
+                         t_mono=float(t[-1]), t_wall=float(t_w[-1]))
         return True
 
     def _read_serial(self):

@@ -238,10 +238,11 @@ class ReskinSerial:
         n = decoded.frames
         if n == 0:
             return ReadingBatch(decoded.readings, _EMPTY.t_mono, _EMPTY.t_wall, decoded)
+        if n == 1:  # the usual read at 400 Hz: a single frame is at its arrival (_spread)
+            self._last_t = t_arrival
+            return ReadingBatch(decoded.readings, np.array([t_arrival]), np.array([wall_arrival]), decoded)
         t = self._spread(t_arrival, n)
         self._last_t = t_arrival
-        if n == 1:  # the usual read at 400 Hz
-            return ReadingBatch(decoded.readings, np.array(t), np.array([wall_arrival]), decoded)
         if n <= _FEW:
             shift = wall_arrival - t_arrival
             return ReadingBatch(decoded.readings, np.array(t), np.array([x + shift for x in t]), decoded)

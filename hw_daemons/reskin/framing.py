@@ -372,7 +372,7 @@ class FrameDecoder:
         n = len(buf) // FRAME_BYTES
         frames = []
         for at in range(0, n * FRAME_BYTES, FRAME_BYTES):
-            if buf[at + PAYLOAD_BYTES : at + FRAME_BYTES] != b"\r\n":
+            if not buf.startswith(b"\r\n", at + PAYLOAD_BYTES):
                 return None
             v = _FRAME_VALUES.unpack_from(buf, at)
             t = v[0::4]
