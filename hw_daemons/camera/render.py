@@ -4,9 +4,9 @@ A side view (x, into the stack, to the right; z up) at ``PX_PER_MM`` pixels
 per millimetre, aimed at where the fingers close in the protocol
 (``AIM_OFFSET_M`` from the arm's start pose). It shows:
 
-- the lab's wall and the table's front edge;
+- the robot cell's dark backdrop and the table's front edge;
 - the folded stack on the table: one band per layer, each in its cloth's
-  colour and texture, a shadow line under each layer, a rounded fold at the
+  colour and texture, a crease under each layer, a rounded fold at the
   stack's edge;
 - the two fingers coming in at the 30-degree tilt (the lower one carries
   the ReSkin pad), open or closed;
@@ -15,10 +15,18 @@ per millimetre, aimed at where the fingers close in the protocol
   the stack. How many bands there are, and how thick the wad is, is what
   an image classifier can learn -- for the cloth it was trained on.
 
-Per grasp (drawn from the renderer's seed, the grasp's number and the stack)
-the light changes (gain, tint) and the camera sits a few pixels elsewhere;
-per frame (drawn from the caller's generator) the sensor adds noise and the
-picture shakes by a pixel now and then.
+What makes the layers hard to count comes from each cloth's own properties
+(the world's cloth table and ``APPEARANCES``), not from a rate: a layer
+flattens between the pads by its compliance; the fingertips' lips hide the
+wad's rims; a light cloth fills its creases with its own light; a print's
+lines along the cloth look like creases; a terry towel's pile makes every
+edge ragged; the webcam rolls off its highlights (``expose``).
+
+Per session (the renderer's seed) the webcam is aimed a little elsewhere and
+the room's light differs; per grasp (drawn from the renderer's seed, the
+grasp's number and the stack) the light changes (gain, tint) and the camera
+sits a few pixels elsewhere; per frame (drawn from the caller's generator)
+the sensor adds noise and the picture shakes by a pixel now and then.
 
 Cheap by construction: cloth textures are rendered once per cloth; the
 background, the flat stack and the light are composed once per grasp; a
@@ -48,20 +56,37 @@ PAD_PX = 12
 OFFSET_STD_PX = 3.0
 GAIN_RANGE = (0.8, 1.2)
 TINT_STD = 0.025
+#: Per session (per renderer seed): the webcam's stand is never put back exactly where it
+#: was, and the room's light is another day's: where it is aimed (px, std) and the light
+#: (gain range, tint std). A classifier trained in one session is tested in another.
+SESSION_OFFSET_STD_PX = 3.0
+SESSION_GAIN_RANGE = (0.93, 1.07)
+SESSION_TINT_STD = 0.02
+#: The webcam's response: linear up to ``KNEE`` grey levels, then compressed towards
+#: white (a cheap sensor's highlight roll-off): a white towel's loops and creases, lit
+#: near the top of the range, keep little of their contrast.
+KNEE = 190.0
 #: Per-frame sensor noise (std of the grey levels; values are clipped so the add never wraps).
 NOISE_STD = 2.5
 NOISE_MAX = 8
 #: Chance per frame that the picture is shaken by one pixel.
 SHAKE_P = 0.2
-#: A held layer squeezed between the pads keeps this fraction of its thickness
-#: (jittered per layer and grasp by ``SQUEEZE_JITTER``).
-SQUEEZE, SQUEEZE_JITTER = 0.6, 0.12
+#: A held layer squeezed between the pads keeps ``1 - SQUEEZE_PRESS * compliance`` of its
+#: thickness (the world's cloth: a soft towel flattens more than a stiff print), jittered
+#: per layer and grasp by ``SQUEEZE_JITTER``.
+SQUEEZE_PRESS, SQUEEZE_JITTER = 0.5, 0.25
+#: How dark the crease between two held layers would be on a black cloth; a lighter cloth
+#: fills its own creases with the light it scatters (shadow kept = 1 - depth * (1 - albedo)).
+CREASE_DEPTH = 0.95
+#: The fingertips' rubber lips hang over the pinch from the camera's side: they hide this
+#: much (mm) of the wad along each pad, so only its middle shows between the fingers.
+LIP_MM = 0.8
 #: Finger geometry (mm): body length and width, pad length, gap when open, tilt.
 FINGER_LEN_MM, FINGER_W_MM, PAD_LEN_MM, OPEN_GAP_MM, TILT_DEG = 60.0, 10.0, 14.0, 22.0, 30.0
 #: The lifted layers drape back to the stack over this length (mm) right of the tip.
 DRAPE_MM = 36.0
 #: The wall above the table, the table's front below it (RGB, before the light).
-WALL_RGB, WALL_GRADIENT = (176, 172, 160), 22.0
+WALL_RGB, WALL_GRADIENT = (74, 76, 82), 14.0
 TABLE_RGB, TABLE_EDGE_RGB = (112, 84, 58), (150, 120, 90)
 FINGER_RGB, FINGER_EDGE_RGB = (58, 60, 66), (96, 98, 106)
 PAD_RGB, PCB_RGB = (28, 28, 34), (196, 120, 44)
@@ -83,27 +108,54 @@ class Appearance:
         Amplitude of the texture (grey levels).
     stripes : tuple of ((r, g, b), period_px, width_px), optional
         A printed pattern: coloured stripes across the cloth (vertical in
-        the picture) and along it (horizontal), each with its period.
-    shadow : float
-        Brightness kept in the shadow line under each layer (0 black, 1 none).
+        the picture), each with its period.
+    bars : tuple of ((r, g, b), period_px, width_px), optional
+        Printed lines along the cloth (horizontal in the picture): on a
+        layer's edge they look like the crease between two layers.
+    pile_mm : float
+        How far loose fibres (a terry towel's loops) stick out of a layer's
+        edge: the edges between held layers and the wad's outline are ragged
+        by this much, column by column.
     """
 
     rgb: tuple[int, int, int]
     texture: str
     grain: float
     stripes: tuple = ()
-    shadow: float = 0.55
+    bars: tuple = ()
+    pile_mm: float = 0.0
+
+    @property
+    def albedo(self) -> float:
+        """The cloth's brightness (0-1, the lab light's luminance weights)."""
+        r, g, b = self.rgb
+        return (0.299 * r + 0.587 * g + 0.114 * b) / 255.0
+
+    @property
+    def shadow(self) -> float:
+        """Brightness kept in the crease under a layer: a white towel's creases are filled by
+        the light its own loops scatter into them, a grey one's stay dark."""
+        return 1.0 - CREASE_DEPTH * (1.0 - self.albedo)
 
 
 #: The paper's cloths as the webcam sees them: a mid-grey terry towel (the
 #: training cloth), a white terry towel, a cream cloth printed with blue and red stripes.
 APPEARANCES: dict[str, Appearance] = {
-    "gray_towel": Appearance((118, 118, 124), "terry", 16.0, shadow=0.5),
-    "white_towel": Appearance((232, 230, 222), "terry", 12.0, shadow=0.72),
+    "gray_towel": Appearance((118, 118, 124), "terry", 16.0, pile_mm=0.8),
+    "white_towel": Appearance((232, 230, 222), "terry", 12.0, pile_mm=1.0),
     "patterned_cloth": Appearance((214, 200, 168), "weave", 6.0,
                                   stripes=(((40, 70, 150), 14, 5), ((170, 40, 44), 38, 3)),
-                                  shadow=0.6),
+                                  bars=(((40, 70, 150), 7, 2), ((170, 40, 44), 19, 1)), pile_mm=0.1),
 }
+
+
+def expose(lit: np.ndarray) -> np.ndarray:
+    """Grey levels the webcam records for ``lit`` (scene brightness x light, any float array):
+    the response's highlight roll-off above ``KNEE``, clipped so the per-frame noise never wraps."""
+    top = 255.0 - NOISE_MAX
+    room = top - KNEE
+    out = np.where(lit > KNEE, KNEE + room * (1.0 - np.exp(-(lit - KNEE) / room)), lit)
+    return np.clip(out, NOISE_MAX, top).astype(np.uint8)
 
 
 def appearance(cloth: str) -> Appearance:
@@ -134,15 +186,16 @@ def cloth_texture(cloth: str) -> np.ndarray:
     img += lum[..., None]
     for rgb, period, width in a.stripes:
         cols = (np.arange(w) % period) < width
-        rows = (np.arange(h) % (period * 2)) < max(1, width // 2)
         img[:, cols] = 0.35 * img[:, cols] + 0.65 * np.asarray(rgb, np.float32)
-        img[rows, :] = 0.5 * img[rows, :] + 0.5 * np.asarray(rgb, np.float32)
+    for rgb, period, width in a.bars:
+        rows = (np.arange(h) % period) < width
+        img[rows, :] = 0.35 * img[rows, :] + 0.65 * np.asarray(rgb, np.float32)
     return np.clip(img, 0, 255)
 
 
-def _blur(a: np.ndarray, r: int) -> np.ndarray:
-    """Box blur of radius ``r`` along both axes (cumulative sums; wraps at the edges)."""
-    for axis in (0, 1):
+def _blur(a: np.ndarray, r: int, axes=(0, 1)) -> np.ndarray:
+    """Box blur of radius ``r`` along ``axes`` (cumulative sums; wraps at the edges)."""
+    for axis in axes:
         c = np.cumsum(np.concatenate([np.take(a, range(-r - 1, 0), axis), a,
                                       np.take(a, range(0, r), axis)], axis), axis=axis)
         n = a.shape[axis]
@@ -187,12 +240,13 @@ class _GraspLook:
 
     key: tuple
     base: np.ndarray          # lit, clipped background + flat stack, padded canvas, uint8
-    lifted: np.ndarray | None  # the lifted layers as a strip (rows, cols, 3) uint8, or None
+    lifted: np.ndarray | None  # the lifted layers as a strip (rows, cols, 4) uint8 (RGB + cover), or None
     lifted_rows: int
     finger: np.ndarray        # lit finger sprite (h, w, 3) uint8
     finger_mask: np.ndarray   # (h, w) bool
     pad_rows: int             # the wad's thickness in px (0 when nothing is held)
     offset: tuple[int, int]   # camera offset this grasp (du, dv)
+    margin: int = 0           # rows of loose fibres above and below the wad in ``lifted``
 
 
 class Renderer:
@@ -222,12 +276,16 @@ class Renderer:
         self._canvas = np.empty((self._ch, self._cw, 3), np.uint8)
         self._canvas_key: tuple | None = None
         self._finger_shape = _finger_mask()
+        session = np.random.default_rng([self.seed, 0x5E55])
+        self._aim = tuple(float(v) for v in np.round(session.normal(0, SESSION_OFFSET_STD_PX, 2)))
+        self._light = session.uniform(*SESSION_GAIN_RANGE) * session.normal(1.0, SESSION_TINT_STD, 3)
 
     # ---------------------------------------------------------------- geometry
     def _uv(self, state: CameraState, x: float, z: float) -> tuple[float, float]:
         """Canvas pixel (u right, v down) of the world point (x, z)."""
         ax, az = state.start[0] + AIM_OFFSET_M[0], state.start[1] + AIM_OFFSET_M[1]
-        return (self._cw / 2 + (x - ax) * 1000 * PX_PER_MM, self._ch / 2 - (z - az) * 1000 * PX_PER_MM)
+        return (self._cw / 2 + self._aim[0] + (x - ax) * 1000 * PX_PER_MM,
+                self._ch / 2 + self._aim[1] - (z - az) * 1000 * PX_PER_MM)
 
     # ---------------------------------------------------------------- per grasp
     def _grasp_look(self, state: CameraState) -> _GraspLook:
@@ -239,11 +297,10 @@ class Renderer:
         look = appearance(state.cloth)
         stack_key = zlib.crc32(np.asarray(state.layer_thickness, np.float64).tobytes())
         rng = np.random.default_rng([self.seed, state.grasp, stack_key])
-        gain = rng.uniform(*GAIN_RANGE) * rng.normal(1.0, TINT_STD, 3)
+        gain = self._light * rng.uniform(*GAIN_RANGE) * rng.normal(1.0, TINT_STD, 3)
         offset = tuple(int(v) for v in np.clip(np.round(rng.normal(0, OFFSET_STD_PX, 2)), -PAD_PX + 1, PAD_PX - 1))
         tex_at = rng.integers(0, TEXTURE_SHAPE, size=(len(state.layer_thickness), 2))
         held = state.holding if state.closed else 0
-        squeeze = SQUEEZE * rng.uniform(1 - SQUEEZE_JITTER, 1 + SQUEEZE_JITTER, max(held, 1))
 
         canvas = np.empty((self._ch, self._cw, 3), np.float32)
         _, v_table = self._uv(state, state.edge_x, state.table_z)
@@ -262,31 +319,60 @@ class Renderer:
             top = v_bottom - thick_px[i]
             self._paint_layer(canvas, tex, look, top, v_bottom, u_edge, tex_at[i])
             v_bottom = top
-        lifted, lifted_rows = None, 0
+        lifted, lifted_rows, margin = None, 0, 0
         if held:
-            # the held layers as one strip: squeezed bands, top layer on top
-            layer_mm = _cloth_mm(state.cloth)
-            bands = [max(2, int(round(layer_mm * squeeze[j] * PX_PER_MM))) for j in range(held)]
-            lifted_rows = int(sum(bands))
-            strip = np.empty((lifted_rows, self._cw, 3), np.float32)
-            r = 0
-            for j, b in enumerate(bands):
-                ty, tx = tex_at[j]
-                strip[r:r + b] = _tile(tex, ty, tx, b, self._cw)
-                strip[r + b - 1] *= look.shadow
-                r += b
-            lifted = np.clip(strip * gain, NOISE_MAX, 255 - NOISE_MAX).astype(np.uint8)
-        base = np.clip(canvas * gain, NOISE_MAX, 255 - NOISE_MAX).astype(np.uint8)
+            lifted, lifted_rows, margin = self._wad(state.cloth, tex, look, held, tex_at, rng, gain)
+        base = expose(canvas * gain)
         mask = self._finger_shape
         finger = np.empty(mask.shape + (3,), np.float32)
         finger[:] = FINGER_RGB
         edge = mask & ~np.roll(mask, 2, axis=0)
         finger[edge] = FINGER_EDGE_RGB
-        finger = np.clip(finger * gain, NOISE_MAX, 255 - NOISE_MAX).astype(np.uint8)
+        finger = expose(finger * gain)
         self._look = _GraspLook(key, base, lifted, lifted_rows, finger, mask,
-                                lifted_rows if held else 0, offset)
+                                lifted_rows if held else 0, offset, margin)
         self._canvas_key = None
         return self._look
+
+    def _wad(self, cloth: str, tex, look: Appearance, held: int, tex_at, rng, gain):
+        """The held layers as one strip, top layer on top: ``(strip, rows, margin)``.
+
+        Each layer squeezed to its cloth's share (``SQUEEZE_PRESS``, the world's compliance),
+        the crease under it as dark as the cloth lets it be (``Appearance.shadow``), the
+        edges between layers and the wad's outline ragged by the cloth's pile, column by
+        column. ``strip[..., 3]`` is 255 where cloth covers the pixel; the strip has
+        ``margin`` rows of loose fibres above and below its ``rows``.
+        """
+        thickness_mm, compliance = _cloth_mm(cloth)
+        squeeze = (1 - SQUEEZE_PRESS * compliance) * rng.uniform(1 - SQUEEZE_JITTER, 1 + SQUEEZE_JITTER, held)
+        bands = [max(2, int(round(thickness_mm * squeeze[j] * PX_PER_MM))) for j in range(held)]
+        rows = int(sum(bands))
+        pile = look.pile_mm * PX_PER_MM
+        margin = int(np.ceil(1.5 * pile))
+        w = self._cw
+        # where each edge lies per column (0 = the wad's top, rows = its bottom), ragged by the pile
+        nominal = np.concatenate([[0.0], np.cumsum(bands)]).astype(np.float32)
+        wiggle = _blur(rng.normal(0.0, 1.0, (held + 1, w)), 2, axes=(1,))
+        wiggle = np.clip(wiggle / max(float(wiggle.std()), 1e-6), -1.5, 1.5)
+        edges = nominal[:, None] + pile * wiggle                        # (held + 1, w)
+        y = (np.arange(rows + 2 * margin, dtype=np.float32) - margin + 0.5)[:, None]
+        layer = np.zeros((len(y), w), np.int64)
+        for j in range(1, held):
+            layer += y >= edges[j][None, :]
+        th, tw = tex.shape[:2]
+        ty, tx = tex_at[:held, 0][layer], tex_at[:held, 1][layer]
+        rr = (ty + np.arange(len(y))[:, None]) % th
+        cc = (tx + np.arange(w)[None, :]) % tw
+        strip = tex[rr, cc].copy()
+        crease = np.zeros(strip.shape[:2], bool)
+        for j in range(1, held + 1):
+            crease |= np.abs(y - edges[j][None, :]) < 1.0
+        strip[crease] *= look.shadow
+        cover = (y >= edges[0][None, :]) & (y < edges[held][None, :])
+        out = np.empty(strip.shape[:2] + (4,), np.uint8)
+        out[..., :3] = expose(strip * gain)
+        out[..., 3] = np.where(cover, 255, 0)
+        return out, rows, margin
 
     def _paint_layer(self, canvas, tex, look: Appearance, top: float, bottom: float, u_edge: float,
                      at) -> None:
@@ -335,6 +421,10 @@ class Renderer:
         self._pad(c, ut, vt + 3, vt + 4, PCB_RGB)
         if look.lifted is not None and state.closed:
             self._paint_lifted(c, state, look, ut, vt)
+            # the rubber lips of both fingertips, on the camera's side, hide the wad's rims
+            lip = int(round(LIP_MM * PX_PER_MM))
+            self._pad(c, ut, vt - lip, vt, PAD_RGB)
+            self._pad(c, ut, vt - gap, vt - gap + lip, PAD_RGB)
         self._paste_finger(c, look, ut, vt - gap - w_px)
         self._pad(c, ut, vt - gap - 2, vt - gap, PAD_RGB)
         self._canvas_key = key
@@ -378,11 +468,13 @@ class Renderer:
         bottom = np.where(cols < ut - pad_len, vt - (ut - pad_len - cols) * slope, float(vt))
         a = np.clip((cols - ut) / drape, 0.0, 1.0)
         bottom = np.where(cols > ut, vt + a * (stack_top - vt), bottom)
-        top = np.round(bottom).astype(np.int64) - rows
-        rr = top[None, :] + np.arange(rows)[:, None]
-        ok = (rr >= 0) & (rr < c.shape[0])
+        m = look.margin
+        top = np.round(bottom).astype(np.int64) - rows - m
+        rr = top[None, :] + np.arange(rows + 2 * m)[:, None]
+        part = strip[:, cols]
+        ok = (rr >= 0) & (rr < c.shape[0]) & (part[..., 3] > 0)
         cc = np.broadcast_to(cols[None, :], rr.shape)
-        c[rr[ok], cc[ok]] = strip[:, cols][ok]
+        c[rr[ok], cc[ok]] = part[..., :3][ok]
 
     def layout(self, state: CameraState) -> dict:
         """Where things are in this state's frames (px, frame coordinates, before the per-frame shake).
@@ -427,11 +519,12 @@ class Renderer:
         return (n % 256).astype(np.uint8)
 
 
-def _cloth_mm(cloth: str) -> float:
-    """A cloth's uncompressed layer thickness (mm), from the world's cloth table."""
+def _cloth_mm(cloth: str) -> tuple[float, float]:
+    """A cloth's uncompressed layer thickness (mm) and compliance, from the world's cloth table."""
     from ..world.cloth import get_cloth
 
-    return float(get_cloth(cloth).thickness_mm)
+    c = get_cloth(cloth)
+    return float(c.thickness_mm), float(c.compliance)
 
 
 def _tile(tex: np.ndarray, ty: int, tx: int, h: int, w: int) -> np.ndarray:
