@@ -25,11 +25,21 @@ Usage (from the repo root)::
     .venv/bin/python bench/paper_comparison.py                    # 3 seeds x 100 trials
     .venv/bin/python bench/paper_comparison.py --seeds 3 4 5 --trials 50 --workers 2
     .venv/bin/python bench/paper_comparison.py --no-image          # the tactile cells only
+
+With ``--root DIR`` each seed's bootstrap sessions and, once its trials are done,
+its records (``DIR/seed<N>.json``) stay in DIR, so seeds can run as separate
+processes (or one can be cut short) and be pooled afterwards; ``--pool DIR``
+prints the tables from every finished seed there without running anything::
+
+    .venv/bin/python bench/paper_comparison.py --seeds 0 --root runs/pc &   # one process a seed
+    .venv/bin/python bench/paper_comparison.py --seeds 1 --root runs/pc &
+    .venv/bin/python bench/paper_comparison.py --pool runs/pc
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -113,10 +123,9 @@ TABLE_I_BANDS = {"recall 0": (0.95, 1.0), "recall 1": (0.95, 1.0), "recall 2": (
 
 
 def bootstrap(seed: int, root: Path):
-    """The station's bootstrap classifier for ``seed``, and its training set."""
+    """The station's bootstrap classifier for ``seed`` and its report."""
     logs, models = root / f"seed{seed}" / "logs", root / f"seed{seed}" / "models"
-    model, report = ensure_model(SimRig(seed=seed + BOOTSTRAP_SEED_OFFSET), logs, models)
-    return model, report, load_dataset(logs, cloth=GRAY).with_baselines()
+    return ensure_model(SimRig(seed=seed + BOOTSTRAP_SEED_OFFSET), logs, models)
 
 
 def image_bootstrap(seed: int, root: Path):
@@ -247,38 +256,82 @@ def main(argv=None) -> int:
     p.add_argument("--no-table-i", action="store_true", help="skip the cross-validation of Table I")
     p.add_argument("--no-image", action="store_true",
                    help="the tactile cells only (no image bootstrap, no image methods)")
+    p.add_argument("--root", type=Path, default=None,
+                   help="keep each seed's bootstrap sessions and its records (seed<N>.json) here "
+                        "(default: a temporary folder)")
+    p.add_argument("--pool", type=Path, default=None, metavar="DIR",
+                   help="run nothing: pool the finished seeds saved in DIR by --root and print the tables")
     args = p.parse_args(argv)
     if args.trials < 1 or args.workers < 1:
         p.error("--trials and --workers must be >= 1")
 
     t0 = time.perf_counter()
-    root = Path(tempfile.mkdtemp(prefix="paper_comparison_"))
+    if args.pool is not None:
+        saved = sorted(args.pool.glob("seed*.json"), key=lambda f: int(f.stem[4:]))
+        if not saved:
+            p.error(f"--pool {args.pool}: no finished seed (seed<N>.json) there")
+        runs = [json.loads(f.read_text()) for f in saved]
+        root = args.pool
+        print(f"pooling {len(runs)} finished seed(s) from {root}: "
+              + ", ".join(f"seed {r['seed']} ({r['trials']} trials, {r['date']})" for r in runs))
+    else:
+        root = args.root or Path(tempfile.mkdtemp(prefix="paper_comparison_"))
+        root.mkdir(parents=True, exist_ok=True)
+        runs = [run_one_seed(seed, root, args) for seed in args.seeds]
+    report(runs, root, args, t0)
+    return 0
+
+
+def run_one_seed(seed: int, root: Path, args) -> dict:
+    """Bootstrap and run one seed; its records are saved as ``root/seed<N>.json`` when done."""
+    t = time.perf_counter()
+    model, report_ = bootstrap(seed, root)
+    print(f"seed {seed}: bootstrap {report_.message} "
+          f"(labels {report_.episodes_per_label}) in {time.perf_counter() - t:.0f} s", flush=True)
+    image_model = None
+    if not args.no_image:
+        t = time.perf_counter()
+        image_model, image_report = image_bootstrap(seed, root)
+        print(f"seed {seed}: image bootstrap {image_report.message} in "
+              f"{time.perf_counter() - t:.0f} s", flush=True)
+    t = time.perf_counter()
+    records, attempts = run_seed(model, seed, args.trials, args.workers, image_model)
+    print(f"seed {seed}: trials in {time.perf_counter() - t:.0f} s", flush=True)
+    run = {"seed": seed, "trials": args.trials, "records": records, "attempts": attempts,
+           "tactile_session": report_.session,
+           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+           "load": [round(v, 1) for v in os.getloadavg()]}
+    (root / f"seed{seed}.json").write_text(json.dumps(run, default=_jsonable))
+    return json.loads((root / f"seed{seed}.json").read_text())   # pooled as --pool reads it
+
+
+def _jsonable(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (set, frozenset)):
+        return sorted(value)
+    return repr(value)
+
+
+def report(runs: list[dict], root: Path, args, t0: float) -> None:
+    """The pooled tables of ``runs`` (one a seed)."""
+    seeds = [r["seed"] for r in runs]
     all_records: list[dict] = []
     all_attempts: list[dict] = []
-    per_seed, datasets = [], []
-    for seed in args.seeds:
-        t = time.perf_counter()
-        model, report, ds = bootstrap(seed, root)
-        datasets.append(ds)
-        print(f"seed {seed}: bootstrap {report.message} "
-              f"(labels {report.episodes_per_label}) in {time.perf_counter() - t:.0f} s", flush=True)
-        image_model = None
-        if not args.no_image:
-            t = time.perf_counter()
-            image_model, image_report = image_bootstrap(seed, root)
-            print(f"seed {seed}: image bootstrap {image_report.message} in "
-                  f"{time.perf_counter() - t:.0f} s", flush=True)
-        t = time.perf_counter()
-        records, attempts = run_seed(model, seed, args.trials, args.workers, image_model)
-        all_attempts += attempts
+    per_seed = []
+    for run in runs:
+        records = run["records"]
+        all_attempts += run["attempts"]
         per_seed.append(rows_by_cell(records))
-        print(f"seed {seed}: trials in {time.perf_counter() - t:.0f} s", flush=True)
         offset = len(all_records)
         all_records += [{**r, "id": offset + i} for i, r in enumerate(records if not offset else records[1:])]
     pooled = rows_by_cell(all_records)
     table, inside, ran = comparison_table(pooled, per_seed)
+    trials = sorted({r["trials"] for r in runs})
     print()
-    print(f"## Tables II and III: {len(args.seeds)} seeds x {args.trials} trials per cell, pooled")
+    print(f"## Tables II and III: {len(seeds)} seeds x {'/'.join(map(str, trials))} trials per cell, pooled")
     print()
     print(table)
     print()
@@ -289,7 +342,11 @@ def main(argv=None) -> int:
     print()
     print(window_confusion(all_attempts))
     if not args.no_table_i:
-        text, problems = table_i(args.seeds, datasets)
+        # Table I from each seed's tactile bootstrap session only (the image bootstrap's episodes
+        # are in the same logs folder)
+        datasets = [load_dataset(root / f"seed{r['seed']}" / "logs" / (r.get("tactile_session") or ""),
+                                 cloth=GRAY).with_baselines() for r in runs]
+        text, problems = table_i(seeds, datasets)
         print()
         print("## Table I: 100-fold episode-grouped CV of each seed's bootstrap training set (tared)")
         print()
@@ -300,9 +357,10 @@ def main(argv=None) -> int:
     print()
     print(f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, load "
           f"{' '.join(f'{v:.1f}' for v in os.getloadavg())} at the end, Python {platform.python_version()}")
-    print(f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; seeds {args.seeds}, "
-          f"{args.trials} trials, {args.workers} worker(s); took {time.perf_counter() - t0:.0f} s")
-    return 0
+    print(f"date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; seeds {seeds}, "
+          f"{'/'.join(map(str, trials))} trials, {args.workers} worker(s); took {time.perf_counter() - t0:.0f} s")
+    for run in runs:
+        print(f"seed {run['seed']}: finished {run['date']}, load {' '.join(map(str, run['load']))}")
 
 
 if __name__ == "__main__":
