@@ -216,7 +216,8 @@ def test_frames_that_cannot_be_written_pause_the_run_and_are_written_on_continue
     eng.close()
 
 
-def test_the_image_precision_option_reaches_the_loaded_model_and_is_said_in_one_line(trained, tmp_path):
+def test_the_image_precision_option_reaches_the_loaded_model_and_is_said_in_one_line(trained, tmp_path,
+                                                                                      monkeypatch):
     """``--image-precision``: bf16 when the model's check frames agree with float32, said at start."""
     from station.cli import build_parser
     from station.headless import _image_model
@@ -224,6 +225,13 @@ def test_the_image_precision_option_reaches_the_loaded_model_and_is_said_in_one_
     from station.study import _study_image_model
 
     _, _, _, image_model, _ = trained
+    # the check on the frames this tiny model is sure of: on a near-tie (top two logits within
+    # bf16's rounding) the class may flip, and with 24 check frames none may (1/32 of them)
+    frames, logits = image_model.check
+    top2 = np.sort(logits, axis=1)[:, -2:]
+    sure = (top2[:, 1] - top2[:, 0]) > 0.1
+    assert sure.sum() >= 8
+    monkeypatch.setattr(image_model, "check", (frames[sure], logits[sure]))
     path = image_model.save(tmp_path / "image.safetensors")
     said = []
     model = _image_model(SimRig(seed=1), [RANDOM_IMAGE], path, tmp_path, tmp_path, None, said.append,
