@@ -25,6 +25,7 @@ Usage (from the repo root)::
     .venv/bin/python bench/paper_comparison.py                    # 3 seeds x 100 trials
     .venv/bin/python bench/paper_comparison.py --seeds 3 4 5 --trials 50 --workers 2
     .venv/bin/python bench/paper_comparison.py --no-image          # the tactile cells only
+    .venv/bin/python bench/paper_comparison.py --image-only        # the image cells only
 
 With ``--root DIR`` each seed's bootstrap sessions and, once its trials are done,
 its records (``DIR/seed<N>.json``) stay in DIR, so seeds can run as separate
@@ -135,12 +136,14 @@ def image_bootstrap(seed: int, root: Path):
 
 
 def run_seed(model, seed: int, trials: int, workers: int,
-             image_model=None) -> tuple[list[dict], list[dict]]:
+             image_model=None, image_only: bool = False) -> tuple[list[dict], list[dict]]:
     """Trial records of the paper's plan for one seed (gray: every method; unseen: the feedback
     methods; without ``image_model`` the tactile methods only), and the attempts of those trials
     with their sealed fields opened (see ``opened_attempts``)."""
     if image_model is None:
         plan = [([GRAY], list(TACTILE_METHODS)), (list(UNSEEN), [FEEDBACK_TACTILE])]
+    elif image_only:
+        plan = [([GRAY], [RANDOM_IMAGE, FEEDBACK_IMAGE]), (list(UNSEEN), [FEEDBACK_IMAGE])]
     else:
         plan = [([GRAY], list(METHODS)), (list(UNSEEN), [FEEDBACK_IMAGE, FEEDBACK_TACTILE])]
     records: list[dict] = []
@@ -256,6 +259,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-table-i", action="store_true", help="skip the cross-validation of Table I")
     p.add_argument("--no-image", action="store_true",
                    help="the tactile cells only (no image bootstrap, no image methods)")
+    p.add_argument("--image-only", action="store_true",
+                   help="the 8 image cells only (the tactile ones then show \"not run\")")
     p.add_argument("--root", type=Path, default=None,
                    help="keep each seed's bootstrap sessions and its records (seed<N>.json) here "
                         "(default: a temporary folder)")
@@ -264,6 +269,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.trials < 1 or args.workers < 1:
         p.error("--trials and --workers must be >= 1")
+    if args.image_only and args.no_image:
+        p.error("--image-only and --no-image exclude each other")
 
     t0 = time.perf_counter()
     if args.pool is not None:
@@ -295,7 +302,7 @@ def run_one_seed(seed: int, root: Path, args) -> dict:
         print(f"seed {seed}: image bootstrap {image_report.message} in "
               f"{time.perf_counter() - t:.0f} s", flush=True)
     t = time.perf_counter()
-    records, attempts = run_seed(model, seed, args.trials, args.workers, image_model)
+    records, attempts = run_seed(model, seed, args.trials, args.workers, image_model, args.image_only)
     print(f"seed {seed}: trials in {time.perf_counter() - t:.0f} s", flush=True)
     run = {"seed": seed, "trials": args.trials, "records": records, "attempts": attempts,
            "tactile_session": report_.session,
