@@ -528,13 +528,19 @@ def _summary(logs: Path) -> dict:
             "episodes": (data.get("episodes") or {}).get("total"), "trials": data.get("trials")}
 
 
-def slope_mb_per_h(samples: list[dict], proc: str) -> float | None:
-    """Least-squares slope of ``proc``'s RSS over the last 3/4 of the run, in MB per hour."""
+def slope_mb_per_h(samples: list[dict], proc: str, floor_s: float | None = None) -> float | None:
+    """Least-squares slope of ``proc``'s RSS over the last 3/4 of the run, in MB per hour; with
+    ``floor_s``, of the lowest RSS in each ``floor_s`` (a trend under the camera's backlog swings)."""
     pts = [(s["t_s"], s[proc]["rss_mb"]) for s in samples if s.get(proc)]
     if len(pts) < 3:
         return None
     start = pts[-1][0] / 4
     pts = [p for p in pts if p[0] >= start]
+    if floor_s:
+        bins: dict[int, list] = {}
+        for t, rss in pts:
+            bins.setdefault(int((t - start) // floor_s), []).append((t, rss))
+        pts = [(sum(t for t, _ in b) / len(b), min(r for _, r in b)) for b in bins.values()]
     if len(pts) < 3:
         return None
     n = len(pts)
@@ -558,8 +564,10 @@ def verdict(r: dict) -> list[dict]:
     for proc in ("daemons", "station"):
         slope = slope_mb_per_h(samples, proc)
         rss = [s[proc]["rss_mb"] for s in samples if s.get(proc)]
+        floor = slope_mb_per_h(samples, proc, floor_s=300)
         fig = (f"{rss[0]:.1f} -> {max(rss):.1f} (max) -> {rss[-1]:.1f} MB; slope over the last 3/4 "
-               + ("n/a" if slope is None else f"{slope:+.1f} MB/h")) if rss else "no sample"
+               + ("n/a" if slope is None else f"{slope:+.1f} MB/h")
+               + ("" if floor is None else f" (of each 5 min's lowest: {floor:+.1f} MB/h)")) if rss else "no sample"
         check(f"{proc} memory flat (|slope| <= {FLAT_MB_PER_H:g} MB/h)", fig,
               (slope is not None and abs(slope) <= FLAT_MB_PER_H) if long_enough else None)
         fds = [s[proc]["fds"] for s in samples if s.get(proc)]
