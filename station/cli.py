@@ -67,12 +67,18 @@ def _require_station(ui: bool = True) -> None:
                              f"pip install -e '.[{EXTRA_OF[top]}]'")
 
 
-def _launch(fn: str, args) -> int:
-    _require_station()
+def _station_module(name: str):
+    """The station module ``name`` (None when this build lacks it), for a process that runs the
+    station: from here on its freed frames and kNN blocks go back to the system (station.memory)."""
     from station.memory import start_returning_free_memory
 
-    start_returning_free_memory()   # freed frames and kNN blocks back to the system, not kept in arenas
-    launch = _optional("station.launch")
+    start_returning_free_memory()
+    return _optional(name)
+
+
+def _launch(fn: str, args) -> int:
+    _require_station()
+    launch = _station_module("station.launch")
     if launch is None:
         print("singulate: the operator station is not part of this build", file=sys.stderr)
         return 2
@@ -84,10 +90,7 @@ def _run_station(args) -> int:
     headless = study or getattr(args, "headless", False)
     _require_station(ui=not headless)
     if headless:
-        from station.memory import start_returning_free_memory
-
-        start_returning_free_memory()   # as _launch
-        mod = _optional("station.study" if study else "station.headless")
+        mod = _station_module("station.study" if study else "station.headless")
         if mod is None:
             print("singulate station: headless runs are not part of this build", file=sys.stderr)
             return 2

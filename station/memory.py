@@ -20,6 +20,7 @@ reuse in between. ``singulate station`` and ``demo`` start the trimming thread.
 from __future__ import annotations
 
 import ctypes
+import functools
 import platform
 import threading
 import time
@@ -27,13 +28,20 @@ import time
 TRIM_EVERY_S = 10.0
 
 
+@functools.cache
 def _libc():
+    """glibc, its functions' types set once (this runs every few seconds); None off glibc."""
     if platform.libc_ver()[0] != "glibc":
         return None
     try:
-        return ctypes.CDLL(None)
+        libc = ctypes.CDLL(None)
     except OSError:
         return None
+    if hasattr(libc, "malloc_trim"):
+        libc.malloc_trim.argtypes = (ctypes.c_size_t,)
+    if hasattr(libc, "mallinfo2"):
+        libc.mallinfo2.restype = _MallInfo2
+    return libc
 
 
 def return_free_memory() -> bool:
@@ -41,7 +49,6 @@ def return_free_memory() -> bool:
     libc = _libc()
     if libc is None or not hasattr(libc, "malloc_trim"):
         return False
-    libc.malloc_trim.argtypes = (ctypes.c_size_t,)
     libc.malloc_trim(0)
     return True
 
@@ -72,6 +79,5 @@ def malloc_figures() -> dict | None:
     libc = _libc()
     if libc is None or not hasattr(libc, "mallinfo2"):
         return None
-    libc.mallinfo2.restype = _MallInfo2
     m = libc.mallinfo2()
     return {"arena": m.arena, "mmap": m.hblkhd, "in_use": m.uordblks, "free": m.fordblks}
