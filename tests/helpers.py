@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -14,6 +15,12 @@ from hw_daemons.ports import free_base_port, free_port  # noqa: F401  (tests imp
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 REAL_DATA = SHARED / "data" / "reskin_indentation_real.npz"
+
+
+def shows_number(text: str, number: str) -> bool:
+    """Whether ``text`` holds ``number`` as a whole number, not as digits inside another
+    (a timestamp's ...10.2371 holds "0.237"): how a blinding test looks for a height."""
+    return re.search(rf"(?<![\d.]){re.escape(number)}(?![\d])", text) is not None
 
 
 def write_sim_config(path: Path, base_port: int, speed: float = 1.0, seed: int = 0, extra: str = "") -> Path:

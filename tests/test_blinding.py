@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import random
-import re
 import subprocess
 import sys
 from collections import Counter
@@ -22,7 +21,7 @@ from analysis.session_state import fold_session
 from station.engine import Engine
 from station.experiments import run_experiment
 from station.policies import TACTILE_METHODS
-from tests.helpers import REPO
+from tests.helpers import REPO, shows_number
 from tests.test_engine_fakes import FakeModel, FakeRig
 
 
@@ -43,8 +42,7 @@ def _names_and_heights(text: str, heights, mm: bool = False) -> list[str]:
     found = [m for m in TACTILE_METHODS if m in text]
     for h in heights:
         for shown in (repr(h),) + ((f"{h * 1000:.1f}",) if mm else ()):
-            # a whole number, not digits inside another (a timestamp's ...10.2371 holds "0.237")
-            if re.search(rf"(?<![\d.]){re.escape(shown)}(?![\d])", text):
+            if shows_number(text, shown):
                 found.append(shown)
     return found
 

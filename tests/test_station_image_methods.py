@@ -26,6 +26,7 @@ from hw_daemons.config import load_config
 from station.engine import Engine
 from station.experiments import run_experiment
 from station.rig_sim import SimRig
+from tests.helpers import shows_number
 
 # one epoch on two frames an episode: the test needs a trained model, not a good one
 TINY = replace(SMALL, epochs=1, batch=8, val_fraction=0.0, threads=1)
@@ -92,8 +93,10 @@ def test_an_image_method_trial_runs_end_to_end_blinded_and_the_results_include_i
     assert sealing.verify_experiment(exp) == ("verified", [])
     heights = {repr(a["height_m"]) for t in state.trials for a in t.attempts}
     for text, shown, view in before_outcome:
-        for secret in METHODS + ("image", "tactile", "height_m", "n_frames") + tuple(heights):
+        for secret in METHODS + ("image", "tactile", "height_m", "n_frames"):
             assert secret not in text, secret
+        for height in heights:
+            assert not shows_number(text, height), height
         assert not any(m in shown for m in METHODS)
         # an image window counts ~22 frames, a tactile one ~180 readings: no votes while sealed
         assert all(a.height_m is None and a.counts == () for a in view.attempts)
