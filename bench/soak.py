@@ -43,6 +43,7 @@ Figures: docs/reliability.md, "Soak", and docs/benchmarks.md.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import platform
@@ -191,10 +192,21 @@ class _StationWatch:
             "threads": sorted(t.name for t in threading.enumerate()),
             "torch_imported": "torch" in sys.modules,
             "malloc": _mallinfo(),
+            "camera_held": self._camera_held(),
+            # full collections: garbage in reference cycles is freed only by these
+            "gc_full_collections": gc.get_stats()[2]["collections"],
         }
         tmp = self.path.with_suffix(".tmp")
         tmp.write_text(json.dumps(state))
         os.replace(tmp, self.path)
+
+
+    def _camera_held(self) -> dict | None:
+        """Frames in the station's camera buffer and their MB (None without a camera)."""
+        if self.rig.camera is None:
+            return None
+        n, size = self.rig.camera.held()
+        return {"frames": n, "mb": round(size / 2**20, 1)}
 
 
 def _mallinfo() -> dict | None:
@@ -466,7 +478,8 @@ def _sample(t0, prev, daemons_pid, station_pid, work, hb, tail) -> dict:
     beats = hb.snapshot()
     s["station_status"] = {k: st.get(k) for k in ("readings_received", "readings_missed", "messages_missed",
                                                    "malformed", "recorder_alive", "not_alive", "skin_index",
-                                                   "phase", "errors", "malloc")}
+                                                   "phase", "errors", "malloc", "camera_held",
+                                                   "gc_full_collections")}
     s["published"] = (beats.get("reskin", {}).get("last") or {}).get("index")
     s["hb_missed"] = sum(d["missed"] for d in beats.values())
     s["hb_late"] = sum(d["late"] for d in beats.values())
@@ -652,6 +665,20 @@ def report(r: dict) -> str:
         lines.append("station malloc (mallinfo2) over the last 3/4: "
                      + ", ".join(f"{k} {min(m[k] for m in malloc):.1f}..{max(m[k] for m in malloc):.1f}"
                                  for k in ("arena", "free", "in_use", "mmap")) + " MB")
+    status = [s.get("station_status") or {} for s in r["samples"]]
+    in_use = [(s["t_s"], st["malloc"]["in_use"]) for s, st in zip(r["samples"], status) if st.get("malloc")]
+    if in_use and in_use[-1][0] - in_use[0][0] >= 1200:
+        first = min(m for t, m in in_use if t < in_use[0][0] + 600)
+        last = min(m for t, m in in_use if t > in_use[-1][0] - 600)
+        lines.append(f"station malloc in use, lowest of the first 10 sampled minutes {first:.1f} MB, "
+                     f"of the last 10 {last:.1f} MB")
+    held = [st["camera_held"] for st in status if st.get("camera_held")]
+    if held:
+        lines.append("station camera buffer: " + ", ".join(
+            f"{k} {min(h[k] for h in held):g}..{max(h[k] for h in held):g}" for k in ("frames", "mb")))
+    full = [st["gc_full_collections"] for st in status if "gc_full_collections" in st]
+    if full:
+        lines.append(f"station full garbage collections: {full[-1] - full[0]} in the run")
     drops = (r["samples"][-1]["daemon_drops"] if r["samples"] else {})
     lines.append("daemon-side drops (heartbeat 'drops', the daemon's own count): "
                  + ", ".join(f"{n} {d}" for n, d in sorted(drops.items())))

@@ -228,8 +228,13 @@ class Engine:
         return written.get("ref")
 
     def close(self) -> None:
-        """Close the log (if it has ``close``); the rig and its control are the caller's."""
+        """Close the log (if it has ``close``) and let go of the classifiers; the rig and its
+        control are the caller's."""
         self.experiments.detach()
+        # The session's parts refer to each other (callbacks), so only the cycle collector frees
+        # them, which a long-lived process runs rarely: a closed session kept its classifier
+        # (~20 MB) until then, one more per session (docs/reliability.md "Soak").
+        self.model = self.image_model = None
         close = getattr(self.log, "close", None)
         if close:
             close()

@@ -362,6 +362,11 @@ class FrameRecorder(_StreamBuffer):
     def _forget(self, batch) -> None:
         self._n -= len(batch.t_mono)
 
+    def held(self) -> tuple[int, int]:
+        """Frames in the buffer now and their bytes (what the camera costs this process)."""
+        with self._cond:
+            return self._n, sum(b.frames.nbytes for b in self._batches)
+
     required = ("frame", "t_mono")
 
     def _feed_arrays(self, a: dict, first_index: int | None) -> None:

@@ -54,3 +54,35 @@ def test_the_trimming_thread_runs_beside_the_station():
 
     thread = start_returning_free_memory(every_s=0.01)
     assert thread is not None and thread.daemon and thread.is_alive()
+
+
+def test_a_closed_session_frees_its_classifier_without_waiting_for_the_cycle_collector(tmp_path, monkeypatch):
+    # A session's parts refer to each other (callbacks), so only the cycle collector frees them;
+    # in a long-lived station CPython runs a full collection rarely, and the soak's station kept
+    # each past experiment's classifier (~19 MB) until one ran (docs/reliability.md "Soak").
+    import gc
+    import weakref
+
+    import numpy as np
+
+    import analysis.classifier as classifier
+    from hw_daemons.config import load_config
+    from station.headless import run_headless
+    from station.policies import FEEDBACK_TACTILE
+    from tests.test_engine_fakes import FakeRig
+
+    rng = np.random.default_rng(0)
+    classifier.fit_model(rng.normal(size=(40, 15)), np.repeat([0, 1, 2, 3], 10)).save(tmp_path / "x.skops")
+    loaded = []
+    load = classifier.load_model
+    monkeypatch.setattr(classifier, "load_model", lambda path: loaded.append(load(path)) or loaded[-1])
+    gc.collect()
+    gc.disable()      # as between the rare full collections of a long-lived process
+    try:
+        run_headless(load_config(None), methods=[FEEDBACK_TACTILE], trials_per_method=1, seed=0,
+                     auto_judge=True, rig=FakeRig(), logs_dir=tmp_path / "logs", models_dir=tmp_path,
+                     model_path=tmp_path / "x.skops", say=lambda line: None)
+        model = weakref.ref(loaded.pop())
+        assert model() is None, "the closed session's classifier is still in memory"
+    finally:
+        gc.enable()
