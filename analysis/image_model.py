@@ -376,13 +376,15 @@ class WindowDecider:
     latency). One window per decider; ``close()`` (or ``decide``) ends the worker.
     """
 
+    STALL_SLICE_S = 1.0
+
     def __init__(self, model: ImageModel, max_batch: int = 4):
         self.model, self.max_batch = model, int(max_batch)
         self._pending: list[tuple[np.ndarray, float]] = []
         self._done: list[tuple[np.ndarray, np.ndarray]] = []   # (times, predictions) per batch
         self._cv = threading.Condition()
         self._closed = False
-        self._busy = False
+        self._busy = 0                 # frames in the batch being classified
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._work, name="image-window", daemon=True)
         self._thread.start()
@@ -410,7 +412,7 @@ class WindowDecider:
                     return
                 take = self._pending[:self.max_batch]
                 del self._pending[:self.max_batch]
-                self._busy = True
+                self._busy = len(take)
             try:
                 pred = self.model.predict(np.stack([f for f, _ in take]))
             except BaseException as exc:  # handed to decide()
@@ -419,22 +421,35 @@ class WindowDecider:
             with self._cv:
                 if pred is not None:
                     self._done.append((np.array([t for _, t in take]), pred))
-                self._busy = False
+                self._busy = 0
                 self._cv.notify_all()
 
     def decide(self, t0: float | None = None, t1: float | None = None,
                timeout: float | None = None) -> Decision:
         """The mode over the window's frames (``t0 <= t < t1``; every frame added when not given),
-        once all are classified; ``TimeoutError`` after ``timeout`` s."""
-        deadline = None if timeout is None else time.monotonic() + timeout
+        once all are classified.
+
+        ``TimeoutError`` when no batch was classified for ``timeout`` s: a classifier that is slow
+        (a loaded machine, float32 on a small CPU) is waited for as long as it keeps classifying,
+        and only a stuck one gives up. The stall is counted in slices of at most ``STALL_SLICE_S``,
+        each counting no more than its length, so time the process did not run (stopped with
+        SIGSTOP, the machine suspended) is not taken for a stuck classifier."""
+        stalled = 0.0
         with self._cv:
             self._closed = True
             self._cv.notify_all()
+            done = len(self._done)
             while (self._pending or self._busy) and self.error is None:
-                left = None if deadline is None else deadline - time.monotonic()
-                if left is not None and left <= 0:
-                    raise TimeoutError(f"{len(self._pending)} frames still unclassified")
-                self._cv.wait(left)
+                if timeout is not None and stalled >= timeout:
+                    raise TimeoutError(f"no frame classified for {timeout:g} s "
+                                       f"({len(self._pending) + self._busy} frames waiting)")
+                step = self.STALL_SLICE_S if timeout is None else min(self.STALL_SLICE_S, timeout - stalled)
+                t = time.monotonic()
+                self._cv.wait(step)
+                if len(self._done) != done:
+                    done, stalled = len(self._done), 0.0
+                else:
+                    stalled += min(time.monotonic() - t, step)
             if self.error is not None:
                 raise self.error
             times = np.concatenate([t for t, _ in self._done]) if self._done else np.empty(0)

@@ -146,19 +146,28 @@ def window_decision(model, readings: Readings, baseline: Readings | None = None
     return int(d.mode), [int(p) for p in d.predictions], tuple(int(c) for c in d.counts)
 
 
+#: How long the image classifier may go without classifying a frame before the attempt is
+#: given up (``WindowDecider.decide``'s timeout: time without progress, not the window's length).
+IMAGE_STALL_S = 30.0
+
+
 def image_window_decision(decider, window: Readings) -> tuple[int, list[int], tuple[int, ...]]:
     """The image model's decision over the camera frames of ``window`` (a ``WindowDecider`` fed
     while it was recorded): the mode over every frame with ``t_start <= t < t_end``.
 
     Raises ``RigUnavailable("camera", ...)`` when the window holds no frame (the camera is not
-    streaming): the run pauses until it is back and the grasp is redone."""
+    streaming), and ``RigUnavailable("image classifier", ...)`` when the classifier is stuck (no
+    frame classified for ``IMAGE_STALL_S``; a slow one is waited for): either way the run pauses
+    and continuing redoes the grasp, since the window was not decided."""
     try:
-        d = decider.decide(window.t_start, window.t_end, timeout=30.0)
+        d = decider.decide(window.t_start, window.t_end, timeout=IMAGE_STALL_S)
     except ValueError:
         raise RigUnavailable("camera", "no camera frames in the decision window "
                                        "(is the camera daemon streaming?)") from None
     except TimeoutError as exc:
-        raise EngineError(f"the image classifier cannot decide this attempt: {exc}") from None
+        decider.close()
+        raise RigUnavailable(IMAGE_SENSOR + " classifier",
+                             f"the window was not decided: {exc}; continuing redoes the grasp") from None
     return int(d.mode), [int(p) for p in d.predictions], tuple(int(c) for c in d.counts)
 
 

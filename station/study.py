@@ -22,6 +22,7 @@ from typing import Callable, Sequence
 from analysis.allocation import study_key
 from analysis.logs import MemoryLog
 from station.engine import Engine, config_dict
+from station.events import AttemptMade, Paused
 from station.experiments import run_experiment
 from station.options import experiment_options, normalize, session_options
 from analysis.vocabulary import FEEDBACK, IMAGE, METHODS
@@ -137,6 +138,9 @@ def run_condition(model, cloth: str, k: int, methods: Sequence[str], trials_per_
     engine = Engine(rig, _memory_log(cloth, config), config=config, model=model,
                     image_model=image_model, seed=seed)
     trials = engine.experiments
+    pauses = _ContinuePauses(engine)
+    engine.subscribe(pauses)              # its attempts
+    engine.control.subscribe(pauses)      # the robot's pauses
     # a study has no operator to blind: its key comes from its seed, so it is reproducible
     trials.start_experiment(k, cloth, methods, trials_per_method, seed=seed,
                             experiment_id=f"{cloth}-k{k}-s{seed}", key=study_key(seed))
@@ -148,6 +152,27 @@ def run_condition(model, cloth: str, k: int, methods: Sequence[str], trials_per_
                    after=lambda view, method, answer: tick and tick(f"{cloth} k={k}"))
     records = [r for r in engine.log.records if r["type"] != "session"]
     return records, rig.clock.now(), time.process_time() - c0
+
+
+class _ContinuePauses:
+    """A study has no operator to press continue. On its simulated rig a run pauses only when a
+    step could not finish (e.g. the image classifier stalled): continue at once, which redoes
+    the grasp; after ``limit`` pauses with no attempt in between, abort the trial instead."""
+
+    def __init__(self, engine, limit: int = 3):
+        self.engine, self.limit, self.in_a_row = engine, limit, 0
+
+    def __call__(self, event) -> None:
+        if isinstance(event, AttemptMade):
+            self.in_a_row = 0
+        elif isinstance(event, Paused):
+            self.in_a_row += 1
+            if self.in_a_row > self.limit:
+                self.in_a_row = 0
+                self.engine.experiments.abort_trial(f"{event.source}: {event.message} "
+                                                    f"({self.limit} times)")
+            else:
+                self.engine.control.continue_run()
 
 
 def _memory_log(cloth: str, config) -> MemoryLog:
