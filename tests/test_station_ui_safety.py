@@ -13,7 +13,9 @@ def banner_text(app) -> str:
 
 
 async def test_abort_key_aborts_a_running_trial_and_logs_it(tmp_path):
-    engine = fake_engine(tmp_path, step_delay=0.05)
+    # slow steps, so a loaded machine's test loop sees the trial running (0.05 s a step let a
+    # whole trial pass between two looks under load 15); an abort cuts the step short anyway
+    engine = fake_engine(tmp_path, step_delay=0.5)
     app = station(engine)
     async with app.run_test(size=SIZE) as pilot:
         await start_experiment(pilot, app, trials_per_method=1)
@@ -24,6 +26,7 @@ async def test_abort_key_aborts_a_running_trial_and_logs_it(tmp_path):
         await screen_shown(pilot, app, "ConfirmScreen")
         await pilot.press("y")
         await robot_idle(pilot, app)
+        engine.steps.rig.step_delay = 0.05
         (rec,) = records(engine, "trial_aborted")
         assert "operator" in rec["reason"]
         assert records(engine, "outcome") == []
