@@ -6,16 +6,22 @@ pickle: ``frame`` (n, h, w, 3) uint8 RGB and ``t_mono`` (n,) float64), and the
 record that owns them (an ``episode``, an ``attempt``) carries a reference::
 
     "frames": {"file": "frames/<name>.npz", "n": 8, "shape": [360, 360, 3], "sha256": "...",
-               "crop": {"side": 360, "of": [480, 640]}}
+               "crop": {"side": 360, "of": [480, 640], "origin": [140, 60]}}
 
 What is stored is the writer's choice (the station's: ``[daemons.camera]
 record_crop`` and ``record_compress``); readers get whatever was stored, so
-old files read as before. ``crop=360`` keeps the square around the frame's
-centre that the image classifier crops anyway (``analysis.image_model``: the
-paper's 360 x 360 around the sensor): 0.42 of a 640 x 480 frame, and the
-classifier's input from it is the same picture. ``compress=True`` deflates
-the file (level 1): a camera's noisy frames shrink only to ~0.6 of their size,
-at a CPU cost between two grasps, so it is off by default.
+old files read as before. ``crop=360`` keeps the square around the sensor
+that the image classifier crops anyway (``analysis.image_model``: the paper's
+360 x 360 around the sensor; ``centre``, default the frame's centre): 0.42 of a
+640 x 480 frame. ``origin`` is the (u, v) pixel of the camera's frame at the
+stored crop's top-left corner (a crop written before it was recorded was
+centred). Training and evaluation read the classifier's own square out of
+what was stored (``load_frame_set(square=...)``, :func:`classifier_square`):
+the same pixels it crops from a live frame, wherever the sensor is, or a
+one-line :class:`CropError` naming the file and the centre when the stored
+frames do not hold that square. ``compress=True`` deflates the file (level
+1): a camera's noisy frames shrink only to ~0.6 of their size, at a CPU cost
+between two grasps, so it is off by default.
 
 An attempt's frames show the gripper's height, so while its trial is sealed
 they are too: ``write_frames(..., seal=(secret, label))`` encrypts the file
@@ -45,8 +51,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FRAMES_DIR", "FramesError", "write_frames", "read_frames", "orphans",
-           "FrameSet", "load_frame_set"]
+__all__ = ["FRAMES_DIR", "FramesError", "CropError", "write_frames", "read_frames", "orphans",
+           "FrameSet", "load_frame_set", "centre_square", "classifier_square", "stored_origin"]
 
 FRAMES_DIR = "frames"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,120}$")
@@ -58,6 +64,11 @@ MIN_CROP = 16
 
 class FramesError(Exception):
     """A frames file cannot be written or read as its reference says; one line for the operator."""
+
+
+class CropError(FramesError):
+    """The stored frames do not hold the square the image classifier crops (a setting mismatch,
+    not a damaged file: reading refuses rather than leave the episode out)."""
 
 
 def _sha256(path: Path) -> str:
@@ -76,12 +87,52 @@ def centre_square(frames: np.ndarray, side: int, centre: tuple[int, int] | None 
     """The ``side`` x ``side`` square of (n, h, w, 3) frames around ``centre`` (u, v; default the
     frame's centre), moved inside the frame; a frame smaller than ``side`` gives its shorter side.
     The image classifier's crop (``analysis.image_model.prepare_frames``) is this one."""
-    n, h, w = frames.shape[:3]
-    side = min(int(side), h, w)
-    cu, cv = (w // 2, h // 2) if centre is None else centre
-    left = int(np.clip(cu - side // 2, 0, w - side))
-    top = int(np.clip(cv - side // 2, 0, h - side))
+    left, top, side = _square(frames.shape[1], frames.shape[2], side, centre)
     return frames[:, top:top + side, left:left + side]
+
+
+def _square(h: int, w: int, side: int, centre) -> tuple[int, int, int]:
+    """(left, top, side) of ``centre_square`` in an h x w frame."""
+    side = min(int(side), h, w)
+    cu, cv = (w // 2, h // 2) if centre is None else (int(centre[0]), int(centre[1]))
+    return int(np.clip(cu - side // 2, 0, w - side)), int(np.clip(cv - side // 2, 0, h - side)), side
+
+
+def stored_origin(ref: dict, where: str = "frames") -> tuple[int, int, int, int]:
+    """Where a reference's stored frames sit in the camera's frame: ``(u0, v0, h, w)``, the (u, v)
+    of their top-left pixel and the whole frame's size. Whole frames: (0, 0, their size); a crop
+    without ``origin`` (written before it was recorded) was the square around the frame's centre."""
+    crop = ref.get("crop")
+    h, w = (int(d) for d in ref["shape"][:2])
+    if crop is None:
+        return 0, 0, h, w
+    try:
+        fh, fw = (int(d) for d in crop["of"])
+        if "origin" in crop:
+            u0, v0 = (int(d) for d in crop["origin"])
+        else:
+            u0, v0, _ = _square(fh, fw, int(crop["side"]), None)
+    except (KeyError, TypeError, ValueError):
+        raise FramesError(f"{where}: frames crop {crop!r} is not {{side, of: [h, w], origin: [u, v]}}") from None
+    return u0, v0, fh, fw
+
+
+def classifier_square(frames: np.ndarray, ref: dict, side: int, centre: tuple[int, int] | None = None,
+                      where: str = "frames") -> np.ndarray:
+    """The image classifier's square (``centre_square(whole, side, centre)``, ``centre`` in the
+    camera frame's pixels) out of frames stored as ``ref`` says (a whole frame, or a crop and its
+    origin): the same pixels it crops from a live frame. Raises :class:`CropError` naming
+    ``where`` and the centre when the stored frames do not hold the whole square."""
+    u0, v0, fh, fw = stored_origin(ref, where)
+    left, top, side = _square(fh, fw, side, centre)
+    h, w = frames.shape[1:3]
+    if not (u0 <= left and left + side <= u0 + w and v0 <= top and top + side <= v0 + h):
+        around = "the frame's centre" if centre is None else f"centre ({int(centre[0])}, {int(centre[1])})"
+        raise CropError(f"{where}: the image classifier's {side} px square around {around} "
+                        f"(u {left}..{left + side}, v {top}..{top + side}) is not inside the stored "
+                        f"{w} x {h} px crop at ({u0}, {v0}) of the {fw} x {fh} frame: record whole frames "
+                        "([daemons.camera] record_crop = 0) or around the sensor")
+    return frames[:, top - v0:top - v0 + side, left - u0:left - u0 + side]
 
 
 def _savez(f, frames: np.ndarray, t_mono: np.ndarray, compress: bool) -> None:
@@ -97,7 +148,7 @@ def _savez(f, frames: np.ndarray, t_mono: np.ndarray, compress: bool) -> None:
 
 def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.ndarray,
                  name: str | None = None, seal: tuple[str, str] | None = None,
-                 crop: int = 0, compress: bool = False) -> dict:
+                 crop: int = 0, centre: tuple[int, int] | None = None, compress: bool = False) -> dict:
     """Write frames durably beside the session's log; returns the reference for the record.
 
     Parameters
@@ -113,8 +164,10 @@ def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.
         Encrypt the file with a trial's secret (``label`` names the attempt, e.g.
         ``frames|<trial>|<n>``): an attempt's frames while its trial is sealed.
     crop : int
-        Keep only the ``crop`` x ``crop`` square around each frame's centre (``centre_square``;
-        the reference says ``"crop": {"side", "of"}``); 0 keeps the whole frame.
+        Keep only the ``crop`` x ``crop`` square around ``centre`` (``centre_square``; the
+        reference says ``"crop": {"side", "of", "origin"}``); 0 keeps the whole frame.
+    centre : (u, v), optional
+        The sensor's pixel in the camera's frame (default: the frame's centre).
     compress : bool
         Deflate the npz (level 1).
     """
@@ -130,7 +183,8 @@ def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.
         raise FramesError(f"frames crop {crop} px: must be 0 (the whole frame) or >= {MIN_CROP}")
     whole = [int(s) for s in frames.shape[1:3]]
     if crop:
-        frames = np.ascontiguousarray(centre_square(frames, crop))
+        left, top, _ = _square(whole[0], whole[1], crop, centre)
+        frames = np.ascontiguousarray(centre_square(frames, crop, centre))
     name = name or f"f-{uuid.uuid4().hex[:16]}"
     if not _NAME.match(name):
         raise FramesError(f"frames file name {name!r} must be letters, digits, '.', '_' or '-'")
@@ -165,7 +219,7 @@ def write_frames(session_dir: str | os.PathLike, frames: np.ndarray, t_mono: np.
     ref = {"file": f"{FRAMES_DIR}/{final.name}", "n": int(frames.shape[0]),
            "shape": [int(s) for s in frames.shape[1:]], "sha256": digest}
     if crop:
-        ref["crop"] = {"side": int(frames.shape[1]), "of": whole}
+        ref["crop"] = {"side": int(frames.shape[1]), "of": whole, "origin": [left, top]}
     if seal is not None:
         ref.update(sealed=True, label=seal[1])
     return ref
@@ -279,14 +333,18 @@ class FrameSet:
 
 
 def load_frame_set(logs_dir: str | os.PathLike, cloth: str | None = None, every: int = 1,
-                   prepare=None) -> FrameSet:
+                   prepare=None, square: tuple[int, tuple[int, int] | None] | None = None) -> FrameSet:
     """Every labelled, kept episode in ``logs_dir`` that has frames (``cloth``: only that cloth's).
 
     ``every`` keeps every n-th frame of an episode (neighbouring frames of a
-    still grasp are nearly the same picture). ``prepare(frames) -> array`` is
-    applied to each episode's frames as they are read (e.g. the image model's
-    crop and resize), so a large set never sits in memory at full size.
-    Raises ``FramesError`` when no episode has frames.
+    still grasp are nearly the same picture). ``square=(side, centre)`` cuts
+    the image classifier's square around ``centre`` (camera-frame pixels; None:
+    the frame's centre) out of each episode's stored frames
+    (:func:`classifier_square`: translated into a stored crop's coordinates,
+    :class:`CropError` when it is not inside). ``prepare(frames) -> array`` is
+    then applied to each episode's frames as they are read (e.g. the image
+    model's resize: ``analysis.image_model.load_frames``), so a large set never
+    sits in memory at full size. Raises ``FramesError`` when no episode has frames.
     """
     from analysis.logs import read_logs
 
@@ -306,6 +364,9 @@ def load_frame_set(logs_dir: str | os.PathLike, cloth: str | None = None, every:
         except FramesError as exc:
             problems.append(f"episode {ep.key}: {exc}")
             continue
+        if square is not None:
+            frames = classifier_square(frames, ref, square[0], square[1],
+                                       where=str(_resolve(Path(session.path), ref)))
         frames = frames[::max(1, int(every))]
         if prepare is not None:
             frames = np.asarray(prepare(frames))

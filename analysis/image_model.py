@@ -34,7 +34,7 @@ from analysis.classifier import Decision, software_version
 from analysis.frames import centre_square
 
 __all__ = ["ImageConfig", "PAPER", "SMALL", "ImageModel", "ImageModelError", "load_image_model",
-           "train_image_model", "WindowDecider", "N_PARAMETERS", "resnet18_4", "PRECISIONS"]
+           "train_image_model", "load_frames", "WindowDecider", "N_PARAMETERS", "resnet18_4", "PRECISIONS"]
 
 LAYER_CLASSES = (0, 1, 2, 3)
 #: Trainable parameters of ResNet-18 with a 4-class head (the paper's count).
@@ -335,6 +335,21 @@ def prepare_frames(frames, config: ImageConfig) -> np.ndarray:
     x = torch.from_numpy(np.ascontiguousarray(centre_square(frames, config.crop, config.centre))).permute(0, 3, 1, 2)
     x = F.resize(x, [config.resize, config.resize], antialias=True)
     return x.contiguous().numpy()
+
+
+def load_frames(logs_dir, config: ImageConfig, cloth: str | None = None, every: int = 1):
+    """The logs' labelled episodes as this configuration's prepared frames (``analysis.frames.FrameSet``):
+    each episode's square around ``config.centre`` cut from whatever the station stored (a whole
+    frame, or a crop and its origin; ``analysis.frames.CropError`` when it is not inside), then
+    resized: the same picture the classifier gets from a live frame. Training, evaluation and the
+    bootstraps read frames through this."""
+    from analysis.frames import load_frame_set
+
+    # the square is cut here, so prepare's own crop of it keeps all of it (its side is the
+    # square's) and its centre (camera-frame pixels) must not move it again
+    square_only = replace(config, centre=None)
+    return load_frame_set(logs_dir, cloth=cloth, every=every, square=(config.crop, config.centre),
+                          prepare=lambda f: prepare_frames(f, square_only))
 
 
 def network_input(prepared, config: ImageConfig, device, train: bool = False, generator=None):

@@ -145,13 +145,21 @@ def readings(v) -> str | None:
 
 def frames_ref(v) -> str | None:
     """A reference to camera frames beside the log (``analysis.frames``)."""
-    what = "a frames reference {file: 'frames/<name>.npz', n: int >= 1, shape: [h, w, 3], sha256: hex}"
+    what = ("a frames reference {file: 'frames/<name>.npz', n: int >= 1, shape: [h, w, 3], sha256: hex, "
+            "crop (optional): {side, of: [h, w], origin: [u, v]}}")
     if not isinstance(v, dict) or not isinstance(v.get("file"), str) or not v["file"].startswith("frames/"):
         return what
     shape = v.get("shape")
     if (not _is_int(v.get("n")) or v["n"] < 1 or not isinstance(shape, list) or len(shape) != 3
             or not all(_is_int(d) and d > 0 for d in shape) or not isinstance(v.get("sha256"), str)):
         return what
+    crop = v.get("crop")
+    if crop is not None:    # where the stored crop sits in the camera's frame (origin: since session 6)
+        def pair(p, least):
+            return isinstance(p, list) and len(p) == 2 and all(_is_int(d) and d >= least for d in p)
+        if (not isinstance(crop, dict) or not _is_int(crop.get("side")) or crop["side"] < 1
+                or not pair(crop.get("of"), 1) or ("origin" in crop and not pair(crop["origin"], 0))):
+            return what
     return None
 
 

@@ -90,9 +90,9 @@ def main(argv=None) -> int:
         model = load_image_model(args.model, device=args.device, precision=args.precision)
         cfg = model.config
         if args.agree_logs is not None:
-            from analysis.frames import load_frame_set
+            from analysis.image_model import load_frames
 
-            fs = load_frame_set(args.agree_logs, prepare=model.prepare)
+            fs = load_frames(args.agree_logs, cfg)
             exact = load_image_model(args.model, device=args.device)
             same = float(np.mean(model.predict_prepared(fs.frames) == exact.predict_prepared(fs.frames)))
             print(f"{model.precision} and float32 predictions agree on {100 * same:.2f} % of "

@@ -59,8 +59,7 @@ def main(argv=None) -> int:
     ap.add_argument("--model", type=Path, required=True, help="the image model trained on --train-logs")
     ap.add_argument("--cloths", nargs="+", default=["gray_towel", "white_towel", "patterned_cloth"])
     args = ap.parse_args(argv)
-    from analysis.frames import load_frame_set
-    from analysis.image_model import load_image_model
+    from analysis.image_model import load_frames, load_image_model
     from analysis.verbs.eval_image import evaluate
 
     t0 = time.monotonic()
@@ -74,7 +73,7 @@ def main(argv=None) -> int:
     tactile = tactile_scores(args.train_logs, args.test_logs, args.cloths)
     rows, confs = [], {}
     for cloth in args.cloths:
-        fs = load_frame_set(args.test_logs, cloth=cloth, prepare=model.prepare)
+        fs = load_frames(args.test_logs, model.config, cloth=cloth)
         r = evaluate(model, fs)
         t = tactile[cloth]
         rows.append(f"| {cloth} | {r['episodes']} | {r['balanced_accuracy']:.3f} | {r['episode_balanced_accuracy']:.3f}"

@@ -325,9 +325,9 @@ class Camera(DaemonSection):
     sim_fps: float = key(50.0, "sim: frames per simulated second (the simulated ReSkin's 400 Hz / 8, the "
                                "paper's ratio)", _fps)
     # what the station keeps of the frames it records with episodes and attempts (analysis/frames.py)
-    record_crop: int = key(360, "station: keep this square (px) around each recorded frame's centre, the "
-                                "part the image classifier crops (the paper's 360 x 360); 0 keeps the "
-                                "whole frame", _record_crop)
+    record_crop: int = key(360, "station: keep this square (px) around the sensor (the loaded image "
+                                "classifier's centre, else the frame's centre), the part the classifier "
+                                "crops (the paper's 360 x 360); 0 keeps the whole frame", _record_crop)
     record_compress: bool = key(False, "station: deflate recorded frames files (a camera's noisy frames "
                                        "shrink only to ~0.6, at a CPU cost between grasps)")
 

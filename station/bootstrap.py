@@ -259,8 +259,7 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     how the model then predicts (``analysis.image_model.PRECISIONS``; the report's message says it).
     Returns ``(model, BootstrapReport)``; ``NotSimulated`` on a real robot without a model.
     """
-    from analysis.frames import load_frame_set
-    from analysis.image_model import load_image_model, prepare_frames, train_image_model
+    from analysis.image_model import load_frames, load_image_model, train_image_model
 
     say = progress or (lambda done, total, message: None)
     existing = None if retrain else find_image_model(models_dir)
@@ -281,7 +280,7 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     session_dir, counts = _bootstrap_session(rig, logs_dir, f"bootstrap_images_{cloth}", cloth,
                                              operator, seed, control, n_per_label, max_episodes, say,
                                              total)
-    frame_set = load_frame_set(session_dir, cloth=cloth, prepare=lambda f: prepare_frames(f, config))
+    frame_set = load_frames(session_dir, config, cloth=cloth)
     collected = total - config.epochs
     say(collected, total, f"training the image classifier on {len(frame_set.labels)} frames "
                           f"({config.epochs} epochs, {config.size} px)")

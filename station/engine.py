@@ -217,10 +217,14 @@ class Engine:
 
         crop = int(self.config.get("daemons.camera.record_crop", Camera.record_crop))
         compress = bool(self.config.get("daemons.camera.record_compress", Camera.record_compress))
+        # the square around the sensor where the image classifier in use says it is (its
+        # ImageConfig.centre, e.g. train-image --centre), else the frame's centre; the
+        # reference records the crop's origin, so training reads the right pixels either way
+        centre = getattr(getattr(self.image_model, "config", None), "centre", None)
 
         def write() -> None:
             written["ref"] = write_frames(folder, frames.frames, frames.t_mono, seal=seal,
-                                          crop=crop, compress=compress)
+                                          crop=crop, centre=centre, compress=compress)
         try:
             write()
         except FramesError as exc:

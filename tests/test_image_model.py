@@ -218,7 +218,8 @@ def test_the_log_refuses_an_episode_whose_frames_reference_is_malformed(tmp_path
     log = SessionLog.create(tmp_path, cloth="gray_towel", operator="test")
     ref = write_frames(log.path, np.zeros((1, 4, 4, 3), np.uint8), np.zeros(1))
     log.append({"type": "episode", "cloth": "gray_towel", "label": 1, "frames": ref})
-    for bad in ({"file": "/etc/passwd", "n": 1, "shape": [4, 4, 3], "sha256": "x"}, {**ref, "n": 0}, "frames/x.npz"):
+    for bad in ({"file": "/etc/passwd", "n": 1, "shape": [4, 4, 3], "sha256": "x"}, {**ref, "n": 0}, "frames/x.npz",
+                {**ref, "crop": {"side": 4, "of": [8, 8], "origin": [-1, 2]}}, {**ref, "crop": {"side": 4}}):
         with pytest.raises(ValueError, match="frames"):
             log.append({"type": "episode", "cloth": "gray_towel", "label": 1, "frames": bad})
     log.close()
@@ -295,7 +296,7 @@ def test_frames_can_be_stored_as_the_classifiers_crop_and_it_sees_the_same_pictu
 
     frames = _camera_frames()
     ref = write_frames(tmp_path, frames, np.arange(3) * 0.02, crop=360)
-    assert ref["shape"] == [360, 360, 3] and ref["crop"] == {"side": 360, "of": [480, 640]}
+    assert ref["shape"] == [360, 360, 3] and ref["crop"] == {"side": 360, "of": [480, 640], "origin": [140, 60]}
     got, _ = read_frames(tmp_path, ref)                   # readers need nothing new
     assert got.shape == (3, 360, 360, 3)
     assert np.array_equal(got, frames[:, 60:420, 140:500])   # the square around the frame's centre
@@ -323,3 +324,61 @@ def test_frames_can_be_stored_compressed_sealed_or_not_and_read_as_before(tmp_pa
         read_frames(tmp_path, sealed)
     got, t = read_frames(tmp_path, sealed, secret="ab" * 16)
     assert got.shape == (4, 100, 100, 3) and np.array_equal(got, frames[:, 10:110, 30:130])
+
+
+# ---------------------------------------------------------------- a sensor off the frame's centre
+
+def _off_centre_session(tmp_path, frames, **write):
+    """A session of one labelled episode whose frames are stored as ``write`` says."""
+    from analysis.logs import SessionLog
+
+    log = SessionLog.create(tmp_path, cloth="gray_towel", operator="test")
+    ref = write_frames(log.path, frames, np.arange(len(frames)) * 0.02, **write)
+    log.append({"type": "episode", "cloth": "gray_towel", "label": 1, "frames": ref})
+    log.close()
+    return log.path, ref
+
+
+def test_training_reads_the_classifiers_square_around_an_off_centre_sensor_whatever_was_stored(tmp_path):
+    """The lead's case: a sensor at (100, 100) of a 640 x 480 frame. Training and evaluation must
+    see the pixels the live classifier crops from the whole frame (``prepare_frames``)."""
+    from analysis.frames import CropError
+    from analysis.image_model import load_frames
+
+    frames = np.random.default_rng(2).integers(0, 256, (3, 480, 640, 3), dtype=np.uint8)
+    cfg = replace(SMALL, crop=160, centre=(100, 100))
+    live = prepare_frames(frames, cfg)                    # what the station's classifier sees
+    whole, _ = _off_centre_session(tmp_path / "whole", frames)
+    around, ref = _off_centre_session(tmp_path / "around", frames, crop=200, centre=(100, 100))
+    assert ref["crop"] == {"side": 200, "of": [480, 640], "origin": [0, 0]}   # moved inside the frame
+    near, ref = _off_centre_session(tmp_path / "near", frames, crop=240, centre=(300, 200))
+    assert ref["crop"]["origin"] == [180, 80]
+    for logs in (whole, around):
+        assert np.array_equal(load_frames(logs.parent, cfg).frames, live)
+    # the centred crop (the station's default) does not hold the square around (100, 100): refused
+    # in one line naming the file and the centre, never trained on the wrong region
+    centred, ref = _off_centre_session(tmp_path / "centred", frames, crop=360)
+    for logs in (centred, near):
+        with pytest.raises(CropError) as err:
+            load_frames(logs.parent, cfg)
+        line = str(err.value)
+        assert "\n" not in line and "centre (100, 100)" in line and ".npz" in line
+        assert "record_crop = 0" in line
+    # a square that is inside a stored crop is cut from it at the right place
+    inside = replace(cfg, centre=(330, 220))
+    assert np.array_equal(load_frames(near.parent, inside).frames, prepare_frames(frames, inside))
+
+
+def test_a_crop_stored_before_its_origin_was_recorded_reads_as_centred(tmp_path):
+    """Old references ``"crop": {"side", "of"}`` (no origin) were the square around the frame's centre."""
+    from analysis.image_model import load_frames
+    from analysis.logs import SessionLog
+
+    frames = np.random.default_rng(3).integers(0, 256, (2, 480, 640, 3), dtype=np.uint8)
+    log = SessionLog.create(tmp_path, cloth="gray_towel", operator="test")
+    ref = write_frames(log.path, frames, np.arange(2.0), crop=360)
+    del ref["crop"]["origin"]
+    log.append({"type": "episode", "cloth": "gray_towel", "label": 2, "frames": ref})
+    log.close()
+    for cfg in (SMALL, replace(SMALL, crop=200, centre=(300, 250))):
+        assert np.array_equal(load_frames(tmp_path, cfg).frames, prepare_frames(frames, cfg))

@@ -272,7 +272,7 @@ def test_the_config_chooses_how_big_recorded_frames_are(tmp_path):
         return ep.record["frames"], tmp_path / name / "s"
 
     ref, session = episode_frames("default")               # the classifier's crop: 120 of 160 x 120
-    assert ref["shape"] == [120, 120, 3] and ref["crop"] == {"side": 120, "of": [120, 160]}
+    assert ref["shape"] == [120, 120, 3] and ref["crop"] == {"side": 120, "of": [120, 160], "origin": [20, 0]}
     assert read_frames(session, ref)[0].shape[1:] == (120, 120, 3)
     ref, _ = episode_frames("small", record_crop=64)
     assert ref["shape"] == [64, 64, 3]
@@ -284,3 +284,23 @@ def test_the_config_chooses_how_big_recorded_frames_are(tmp_path):
     bad.write_text("[daemons.camera]\nrecord_crop = 8\n")
     with pytest.raises(ConfigError, match="record_crop"):
         load_config(bad)
+
+
+def test_the_station_records_the_crop_around_the_sensor_its_image_classifier_names(tmp_path):
+    """An image classifier trained with ``--centre U V`` (a sensor off the frame's centre): the
+    station keeps the square around that pixel, and its origin, so training on the recorded
+    frames reads the pixels the live classifier crops."""
+    from analysis.image_model import ImageModel, load_frames, resnet18_4
+
+    cfg = replace(TINY, crop=80, centre=(40, 50))
+    eng = Engine.create(tmp_path, SimRig(seed=5, config=_config(), camera=True), cloth="gray_towel",
+                        operator="t", seed=5, session_id="s", config=_config(),
+                        image_model=ImageModel(resnet18_4(), cfg))
+    list(eng.collection.collect_batch(1, label_from_truth=True))
+    eng.close()
+    eps = read_logs(tmp_path).episodes()
+    # record_crop 360 of a 160 x 120 frame: the 120 px square around (40, 50), moved inside the
+    # frame (the frame's centre would give (20, 0))
+    assert {tuple(ep.record["frames"]["crop"]["origin"]) for ep in eps} == {(0, 0)}
+    assert all(ep.record["frames"]["shape"] == [120, 120, 3] for ep in eps)
+    assert load_frames(tmp_path, cfg).n_episodes == len(eps)    # the classifier's square is inside

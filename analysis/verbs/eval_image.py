@@ -48,8 +48,8 @@ def evaluate(model, frames) -> dict:
 
 
 def run(args) -> int:
-    from analysis.frames import FramesError, FrameSet, load_frame_set
-    from analysis.image_model import ImageModelError, load_image_model
+    from analysis.frames import FramesError, FrameSet
+    from analysis.image_model import ImageModelError, load_frames, load_image_model
     from analysis.progress import stop_on_interrupt
 
     if args.every < 1:
@@ -61,7 +61,7 @@ def run(args) -> int:
             if args.threads:
                 import torch
                 torch.set_num_threads(args.threads)
-            fs = load_frame_set(args.logs, cloth=args.cloth, every=args.every, prepare=model.prepare)
+            fs = load_frames(args.logs, model.config, cloth=args.cloth, every=args.every)
         except (ImageModelError, FramesError, ValueError) as exc:
             print(f"eval-image: {exc}", file=sys.stderr)
             return 1

@@ -36,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="network input size (default 224); the crop is resized to size x 8/7 first")
     parser.add_argument("--crop", type=int, metavar="PX", help="square around the sensor, px of the frame (default 360)")
     parser.add_argument("--centre", type=int, nargs=2, metavar=("U", "V"),
-                        help="frame pixel the crop is centred on (default: the frame's centre)")
+                        help="pixel of the camera's frame the crop is centred on: the sensor (default: "
+                             "the frame's centre); recorded crops are read around it, refused when they "
+                             "do not hold it")
     parser.add_argument("--no-flip", action="store_true", help="no random horizontal flips")
     parser.add_argument("--val-fraction", type=float, metavar="F", help="episodes of each class held out (default 0.2)")
     parser.add_argument("--every", type=int, default=1, metavar="N", help="use every N-th frame of an episode (default 1)")
@@ -64,8 +66,8 @@ def config_from(args):
 
 
 def run(args) -> int:
-    from analysis.frames import FramesError, load_frame_set
-    from analysis.image_model import ImageModelError, prepare_frames, train_image_model
+    from analysis.frames import FramesError
+    from analysis.image_model import ImageModelError, load_frames, train_image_model
     from analysis.progress import stop_on_interrupt
 
     if args.every < 1:
@@ -80,8 +82,7 @@ def run(args) -> int:
         print(msg, file=sys.stderr, flush=True)
     with stop_on_interrupt("train-image") as stop:
         try:
-            frames = load_frame_set(args.logs, cloth=args.cloth, every=args.every,
-                                    prepare=lambda f: prepare_frames(f, config))
+            frames = load_frames(args.logs, config, cloth=args.cloth, every=args.every)
         except FramesError as exc:
             print(f"train-image: {exc}", file=sys.stderr)
             return 1
