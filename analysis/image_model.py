@@ -21,6 +21,7 @@ module (and everything tactile) stays light.
 from __future__ import annotations
 
 import json
+import math
 import os
 import threading
 import time
@@ -48,7 +49,8 @@ FORMAT = "singulate-image-model/1"
 PRECISIONS = ("auto", "float32", "bf16")
 #: Check frames a trained model file carries (their float32 logits beside them) ...
 N_CHECK = 32
-#: ... and bf16 is refused when more than this share of them change class (1 of 32).
+#: ... and bf16 is refused when more than this share of them change class (1 of 32, rounded
+#: up: ``check_allowed``).
 CHECK_MAX_CHANGED = 1 / 32
 _CHECK_KEYS = ("check.frames", "check.logits")
 
@@ -213,7 +215,7 @@ class ImageModel:
         fast = _bf16_network(self.net)
         got = self._predict_logits(fast, frames)
         changed = int(np.sum(got.argmax(1) != logits.argmax(1)))
-        allowed = int(len(frames) * CHECK_MAX_CHANGED)
+        allowed = check_allowed(len(frames))
         diff = float(np.max(np.abs(got - logits))) if len(frames) else 0.0
         if changed > allowed:
             self.precision_note = (f"float32 (bf16 refused: it changes the class of {changed} of "
@@ -296,6 +298,13 @@ class ImageModel:
         os.replace(tmp, path)  # readers never see a half-written model
         self.metadata = meta
         return path
+
+
+def check_allowed(n: int) -> int:
+    """Check frames that may change class in bf16 out of ``n``: ``CHECK_MAX_CHANGED`` of them rounded
+    up, so one near-tie (the float32 top two within bf16's rounding) does not refuse bf16 for a model
+    with fewer than 32 check frames, but never more than a quarter (1-3 frames forgive none)."""
+    return min(math.ceil(n * CHECK_MAX_CHANGED - 1e-9), n // 4)
 
 
 def _native_bf16(device) -> bool:

@@ -282,6 +282,39 @@ def test_bf16_is_refused_in_one_line_when_it_disagrees_or_cannot_be_checked(trai
     assert "no check frames" in back.precision_note and "\n" not in back.precision_note
 
 
+def test_bf16s_check_forgives_one_near_tie_in_a_small_check_set_but_not_two(trained):
+    """Fewer than 32 check frames: one frame may change class (1 in 32 rounded up), never more than
+    a quarter of them (a check of 3 frames forgives none)."""
+    _, model, _ = trained
+    frames = model.check[0][:8]
+    assert len(frames) == 8
+    fast_classes = model._predict_logits(_bf16(model), frames).argmax(1)
+
+    def recorded(changed: int) -> np.ndarray:      # float32 logits whose classes differ from bf16's on `changed`
+        classes = fast_classes.copy()
+        classes[:changed] = (classes[:changed] + 1) % 4
+        return np.eye(4, dtype=np.float32)[classes] * 5.0
+    kept = model.check                              # the module's model: put back as it was
+    try:
+        for n, changed, used, said in ((8, 1, "bf16", "7 of 8 check frames agree"),
+                                       (8, 2, "float32", "2 of 8 check frames of the model, at most 1 allowed"),
+                                       (3, 1, "float32", "at most 0 allowed"), (8, 0, "bf16", "8 of 8")):
+            model.check = (frames[:n], recorded(changed)[:n])
+            note = model.use_precision("bf16")
+            assert model.precision == used and said in note, note
+    finally:
+        model.check = kept
+        model.use_precision("float32")
+    from analysis.image_model import check_allowed
+
+    assert [check_allowed(n) for n in (1, 3, 4, 8, 32, 33, 64)] == [0, 0, 1, 1, 1, 2, 2]
+
+
+def _bf16(model):
+    from analysis.image_model import _bf16_network
+    return _bf16_network(model.net)
+
+
 # ---------------------------------------------------------------- recorded frames' size
 
 def _camera_frames(n=3, h=480, w=640):
