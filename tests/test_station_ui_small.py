@@ -45,6 +45,24 @@ async def test_setup_dialog_fields_and_buttons_reachable_at_80x24(tmp_path):
         await until(pilot, lambda: engine.experiments.current is not None, "started")
 
 
+async def test_setup_dialog_texts_are_whole_at_120x40_and_80x24(tmp_path):
+    """No label runs past the dialog's edge (the methods' line was cut at "sealed until the experim")."""
+    from textual.widgets import Label
+
+    for size in ((120, 40), (80, 24)):
+        app = station(fake_engine(tmp_path / f"{size[0]}"))
+        async with app.run_test(size=size) as pilot:
+            await show_tab(pilot, app, "f2")
+            await pilot.press("ctrl+n")
+            dialog = await screen_shown(pilot, app, "ExperimentSetupScreen")
+            await pilot.pause()
+            inside = dialog.query_one("#setup-dialog").scrollable_content_region
+            for label in dialog.query(Label):
+                text = str(label.render())
+                assert label.region.right <= inside.right, (size, text)
+                assert label.region.width * label.region.height >= len(text), (size, text)
+
+
 async def test_trials_and_results_tabs_show_their_tables_at_80x24(tmp_path):
     engine = fake_engine(tmp_path)
     app = station(engine)
