@@ -14,6 +14,7 @@ error, never a guess.
 from __future__ import annotations
 
 import reprlib
+import struct
 import threading
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -202,12 +203,14 @@ class Packed(NamedTuple):
 
 
 def encode_stream(topic: str, src: str, seq: int, t_mono: float, t_wall: float,
-                  arrays: dict[str, np.ndarray] | Packed, fields: dict[str, Any]) -> list:
+                  arrays: dict[str, np.ndarray] | Packed, fields: dict[str, Any] | bytes) -> list:
     """A stream message's frames ``[topic, header, data, big0, ...]`` (what ``StreamMessage.encode`` gives).
 
     A publisher calls it for every batch (400 times a second for the ReSkin), so
-    the array descriptions and the data frame's padding, the same from one batch
-    to the next, are worked out once and kept (``layout``).
+    what is the same from one batch to the next is worked out once and kept: the
+    array descriptions and the data frame's padding (``layout``), the header's
+    first entries. ``fields`` is a dict, or the bytes of a msgpack map a publisher
+    already has (``reskin.wire``: the fields of a one-reading batch).
     """
     if type(arrays) is Packed:
         kept, data, big = arrays.layout, arrays.data, ()
@@ -215,10 +218,32 @@ def encode_stream(topic: str, src: str, seq: int, t_mono: float, t_wall: float,
             raise ProtocolError(f"packed arrays of {len(data)} bytes, their layout has {kept.data_bytes}")
     else:
         kept, data, big = _encode_arrays(arrays)
-    head = _pack({"v": STREAM_VERSION, "src": src, "seq": int(seq), "t_mono": float(t_mono),
-                  "t_wall": float(t_wall), "fields": fields})
-    # the header is that map plus "arrays": a fixmap (6 entries) whose first byte counts them
-    return [topic.encode(), bytes((head[0] + 1,)) + head[1:] + kept.packed_specs, data, *big]
+    # The header map, written entry by entry: msgpack's packing of the whole map cost
+    # more than the rest of a ReSkin reading's message (issue 9). The same msgpack.
+    seq = int(seq)
+    head = _head_start(src) + (_SEQ_TIMES.pack(0xCF, seq, _T_MONO, 0xCB, t_mono, _T_WALL, 0xCB, t_wall)
+                               if 0 <= seq < 1 << 64 else _pack(seq) + _pack("t_mono") + _pack(float(t_mono))
+                               + _pack("t_wall") + _pack(float(t_wall)))
+    return [topic.encode(), b"".join((head, _FIELDS_KEY, fields if type(fields) is bytes else _pack(fields),
+                                      kept.packed_specs)), data, *big]
+
+
+# A stream header is a msgpack map of 7 entries: v, src, seq, t_mono, t_wall, fields and arrays
+# (the layout's packed_specs). seq goes as a uint64 (0xCF), the times as float64s (0xCB).
+_SEQ_TIMES = struct.Struct(">BQ7sBd7sBd")
+_T_MONO, _T_WALL, _FIELDS_KEY = b"\xa6t_mono", b"\xa6t_wall", b"\xa6fields"
+_head_starts: dict[str, bytes] = {}
+
+
+def _head_start(src: str) -> bytes:
+    """The header's bytes up to seq's value: the map's size, v, src and seq's key (kept per source)."""
+    start = _head_starts.get(src)
+    if start is None:
+        start = b"\x87" + _pack("v") + _pack(STREAM_VERSION) + _pack("src") + _pack(src) + _pack("seq")
+        if len(_head_starts) >= _LAYOUTS_KEPT:   # bounded, as the layouts
+            _head_starts.clear()
+        _head_starts[src] = start
+    return start
 
 
 def _encode_arrays(arrays: dict) -> tuple[Layout, bytes, list]:

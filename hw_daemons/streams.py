@@ -13,10 +13,16 @@ from .protocol import ProtocolError, StreamMessage, encode_stream
 
 HEARTBEAT_PREFIX = "hb."
 _SNDMORE = int(zmq.SNDMORE)
-# A publisher sends each frame with the base class's send: pyzmq's Socket.send only adds the
-# routing_id / group options (SERVER and RADIO sockets) on top of it, and that layer costs
-# more than the send itself (~2 of 2.5 us a frame; 6 frames a ReSkin reading at 400 Hz).
-_send_frame = zmq.backend.Socket.send
+# A publisher sends each frame with the send of zmq.Socket's base class, the compiled backend's
+# (zmq.backend.Socket, in pyzmq's backend API): zmq.Socket.send only adds the routing_id / group
+# options of SERVER and RADIO sockets on top of it, and costs 5,300 instructions more a ReSkin
+# reading (3 frames; 7,200 instead of 12,500, callgrind; send_multipart 36,700): 8 % of the
+# daemon's work at 400 Hz (issue 9). pyproject.toml keeps pyzmq below 28, where that base class is
+# what this uses; should a release move it, this falls back to the documented zmq.Socket.send
+# (tests/test_protocol.py checks which one runs).
+_backend_socket = getattr(zmq.backend, "Socket", None)
+_send_frame = (_backend_socket.send if isinstance(_backend_socket, type) and issubclass(zmq.Socket, _backend_socket)
+               else zmq.Socket.send)
 
 # High-water marks, in messages (docs/architecture.md, "Streams and slow readers"). A
 # publisher queues at most SEND_HWM messages for each subscriber that does not read

@@ -116,6 +116,36 @@ def test_the_400_hz_shortcut_decodes_exactly_as_the_general_path(pieces, sizes):
     assert fast.totals == general.totals and fast.pending_bytes == general.pending_bytes
 
 
+@needs_data
+@FUZZ
+@given(st.lists(_steady_pieces(), max_size=40),
+       st.lists(st.sampled_from([FRAME_BYTES, FRAME_BYTES, FRAME_BYTES, 2 * FRAME_BYTES, 41, 1, 123]), max_size=80))
+def test_the_one_frame_read_decodes_exactly_as_the_general_path(pieces, sizes):
+    """``feed_frame`` (the daemon's read of one frame at 400 Hz, values only) either gives the
+    frame the general path gives, bit for bit, with the same state after it, or declines having
+    changed nothing (then ``feed`` takes the bytes)."""
+    data = b"".join(pieces)
+    one, general = FrameDecoder(), _GeneralPathOnly()
+    at, taken = 0, 0
+    for size in sizes + [FRAME_BYTES] * (len(data) // FRAME_BYTES + 1):
+        chunk, at = data[at:at + size], at + size
+        before = (dict(one.totals), one.pending_bytes, one.locked, one.stuck)
+        values = one.feed_frame(chunk)
+        b = general.feed(chunk)
+        if values is None:
+            assert (dict(one.totals), one.pending_bytes, one.locked, one.stuck) == before
+            a = one.feed(chunk)
+            assert np.array_equal(a.readings.view(np.uint32), b.readings.view(np.uint32))
+        else:
+            taken += 1
+            assert b.frames == 1 and not (b.invalid_frames or b.dropped_bytes or b.parse_errors or b.problems)
+            assert np.array([values], np.float32).view(np.uint32).tobytes() == b.readings.view(np.uint32).tobytes()
+            assert b.health == {"stuck": one.stuck, "locked": True}
+        assert one.totals == general.totals and one.pending_bytes == general.pending_bytes
+        assert one.stuck == general.stuck and one.locked == general.locked
+    event(f"one-frame reads: {min(taken, 10)}{'+' if taken >= 10 else ''}")
+
+
 @FUZZ
 @given(st.floats(0.0, 1e7), st.one_of(st.none(), st.floats(-0.01, 0.05), st.floats(0.0, 1e7)), st.integers(1, 12),
        st.sampled_from([1 / 400, 0.0025, 1e-3, 0.1]))
@@ -334,3 +364,34 @@ def test_a_few_frames_packed_straight_from_their_values_are_the_arrays_bytes(fra
     assert packed == general
     msg = P.StreamMessage.decode(packed)
     assert msg.arrays["b"].tobytes() == readings[:, [c for c in range(20) if c % 4]].tobytes()
+
+
+@FUZZ
+@given(st.lists(st.floats(width=32, allow_nan=False, allow_infinity=False), min_size=15, max_size=15),
+       st.lists(st.floats(10, 40, width=32), min_size=5, max_size=5), st.floats(allow_nan=False),
+       st.floats(allow_nan=False), st.integers(0, 2**64 - 1), st.integers(0, 2**64 - 1), st.booleans())
+def test_a_reading_sent_on_its_own_is_the_same_message_as_a_batch_of_one(b, temp, t_mono, t_wall, seq, first, stuck):
+    """The daemon's one-frame message (``reskin.wire.packed_one`` and ``one_reading_fields``,
+    header written entry by entry): the same arrays, bit for bit, the same header and fields
+    as the generic encoding of the batch's arrays and fields."""
+    import msgpack
+
+    from hw_daemons import protocol as P
+    from hw_daemons.reskin.wire import batch_arrays, one_reading_fields, packed_one
+
+    reading = np.empty((1, 20), np.float32)
+    reading[0, 0::4], reading[0, [c for c in range(20) if c % 4]] = temp, b
+    values = tuple(reading[0].tolist())
+    fields = {"n": 1, "first_index": first,
+              "health": {"stuck": stuck, "locked": True, "invalid_frames": 0, "dropped_bytes": 0}}
+    general = P.encode_stream("reskin", "reskin", seq, t_mono, t_wall,
+                              batch_arrays(reading, np.array([t_mono]), np.array([t_wall])), fields)
+    one = P.encode_stream("reskin", "reskin", seq, t_mono, t_wall, packed_one(values, t_mono, t_wall),
+                          one_reading_fields(first, stuck))
+    assert one[0] == general[0] and one[2:] == general[2:]          # topic, data frame: the same bytes
+    assert msgpack.unpackb(one[1]) == msgpack.unpackb(general[1])
+    assert msgpack.unpackb(one[1])["fields"] == fields
+    msg = P.StreamMessage.decode(one)
+    assert (msg.seq, msg.t_mono, msg.t_wall) == (seq, t_mono, t_wall)
+    assert msg.arrays["b"].tobytes() == reading[:, [c for c in range(20) if c % 4]].tobytes()
+    assert msg.arrays["temp"].tobytes() == reading[:, 0::4].tobytes()

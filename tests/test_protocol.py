@@ -36,6 +36,20 @@ def test_empty_and_big_endian_arrays_travel():
     assert np.array_equal(out.arrays["a"], a) and out.arrays["e"].shape == (0, 15)
 
 
+@pytest.mark.parametrize("seq", [0, 1, 2**64 - 1, -1, -2**63])   # what msgpack can carry
+@pytest.mark.parametrize("t", [0, 1.5, np.float64(-2.25), np.float32(3.5), float("inf")])
+def test_the_header_written_entry_by_entry_is_the_map_msgpack_gives(seq, t):
+    # encode_stream writes the header's entries itself (seq as a uint64 when it fits); fields may
+    # come already packed (reskin.wire.one_reading_fields)
+    fields = {"n": 1, "health": {"stuck": True}}
+    for given in (fields, msgpack.packb(fields)):
+        frames = P.encode_stream("reskin", "src", seq, t, -t, {}, given)
+        assert msgpack.unpackb(frames[1]) == {"v": P.STREAM_VERSION, "src": "src", "seq": seq, "t_mono": float(t),
+                                              "t_wall": -float(t), "fields": fields, "arrays": []}
+        msg = P.StreamMessage.decode(frames)
+        assert (msg.seq, msg.t_mono, msg.t_wall, msg.fields) == (seq, float(t), -float(t), fields)
+
+
 def test_the_header_is_plain_msgpack_whatever_the_arrays_and_the_kept_descriptions():
     # encode_stream splices the packed array descriptions it keeps into the header map
     rng = np.random.default_rng(1)
@@ -325,3 +339,17 @@ def test_heartbeats_tell_alive_stale_and_gone(toy):
     assert live.state("toy", now=100.0 + 5 * period) == STALE
     assert live.state("toy", now=100.0 + 20 * period) == GONE
     assert live.state("other", now=100.0) == GONE
+
+
+def test_a_publisher_sends_through_zmq_socket_or_the_class_it_derives_from():
+    # hw_daemons/streams.py sends each frame with the compiled backend's Socket.send (zmq.Socket's
+    # base class; 5,300 instructions a ReSkin reading cheaper) while pyzmq keeps that layout, and
+    # falls back to zmq.Socket.send if a release does not
+    from importlib.metadata import version
+
+    from hw_daemons import streams
+
+    sends = [klass.__dict__["send"] for klass in zmq.Socket.__mro__ if "send" in klass.__dict__]
+    assert streams._send_frame in sends
+    if int(version("pyzmq").split(".")[0]) < 28:   # pyproject.toml's pin: the fast one
+        assert streams._send_frame is zmq.backend.Socket.send and streams._send_frame is not zmq.Socket.send

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -144,6 +145,59 @@ def test_serial_daemon_publishes_exact_readings_and_survives_unplug(tmp_path):
         hb = collect(sub, lambda ms: of(ms, "hb.reskin"))
         assert of(hb, "hb.reskin")[-1].fields["health"]["reconnects"] == 1
     finally:
+        sub.close()
+        d.stop()
+        board.close()
+
+
+def test_serial_daemon_read_a_frame_at_a_time_sends_each_reading_as_a_batch_of_one(tmp_path):
+    # the usual read at 400 Hz, one clean frame (ReskinSerial.read_frame -> ReskinDaemon._one_reading):
+    # the same message as a batch of one, and a tare taken from such readings
+    board = FakeReskinBoard(tmp_path)
+    pub, cmd = endpoints()
+    d = ReskinDaemon(ReskinSerial(board.port, timeout=0.005), pub, cmd)
+    singles = []
+    one_reading = d._one_reading
+    d._one_reading = lambda *a: singles.append(a[0]) or one_reading(*a)
+    sub = Subscriber(pub, ["reskin", "reskin.tare"])
+    d.start()
+    client = CommandClient(cmd, timeout=5.0)
+    try:
+        time.sleep(0.2)
+        frames = real_frames(200, start=3000)
+        board.send(frames[:10])                       # the decoder locks on these
+        collect(sub, lambda ms: sum(m.fields["n"] for m in of(ms, "reskin")) >= 10)
+        for i in range(10, 60):
+            board.send(frames[i:i + 1])
+            time.sleep(0.004)
+        msgs = of(collect(sub, lambda ms: sum(m.fields["n"] for m in of(ms, "reskin")) >= 50), "reskin")
+        assert singles, "no frame took the one-frame read"   # (a loaded machine may join a few reads)
+        assert sum(m.fields["n"] for m in msgs) == 50 and msgs[0].fields["first_index"] == 10
+        assert all(b.fields["first_index"] == a.fields["first_index"] + a.fields["n"] for a, b in zip(msgs, msgs[1:]))
+        assert all(m.fields["health"] == {"stuck": False, "locked": True, "invalid_frames": 0, "dropped_bytes": 0}
+                   for m in msgs)
+        b = np.concatenate([m.arrays["b"] for m in msgs])
+        temp = np.concatenate([m.arrays["temp"] for m in msgs])
+        assert np.array_equal(b.view(np.uint32), b_channels(frames[10:60]).view(np.uint32))
+        assert np.array_equal(temp.view(np.uint32), temperatures(frames[10:60]).view(np.uint32))
+        t = np.concatenate([m.arrays["t_mono"] for m in msgs])
+        assert all(m.arrays["t_mono"][-1] == m.t_mono and m.arrays["t_wall"][-1] == m.t_wall for m in msgs)
+        assert np.all(np.diff(t) > 0) and d.counters["frames"] == 60 and d.source.decoder.totals["frames"] == 60
+
+        def feed():
+            for i in range(60, 200):
+                board.send(frames[i:i + 1])
+                time.sleep(0.003)
+
+        writer = threading.Thread(target=feed)
+        writer.start()
+        result = client.call("tare", n=20)
+        writer.join()
+        # the mean of 20 consecutive readings sent after the call
+        means = [b_channels(frames[k:k + 20]).astype(np.float64).mean(axis=0) for k in range(60, 181)]
+        assert any(np.allclose(result["baseline"], m, rtol=0, atol=1e-9) for m in means)
+    finally:
+        client.close()
         sub.close()
         d.stop()
         board.close()

@@ -195,6 +195,27 @@ def test_a_locked_stream_read_frame_by_frame_takes_no_numpy_pass(monkeypatch):
     assert dec.totals["frames"] == 200 and all(r.health == {"stuck": False, "locked": True} for r in rest)
 
 
+def test_one_frame_reads_give_each_frame_once_and_decline_a_chunk_that_is_no_whole_frame():
+    # feed_frame: the daemon's read of one frame at 400 Hz (values only, no arrays)
+    frames = real_frames(40, start=700)
+    data = encode_binary(frames)
+    dec = FrameDecoder()
+    assert dec.feed_frame(data[:FRAME_BYTES]) is None            # not locked yet: feed finds the lock
+    got = list(dec.feed(data[: 10 * FRAME_BYTES]).readings)
+    for i in range(10, 30):
+        values = dec.feed_frame(data[i * FRAME_BYTES:(i + 1) * FRAME_BYTES])
+        assert values is not None
+        got.append(np.array(values, np.float32))
+    half = 30 * FRAME_BYTES + FRAME_BYTES // 2
+    got += list(dec.feed(data[30 * FRAME_BYTES:half]).readings)   # half a frame held back
+    # with bytes held back, even a whole good frame is no frame of the stream: declined, nothing changed
+    totals = dict(dec.totals)
+    assert dec.feed_frame(data[35 * FRAME_BYTES:36 * FRAME_BYTES]) is None
+    assert dec.totals == totals and dec.pending_bytes == FRAME_BYTES // 2
+    got += list(dec.feed(data[half:]).readings)
+    assert np.array_equal(bits(np.array(got)), bits(frames)) and dec.totals["frames"] == 40
+
+
 def test_reset_counts_held_back_bytes_and_relocks():
     frames = real_frames(20)
     data = encode_binary(frames)

@@ -32,7 +32,7 @@ from ..daemon import CommandError, Daemon, DeviceError, RealClock, command
 from .driver import PortUnavailable, ReskinSerial
 from .framing import b_channels
 from .sim import SimulatedSkin
-from .wire import FEW, batch_arrays, packed_batch
+from .wire import FEW, batch_arrays, one_reading_fields, packed_batch, packed_one
 
 __all__ = ["ReskinDaemon", "build"]
 
@@ -93,6 +93,7 @@ class ReskinDaemon(Daemon):
             raise TypeError(f"ReskinDaemon source must be ReskinSerial or SimulatedSkin, got {type(source).__name__}")
         super().__init__(name, pub_endpoint, cmd_endpoint, clock=clock, device=device)
         self.source = source
+        self._serial = isinstance(source, ReskinSerial)
         self.streaming = threading.Event()
         self.streaming.set()
         self.index = 0  # readings read since start
@@ -122,8 +123,11 @@ class ReskinDaemon(Daemon):
 
     def poll(self) -> bool:
         values = None
-        if isinstance(self.source, ReskinSerial):
-            readings, t_mono, t_wall = self._read_serial()
+        if self._serial:
+            got = self.source.read_frame()
+            if type(got) is tuple:   # the usual read at 400 Hz: one clean frame
+                return self._one_reading(*got)
+            readings, t_mono, t_wall = self._from_batch(got)
             worked = True  # read() already waited up to its timeout
             if self._last_decoded is not None:
                 values = self._last_decoded.values
@@ -155,8 +159,28 @@ class ReskinDaemon(Daemon):
                          t_mono=float(t[-1]), t_wall=float(t_w[-1]))
         return True
 
-    def _read_serial(self):
-        batch = self.source.read()
+    def _one_reading(self, values: tuple, t_mono: float, t_wall: float) -> bool:
+        """:meth:`poll`'s work for one clean frame (its 20 values as floats): the same
+        counts, tare and message as a batch of one, with no array made and the message's
+        fields and data packed straight from the values (``reskin.wire``)."""
+        self.counters["frames"] += 1
+        h = self.health
+        h["stuck"] = stuck = self.source.decoder.stuck
+        h["locked"] = True
+        if self.state == "device_gone":   # back (the driver reopened the port)
+            self._follow_device()
+        first = self.index
+        self.index = first + 1
+        if self._tare is not None:   # set and cleared under the lock by cmd_tare: checked again under it
+            with self._tare_lock:
+                if self._tare is not None:
+                    self._tare.add(b_channels(np.array([values], np.float32)), (t_mono,))
+        if self.streaming.is_set():   # (straight to the publisher: the times are given)
+            self.pub.publish(self.topic, packed_one(values, t_mono, t_wall), one_reading_fields(first, stuck),
+                             t_mono, t_wall)
+        return True
+
+    def _from_batch(self, batch):
         self._count(batch.decoded)
         self._follow_device()
         return batch.readings, batch.t_mono, batch.t_wall

@@ -219,6 +219,18 @@ class ReskinSerial:
         doubling from 50 ms to ``max_backoff``).  Returns an empty batch when
         nothing arrived.
         """
+        got = self.read_frame()
+        if type(got) is not tuple:
+            return got
+        values, t_mono, t_wall = got
+        decoded = Decoded(np.array([values], np.float32), frames=1, values=[values],
+                          health={"stuck": self.decoder.stuck, "locked": True})
+        return ReadingBatch(decoded.readings, np.array([t_mono]), np.array([t_wall]), decoded)
+
+    def read_frame(self) -> tuple[tuple, float, float] | ReadingBatch:
+        """:meth:`read` for the daemon at 400 Hz: the usual read, one whole clean frame, comes
+        back as ``(values, t_mono, t_wall)`` (its 20 values as floats, binary order, and its
+        arrival times) with no array made; any other read as :meth:`read`'s batch."""
         if self._ser is None:
             if self.state == "closed":
                 raise RuntimeError("ReskinSerial.read() before open()")
@@ -234,11 +246,15 @@ class ReskinSerial:
             return _empty_batch()
         t_arrival, wall_arrival = time.monotonic(), time.time()
         self.bytes_read += len(data)
+        values = self.decoder.feed_frame(data)
+        if values is not None:   # a single frame is at its arrival (_spread)
+            self._last_t = t_arrival
+            return values, t_arrival, wall_arrival
         decoded = self.decoder.feed(data)
         n = decoded.frames
         if n == 0:
             return ReadingBatch(decoded.readings, _EMPTY.t_mono, _EMPTY.t_wall, decoded)
-        if n == 1:  # the usual read at 400 Hz: a single frame is at its arrival (_spread)
+        if n == 1:
             self._last_t = t_arrival
             return ReadingBatch(decoded.readings, np.array([t_arrival]), np.array([wall_arrival]), decoded)
         t = self._spread(t_arrival, n)

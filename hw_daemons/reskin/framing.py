@@ -247,6 +247,11 @@ class _HealthTracker:
                              tuple(good[-2].tolist()) if len(good) >= 2 else self._last)
         return good
 
+    def follow(self, values: tuple) -> None:
+        """:meth:`track_stuck` for one good frame's 20 values."""
+        self._same_run = self._same_run + 1 if values == self._last else 0
+        self._last = values
+
     def track_stuck(self, good: np.ndarray, last: tuple, prev: tuple | None):
         """Follow the run of identical consecutive readings across feeds.
 
@@ -264,6 +269,20 @@ class _HealthTracker:
             self._same_run += len(same)
         else:
             self._same_run = len(same) - 1 - int(breaks[-1])
+
+
+def _clean_frame(buf: bytes, at: int) -> tuple | None:
+    """The 20 values of the frame at byte ``at`` of ``buf`` (floats), or None if it lacks its
+    ``\\r\\n`` or breaks a health rule (:func:`frame_health`'s, in plain Python)."""
+    if not buf.startswith(b"\r\n", at + PAYLOAD_BYTES):
+        return None
+    v = _FRAME_VALUES.unpack_from(buf, at)
+    t = v[0::4]
+    # sum: NaN or inf if any value is (20 float32 can't overflow a double)
+    if (v.count(0.0) > MAX_EXACT_ZEROS or not math.isfinite(sum(v))
+            or min(t) < TEMP_MIN_C or max(t) > TEMP_MAX_C):
+        return None
+    return v
 
 
 def _all_good(values: np.ndarray) -> bool:
@@ -359,6 +378,31 @@ class FrameDecoder:
             self.totals[key] += getattr(out, key)
         return out
 
+    def feed_frame(self, data: bytes) -> tuple | None:
+        """:meth:`feed` for the usual read at 400 Hz, with nothing made but the values.
+
+        When the decoder is locked, holds nothing back and ``data`` is exactly one
+        frame passing every rule, returns its 20 values (floats, binary order)
+        with the decoder's state and totals advanced as :meth:`feed` would.
+        Otherwise returns None having changed nothing: then :meth:`feed` decodes
+        ``data`` and counts what is wrong.  (``Decoded`` and the readings array
+        cost more than the frame's checks: issue 9, the daemon's CPU at 400 Hz.)
+        """
+        if self._pending or not self._locked or len(data) != FRAME_BYTES:
+            return None
+        v = _clean_frame(data, 0)
+        if v is None:
+            return None
+        self._health.follow(v)
+        self._offset += FRAME_BYTES
+        self.totals["frames"] += 1
+        return v
+
+    @property
+    def stuck(self) -> bool:
+        """Whether the last ``STUCK_FRAMES`` good readings were all the same."""
+        return self._health.stuck
+
     # -- internals ---------------------------------------------------------
 
     def _feed_few(self, buf: bytes) -> Decoded | None:
@@ -372,13 +416,8 @@ class FrameDecoder:
         n = len(buf) // FRAME_BYTES
         frames = []
         for at in range(0, n * FRAME_BYTES, FRAME_BYTES):
-            if not buf.startswith(b"\r\n", at + PAYLOAD_BYTES):
-                return None
-            v = _FRAME_VALUES.unpack_from(buf, at)
-            t = v[0::4]
-            # sum: NaN or inf if any value is (20 float32 can't overflow a double)
-            if (v.count(0.0) > MAX_EXACT_ZEROS or not math.isfinite(sum(v))
-                    or min(t) < TEMP_MIN_C or max(t) > TEMP_MAX_C):
+            v = _clean_frame(buf, at)
+            if v is None:
                 return None
             frames.append(v)
         health = self._health
@@ -658,6 +697,12 @@ class AsciiFrameDecoder:
         self._at_start = skip_first_line
 
     locked = property(lambda self: True)
+    stuck = property(lambda self: self._health.stuck)
+
+    def feed_frame(self, data: bytes) -> None:
+        """No shortcut for ASCII lines: always None, so :meth:`feed` decodes ``data``
+        (the same interface as :meth:`FrameDecoder.feed_frame`)."""
+        return None
 
     @property
     def pending_bytes(self) -> int:
