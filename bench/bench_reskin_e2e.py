@@ -231,8 +231,11 @@ def main(argv=None) -> int:
           f"missed {r['missed_messages']}")
     n, wall = max(r["received"], 1), r["wall_s"]
     # idle, every reading is a message of its own; under load several wait and share one
+    by_thread = {k: 1e6 * (u + s) / n for k, (u, s, _) in r["threads"].items()}
     print(f"  daemon CPU a message {1e6 * r['cpu_share'] * wall / max(r['messages'], 1):.0f} us, "
-          f"{n / max(r['messages'], 1):.2f} readings a message")
+          f"{n / max(r['messages'], 1):.2f} readings a message; CPU a reading {1e6 * r['cpu_share'] * wall / n:.0f} us "
+          f"(reskin-device {by_thread.get('reskin-device', 0):.0f}, ZeroMQ I/O "
+          f"{sum(v for k, v in by_thread.items() if k.startswith('ZMQ')):.0f})")
     print("  daemon CPU by thread, % of a core (user + system; context switches a reading): " + ", ".join(
         f"{k} {100 * (u + s) / wall:.1f} ({100 * u / wall:.1f} + {100 * s / wall:.1f}; {sw / n:.2f})"
         for k, (u, s, sw) in sorted(r["threads"].items()) if u + s or sw))

@@ -218,19 +218,21 @@ def encode_stream(topic: str, src: str, seq: int, t_mono: float, t_wall: float,
             raise ProtocolError(f"packed arrays of {len(data)} bytes, their layout has {kept.data_bytes}")
     else:
         kept, data, big = _encode_arrays(arrays)
-    # The header map, written entry by entry: msgpack's packing of the whole map cost
-    # more than the rest of a ReSkin reading's message (issue 9). The same msgpack.
+    # The header map, written entry by entry: msgpack's packing of the whole map cost more
+    # than the rest of a ReSkin reading's message (issue 9). The same map (tests/test_protocol.py).
     seq = int(seq)
-    head = _head_start(src) + (_SEQ_TIMES.pack(0xCF, seq, _T_MONO, 0xCB, t_mono, _T_WALL, 0xCB, t_wall)
-                               if 0 <= seq < 1 << 64 else _pack(seq) + _pack("t_mono") + _pack(float(t_mono))
-                               + _pack("t_wall") + _pack(float(t_wall)))
+    start = _head_starts.get(src) or _head_start(src)
+    if 0 <= seq < 1 << 64:
+        head = start + _SEQ_TIMES.pack(0xCF, seq, _T_MONO, 0xCB, t_mono, _T_WALL, 0xCB, t_wall)
+    else:   # a negative seq (never a publisher's): msgpack's own int
+        head = start + _pack(seq) + _T_MONO + _F64.pack(0xCB, t_mono) + _T_WALL + _F64.pack(0xCB, t_wall)
     return [topic.encode(), b"".join((head, _FIELDS_KEY, fields if type(fields) is bytes else _pack(fields),
                                       kept.packed_specs)), data, *big]
 
 
 # A stream header is a msgpack map of 7 entries: v, src, seq, t_mono, t_wall, fields and arrays
 # (the layout's packed_specs). seq goes as a uint64 (0xCF), the times as float64s (0xCB).
-_SEQ_TIMES = struct.Struct(">BQ7sBd7sBd")
+_SEQ_TIMES, _F64 = struct.Struct(">BQ7sBd7sBd"), struct.Struct(">Bd")
 _T_MONO, _T_WALL, _FIELDS_KEY = b"\xa6t_mono", b"\xa6t_wall", b"\xa6fields"
 _head_starts: dict[str, bytes] = {}
 

@@ -278,9 +278,12 @@ def _clean_frame(buf: bytes, at: int) -> tuple | None:
         return None
     v = _FRAME_VALUES.unpack_from(buf, at)
     t = v[0::4]
-    # sum: NaN or inf if any value is (20 float32 can't overflow a double)
-    if (v.count(0.0) > MAX_EXACT_ZEROS or not math.isfinite(sum(v))
-            or min(t) < TEMP_MIN_C or max(t) > TEMP_MAX_C):
+    if min(t) < TEMP_MIN_C or max(t) > TEMP_MAX_C:
+        return None
+    # a product neither 0 nor inf/NaN: no value is 0, inf or NaN (the usual frame, one call);
+    # else the exact rules (sum: NaN or inf if any value is; 20 float32 can't overflow a double)
+    p = math.prod(v)
+    if not (p and math.isfinite(p)) and (v.count(0.0) > MAX_EXACT_ZEROS or not math.isfinite(sum(v))):
         return None
     return v
 
@@ -401,7 +404,7 @@ class FrameDecoder:
     @property
     def stuck(self) -> bool:
         """Whether the last ``STUCK_FRAMES`` good readings were all the same."""
-        return self._health.stuck
+        return self._health._same_run >= STUCK_FRAMES - 1   # (_HealthTracker.stuck, one call fewer)
 
     # -- internals ---------------------------------------------------------
 

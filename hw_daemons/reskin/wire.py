@@ -60,7 +60,11 @@ def packed_batch(values: list[tuple], t_mono: list[float], t_wall: list[float]) 
 
 def packed_one(values: tuple, t_mono: float, t_wall: float) -> Packed:
     """:func:`packed_batch` of one frame (the usual read at 400 Hz)."""
-    return Packed(_ONE_LAYOUT, _ONE.pack(*_WIRE_ORDER(values), t_mono, t_wall))
+    # tuple.__new__: Packed's own (a NamedTuple's) is a Python function, a third of this one's cost
+    return _new_tuple(Packed, (_ONE_LAYOUT, _ONE.pack(*_WIRE_ORDER(values), t_mono, t_wall)))
+
+
+_new_tuple = tuple.__new__
 
 
 def _one_fields_start(stuck: bool) -> bytes:
