@@ -658,7 +658,9 @@ def train_image_model(frame_set, config: ImageConfig = PAPER, pretrained: str | 
     trained on; after each epoch ``progress`` gets ``{"epoch", "train_loss",
     "val_loss", "val_balanced_accuracy", "seconds"}``. ``stop`` (set from
     another thread) ends training after the current batch; the model as it is
-    then is returned.
+    then is returned. At the end the batch norms' statistics are recomputed
+    with the final weights (:func:`recalibrate_batch_norm`) and the validation
+    score the report and the file give is the model's after that.
     """
     import torch
     import torch.nn.functional as nnF
@@ -716,6 +718,13 @@ def train_image_model(frame_set, config: ImageConfig = PAPER, pretrained: str | 
             progress(row)
         if stop is not None and stop.is_set():
             break
+    if not (stop is not None and stop.is_set()):      # stopped: nothing is saved anyway
+        recalibrate_batch_norm(model, x_all[tr])
+    if va.size:             # the score of the model as it is saved
+        _, pred = _evaluate(model, x_all[va], labels[va])
+        conf = confusion(frame_set.labels[va], pred)
+        report.val_confusion = [[None if v != v else float(v) for v in r] for r in conf]
+        report.val_balanced_accuracy = balanced_accuracy(conf)
     report.seconds = time.monotonic() - t_start
     pick = check_frames(frame_set.labels, va if va.size else tr, config.seed)
     model.check = (x_all[pick], model._predict_logits(model.net, x_all[pick]))
@@ -723,12 +732,42 @@ def train_image_model(frame_set, config: ImageConfig = PAPER, pretrained: str | 
                       "training": {**frame_set.summary(), "train_episodes": report.train_episodes,
                                    "val_episodes": report.val_episodes, "epochs": len(report.history),
                                    "batch": config.batch, "lr": config.lr, "flip": config.flip,
-                                   "bf16": config.bf16,
+                                   "bf16": config.bf16, "batch_norm": "recalibrated",
                                    "seed": config.seed, "pretrained": loaded, "seconds": round(report.seconds, 1),
                                    "history": report.history},
                       "val": {"confusion": report.val_confusion, "classes": list(LAYER_CLASSES),
                               "balanced_accuracy": report.val_balanced_accuracy}}
     return model, report
+
+
+def recalibrate_batch_norm(model: ImageModel, prepared: np.ndarray, batch: int = 64) -> None:
+    """Recompute the batch norms' running statistics with the final weights, over ``prepared``
+    (the training frames, as the network sees them at test time: centre crops).
+
+    During training they are a moving average (momentum 0.1) of the batches' statistics under
+    weights that Adam keeps moving; after a short run from scratch they can lag the final
+    weights so far that the model in eval mode says one class for everything (a bootstrap
+    model: validation balanced accuracy 0.28 with its training statistics, 0.97 with
+    recomputed ones, 7 s here). One pass without gradients, each norm averaging every batch."""
+    import torch
+
+    norms = [m for m in model.net.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    if not norms or len(prepared) < 2:       # nothing to average: keep what training left
+        return
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None                 # a cumulative average over the pass
+    model.net.train()
+    try:
+        with torch.no_grad():
+            for i in range(0, len(prepared), batch):
+                if len(prepared[i:i + batch]) > 1:      # one frame has no batch statistics
+                    model.net(model._input(prepared[i:i + batch]))
+    finally:
+        for m, momentum in zip(norms, momenta):
+            m.momentum = momentum
+        model.net.eval()
 
 
 def check_frames(labels: np.ndarray, candidates: np.ndarray, seed: int, n: int = N_CHECK) -> np.ndarray:

@@ -282,6 +282,34 @@ def test_bf16_is_refused_in_one_line_when_it_disagrees_or_cannot_be_checked(trai
     assert "no check frames" in back.precision_note and "\n" not in back.precision_note
 
 
+def test_training_ends_with_batch_norm_statistics_of_the_final_weights(trained):
+    """A short run from scratch left the norms' moving averages lagging the final weights: a
+    bootstrap model then said 3 layers for every validation frame (0.28) though it had learnt
+    (0.97 with recomputed statistics). The saved model's statistics are its final weights' own."""
+    import copy
+
+    from analysis.image_model import ImageModel, recalibrate_batch_norm
+
+    fs, model, _ = trained
+    assert model.metadata["training"]["batch_norm"] == "recalibrated"
+    again = ImageModel(copy.deepcopy(model.net), model.config)
+    recalibrate_batch_norm(again, fs.frames)             # TINY validates on nothing: all train
+    norms = [(a, b) for a, b in zip(model.net.modules(), again.net.modules())
+             if isinstance(a, torch.nn.BatchNorm2d)]
+    assert len(norms) == 20
+    for a, b in norms:
+        assert torch.allclose(a.running_mean, b.running_mean, atol=1e-5)
+        assert torch.allclose(a.running_var, b.running_var, rtol=1e-4, atol=1e-5)
+    # statistics far off make the model say one class; recomputing them gives its classes back
+    exact = model.predict_prepared(fs.frames)
+    for m in again.net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_var.mul_(1e4)
+    recalibrate_batch_norm(again, fs.frames)
+    assert np.array_equal(again.predict_prepared(fs.frames), exact)
+    assert again.net.layer1[0].bn1.momentum == 0.1 and not again.net.training
+
+
 def test_bf16s_check_forgives_one_near_tie_in_a_small_check_set_but_not_two(trained):
     """Fewer than 32 check frames: one frame may change class (1 in 32 rounded up), never more than
     a quarter of them (a check of 3 frames forgives none)."""

@@ -104,6 +104,9 @@ def run(args) -> int:
         except (ImageModelError, ValueError) as exc:
             print(f"train-image: {exc}", file=sys.stderr)
             return 1
+        va = report.val_balanced_accuracy
+        say("train-image: batch-norm statistics recomputed with the final weights"
+            + (f"; validation balanced accuracy {va:.3f}" if va is not None else ""))
         out = args.out or default_out(args.cloth)
         try:
             model.save(out)
