@@ -16,9 +16,12 @@ episodes aimed at the labels still short until each has its count, at most
 
 ``ensure_image_model`` does the same for the image classifier (the image
 methods): its simulated episodes keep the camera's frames beside the log and
-it trains ResNet-18 on them with a budget this machine can afford
-(``BOOTSTRAP_IMAGE``: 64 px, 5 epochs; the paper's 224 px, 30 epochs is
-``singulate analysis train-image``).
+it trains ResNet-18 on them with a budget this machine can afford, the same
+for the station's ``ctrl+o`` ``i``, ``--headless`` and ``--study``
+(``IMAGE_EPISODES_PER_LABEL`` episodes a label, ``bootstrap_image_config``: 64
+px, 5 epochs; the paper's 224 px, 30 epochs is ``singulate analysis
+train-image``). A model whose validation score is below ``POOR_IMAGE_SCORE``
+is loaded but said to be poor.
 """
 
 from __future__ import annotations
@@ -37,17 +40,26 @@ DEFAULT_MODEL_NAME = "tactile_knn.skops"
 DEFAULT_IMAGE_MODEL_NAME = "image_resnet18_bootstrap.safetensors"
 #: Image model files (``singulate analysis train-image`` writes ``image_resnet18_*.safetensors``).
 IMAGE_MODEL_SUFFIX = ".safetensors"
+#: Episodes per label the image bootstrap collects: the station's ctrl+o ``i``, --headless and
+#: --study alike (with fewer, 8 a label, the validation split holds 2 episodes a label and the
+#: model is a lottery: 0.33 seen in the TUI)
+IMAGE_EPISODES_PER_LABEL = 15
+#: The image bootstrap's input (px: the small configuration's) and epochs (``bootstrap_image_config``;
+#: here so the dialog can say them without importing torch).
+IMAGE_SIZE, IMAGE_EPOCHS = 64, 5
+#: A bootstrap image model whose validation balanced accuracy is below this is reported as poor.
+POOR_IMAGE_SCORE = 0.8
 
 
-def _bootstrap_image_config():
-    """The bootstrap's image training budget: the test configuration's 64 px input, 5 epochs,
-    every frame of an episode (810 frames of 81 episodes: 6.4 min on one core of this machine
-    at load 10; validation balanced accuracy 1.00 on the gray towel)."""
+def bootstrap_image_config():
+    """The image bootstrap's training budget (the TUI's, --headless's and --study's alike): the
+    small configuration's 64 px input, ``IMAGE_EPOCHS`` epochs, every frame of an episode.
+    ``bench/bench_image_bootstrap.py`` measures what it gives (docs/station.md, "Training")."""
     from dataclasses import replace
 
     from analysis.image_model import SMALL
 
-    return replace(SMALL, epochs=5, val_fraction=0.2)
+    return replace(SMALL, size=IMAGE_SIZE, epochs=IMAGE_EPOCHS, val_fraction=0.2)
 
 
 @dataclass
@@ -68,6 +80,10 @@ class BootstrapReport:
     episodes_per_label: dict = field(default_factory=dict)
     short: dict = field(default_factory=dict)
     message: str = ""
+    #: The image model's validation balanced accuracy (None: tactile, or no validation episodes) ...
+    score: float | None = None
+    #: ... and whether it is below ``POOR_IMAGE_SCORE`` (the message then says so plainly).
+    poor: bool = False
 
 
 def _newest_first(models_dir: str | Path, suffix: str) -> list[Path]:
@@ -247,7 +263,7 @@ def ensure_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
 
 def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                        progress: Callable[[int, int, str], None] | None = None, *,
-                       n_per_label: int = 15, cloth: str = "gray_towel", seed: int = 0,
+                       n_per_label: int = IMAGE_EPISODES_PER_LABEL, cloth: str = "gray_towel", seed: int = 0,
                        operator: str = "bootstrap", control: RunControl | None = None,
                        max_episodes: int | None = None, retrain: bool = False, config=None,
                        precision: str = "auto"):
@@ -255,7 +271,7 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     train one, as ``ensure_model`` does for the tactile one.
 
     The rig must film (``rig.has_camera``). ``config`` is the ``analysis.image_model.ImageConfig``
-    to train with (default: the bootstrap's budget, ``_bootstrap_image_config``); ``precision``
+    to train with (default: the bootstrap's budget, ``bootstrap_image_config``); ``precision``
     how the model then predicts (``analysis.image_model.PRECISIONS``; the report's message says it).
     Returns ``(model, BootstrapReport)``; ``NotSimulated`` on a real robot without a model.
     """
@@ -274,7 +290,7 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                            "(singulate analysis train-image)")
     if not rig.has_camera:
         raise NotSimulated("the image classifier needs camera frames: enable [daemons.camera]")
-    config = _bootstrap_image_config() if config is None else config
+    config = bootstrap_image_config() if config is None else config
     max_episodes = 3 * len(LABELS) * n_per_label if max_episodes is None else int(max_episodes)
     total = progress_total(n_per_label, config.epochs)
     session_dir, counts = _bootstrap_session(rig, logs_dir, f"bootstrap_images_{cloth}", cloth,
@@ -296,17 +312,23 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
     path = model.save(Path(models_dir) / DEFAULT_IMAGE_MODEL_NAME)
     model.use_precision(precision, source=path.name)
     score = train.val_balanced_accuracy
+    poor = score is not None and score < POOR_IMAGE_SCORE
     message = (f"trained an image ResNet-18 ({config.size} px, {config.epochs} epochs, "
                f"{train.seconds:.0f} s) on {frame_set.n_episodes} simulated {cloth} episodes "
                f"({len(frame_set.labels)} frames; labels 0/1/2/3: "
                f"{'/'.join(str(counts[label]) for label in LABELS)}) from session {session_dir.name}"
-               + (f"; validation balanced accuracy {score:.2f}" if score is not None else "")
+               + (f"; validation balanced accuracy {score:.2f}" if score is not None else
+                  "; no validation episodes, so its accuracy is unknown")
                + f"; saved {path}; predicts in {model.precision_note}")
+    if poor:
+        message += (f"; warning: a poor model (validation balanced accuracy {score:.2f}, below "
+                    f"{POOR_IMAGE_SCORE:.2f}): the image methods will often misjudge the layers; "
+                    "bootstrap again (ctrl+o, i) or train a bigger one (singulate analysis train-image)")
     short = _short(counts, n_per_label)
     message += _short_warning(short, n_per_label, max_episodes)
     say(total, total, message)
     return model, BootstrapReport(path, True, session_dir.name, frame_set.n_episodes,
-                                  len(frame_set.labels), counts, short, message)
+                                  len(frame_set.labels), counts, short, message, score, poor)
 
 
 def _bootstrap_session(rig: Rig, logs_dir, session_id: str, cloth: str, operator: str, seed: int,

@@ -249,7 +249,7 @@ class StationStartup:
                  session: str | None = None, cloth: str | None = None, operator: str = "",
                  n_per_label: int = 8, ready_timeout: float = 20.0,
                  model_path: str | Path | None = None, image_model_path: str | Path | None = None,
-                 image_precision: str = "auto", image_config=None):
+                 image_precision: str = "auto", image_config=None, image_n_per_label: int | None = None):
         self.rig, self.config = rig, config
         self.logs_dir, self.models_dir = Path(logs_dir), Path(models_dir)
         self.session, self.cloth, self.operator = session, cloth, operator
@@ -264,6 +264,10 @@ class StationStartup:
         self.image_model_path = None if image_model_path is None else Path(image_model_path)
         self.image_precision = image_precision      # --image-precision
         self.image_config = image_config            # the image bootstrap's training (None: its budget)
+        from station.bootstrap import IMAGE_EPISODES_PER_LABEL
+        # the image bootstrap's episodes a label: its own budget (as --headless / --study), not the
+        # tactile one's n_per_label
+        self.image_n_per_label = IMAGE_EPISODES_PER_LABEL if image_n_per_label is None else image_n_per_label
         self.engine = None
         self.said: list[str] = []      # what start-up did, in the operator's words
 
@@ -323,7 +327,7 @@ class StationStartup:
             from station.bootstrap import ensure_image_model, ensure_model
             if kind == "image":
                 return ensure_image_model(self.rig, self.logs_dir, self.models_dir, progress,
-                                          n_per_label=self.n_per_label, control=self.app.control,
+                                          n_per_label=self.image_n_per_label, control=self.app.control,
                                           retrain=retrain, config=self.image_config,
                                           precision=self.image_precision)
             return ensure_model(self.rig, self.logs_dir, self.models_dir, progress,
@@ -336,7 +340,9 @@ class StationStartup:
             name = Path(getattr(report, "model_path", "") or "").name or "bootstrap"
             if model is not None and kind == "image":
                 self._set_image_model(model, name)
-                self._say(getattr(report, "message", "") or "Image classifier trained.")
+                # a poor model is loaded (the operator may try it) but said as a warning
+                self._say(getattr(report, "message", "") or "Image classifier trained.",
+                          "warning" if getattr(report, "poor", False) else "information")
             elif model is not None:
                 self._set_model(model, name)
                 self._say(getattr(report, "message", "") or "Classifier trained.")
@@ -349,7 +355,12 @@ class StationStartup:
             if then is not None:
                 then()
 
-        self._bootstrap_screen = BootstrapScreen(run, str(self.models_dir), self.n_per_label, kind)
+        if kind == "image":
+            c = self.image_config
+            self._bootstrap_screen = BootstrapScreen(run, str(self.models_dir), self.image_n_per_label, kind,
+                                                     training=None if c is None else (c.size, c.epochs))
+        else:
+            self._bootstrap_screen = BootstrapScreen(run, str(self.models_dir), self.n_per_label, kind)
         self.app.push_screen(self._bootstrap_screen, finished)
 
     def _load_image_model(self) -> None:

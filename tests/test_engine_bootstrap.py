@@ -114,3 +114,25 @@ def test_the_image_bootstrap_reports_its_training_epochs_as_progress(tmp_path):
     epochs = [(d, m) for d, _, m in seen if "training the image classifier: epoch" in m]
     assert [d for d, _ in epochs] == [5, 6, 7] and "epoch 3 of 3" in epochs[-1][1]
     assert seen[-1][0] == seen[-1][1] and "trained an image ResNet-18" in seen[-1][2]
+
+
+def test_a_poor_image_bootstrap_model_is_said_plainly(tmp_path, monkeypatch):
+    """Below ``POOR_IMAGE_SCORE`` the result line says the model is poor and what to do, rather than
+    just load it (the bar is raised past any score, so the tiny model here is poor for sure)."""
+    from dataclasses import replace
+
+    import station.bootstrap as bootstrap
+    from analysis.image_model import SMALL
+    from hw_daemons.config import load_config
+
+    cfg = load_config(sim=True)
+    cfg.set("daemons.camera.width", 160)
+    cfg.set("daemons.camera.height", 120)
+    tiny = replace(SMALL, epochs=1, batch=8, val_fraction=0.5, threads=1)
+    monkeypatch.setattr(bootstrap, "POOR_IMAGE_SCORE", 1.01)
+    model, report = bootstrap.ensure_image_model(SimRig(seed=6, config=cfg, camera=True), tmp_path / "logs",
+                                                 tmp_path / "models", n_per_label=2, config=tiny)
+    assert report.poor and report.score is not None and report.score < 1.01
+    assert "\n" not in report.message
+    assert f"warning: a poor model (validation balanced accuracy {report.score:.2f}" in report.message
+    assert "bootstrap again (ctrl+o, i)" in report.message and (tmp_path / "models").is_dir()

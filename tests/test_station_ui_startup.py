@@ -262,7 +262,7 @@ async def test_ctrl_o_bootstraps_an_image_classifier_with_progress_and_says_what
     (tmp_path / "models").mkdir()
     _model_file(tmp_path)                         # a tactile classifier: no first-run dialog
     tiny = replace(SMALL, epochs=2, batch=8, val_fraction=0.0, threads=1)
-    app, startup = startup_app(tmp_path, _small_camera_rig(), n_per_label=1, image_config=tiny)
+    app, startup = startup_app(tmp_path, _small_camera_rig(), image_n_per_label=1, image_config=tiny)
     async with app.run_test(size=SIZE) as pilot:
         await until(pilot, lambda: app.engine is not None, "engine attached")
         assert startup.image_model is None and not IMAGE & set(app.engine.experiments.methods)
@@ -287,3 +287,62 @@ async def test_ctrl_o_bootstraps_an_image_classifier_with_progress_and_says_what
         assert "\n" not in line and "predicts in" in line
         assert (tmp_path / "models" / "image_resnet18_bootstrap.safetensors").is_file()
         assert "image: image_resnet18_bootstrap.safetensors" in app.options.classifier
+
+
+def test_the_tuis_image_bootstrap_uses_the_same_budget_as_headless_and_study(tmp_path):
+    """ctrl+o then i collects and trains as --headless / --study do (15 episodes a label, not the
+    tactile dialog's 8: with 8 the validation split holds 2 episodes a label and the model was a
+    lottery, 0.33), and its offer says that budget."""
+    import inspect
+
+    from station.bootstrap import (IMAGE_EPISODES_PER_LABEL, IMAGE_EPOCHS, IMAGE_SIZE, bootstrap_image_config,
+                                   ensure_image_model)
+    from station.screens.bootstrap import BootstrapScreen
+
+    startup = StationStartup(FakeRig(), {}, logs_dir=tmp_path / "logs", models_dir=tmp_path / "models",
+                             n_per_label=8)
+    default = inspect.signature(ensure_image_model).parameters["n_per_label"].default
+    assert startup.image_n_per_label == default == IMAGE_EPISODES_PER_LABEL >= 15
+    config = bootstrap_image_config()
+    assert (config.size, config.epochs) == (IMAGE_SIZE, IMAGE_EPOCHS)
+    offer = BootstrapScreen(None, "models", IMAGE_EPISODES_PER_LABEL, "image")._offer()
+    assert f"{IMAGE_EPISODES_PER_LABEL} episodes for each" in offer
+    assert f"{IMAGE_SIZE} px, {IMAGE_EPOCHS} epochs" in offer
+
+
+async def test_the_image_bootstrap_dialog_says_it_trains_and_says_plainly_when_the_model_is_poor(tmp_path):
+    import threading
+
+    from station.bootstrap import BootstrapReport
+    from station.screens.bootstrap import BootstrapScreen
+
+    training, finish = threading.Event(), threading.Event()
+    report = BootstrapReport(tmp_path / "m.safetensors", True, "s", 60, 600, {0: 15, 1: 15, 2: 15, 3: 15}, {},
+                             "trained ...; warning: a poor model", score=0.33, poor=True)
+
+    def run(progress):
+        progress(30, 70, "episode 40: aimed at 1 layer")
+        progress(60, 70, "training the image classifier on 600 frames (10 epochs, 64 px)")
+        training.set()
+        finish.wait(10)
+        return FakeModel(), report
+    screen = BootstrapScreen(run, "models", 15, "image", training=(64, 10))
+    app, _ = startup_app(tmp_path, FakeRig())
+    async with app.run_test(size=(120, 40)) as pilot:
+        await screen_shown(pilot, app, "BootstrapScreen")
+        app.pop_screen()
+        app.push_screen(screen)
+        await pilot.pause()
+        await pilot.press("enter")
+        await until(pilot, training.is_set, "training")
+        await until(pilot, lambda: screen.state == "training", "the dialog knows it trains")
+        body = str(screen.query_one("#bootstrap-text").render())
+        title = str(screen.query_one("#bootstrap-title").render())
+        assert "Training the image classifier (ResNet-18, 64 px, 10 epochs)" in body
+        assert "robot moves" not in body and "Collecting" not in body and "Training" in title
+        finish.set()
+        await until(pilot, lambda: screen.state == "done", "done")
+        await pilot.pause()
+        text = str(screen.query_one("#bootstrap-text").render())
+        assert "Validation balanced accuracy: 0.33" in text and "Warning: a poor model" in text
+        assert "poor" in str(screen.query_one("#bootstrap-title").render())

@@ -27,6 +27,9 @@ class BootstrapScreen(ModalScreen[object]):
     kind : str
         ``"tactile"`` (the kNN, ``ensure_model``) or ``"image"`` (ResNet-18 on the camera's
         frames, ``ensure_image_model``): what the texts say.
+    training : (px, epochs), optional
+        The image classifier's input size and epochs, said in the offer and while it trains
+        (default: the bootstrap's budget, ``station.bootstrap.IMAGE_SIZE`` / ``IMAGE_EPOCHS``).
 
     Dismisses with the model, or ``None`` when the operator declined or it failed.
     """
@@ -37,9 +40,11 @@ class BootstrapScreen(ModalScreen[object]):
                 Binding("q", "decline", "Not now", show=True)]
 
     TITLES = {"offer": "No classifier yet", "running": "Collecting a training set…",
+              "training": "Training the classifier…",
               "done": "Classifier ready", "failed": "No classifier: the bootstrap stopped"}
     IMAGE_TITLES = {"offer": "No image classifier yet", "running": "Collecting episodes with frames…",
-                    "done": "Image classifier ready",
+                    "training": "Training the image classifier…",
+                    "done": "Image classifier ready", "poor": "Image classifier trained, but poor",
                     "failed": "No image classifier: the bootstrap stopped"}
 
     class Progress(Message):
@@ -52,14 +57,18 @@ class BootstrapScreen(ModalScreen[object]):
             super().__init__()
             self.model, self.report, self.error = model, report, error
 
-    def __init__(self, run, models_dir: str, n_per_label: int, kind: str = "tactile") -> None:
+    def __init__(self, run, models_dir: str, n_per_label: int, kind: str = "tactile",
+                 training: tuple[int, int] | None = None) -> None:
         super().__init__()
         self._run = run
         self.models_dir = models_dir
         self.n_per_label = n_per_label
         self.kind = kind
+        from station.bootstrap import IMAGE_EPOCHS, IMAGE_SIZE
+
+        self.training = (IMAGE_SIZE, IMAGE_EPOCHS) if training is None else training
         self.titles = self.IMAGE_TITLES if kind == "image" else self.TITLES
-        self.state = "offer"      # offer -> running -> done | failed
+        self.state = "offer"      # offer -> running -> training -> done | failed
         self.model = None
         self.report = None
 
@@ -83,7 +92,8 @@ class BootstrapScreen(ModalScreen[object]):
             return (f"The station can collect simulated episodes with the camera's frames now "
                     f"({self.n_per_label} episodes for each of 0, 1, 2 and 3 layers on the gray "
                     "towel, labelled from the simulator's ground truth), train an image classifier "
-                    "on them (ResNet-18, 64 px, 5 epochs: minutes on a CPU) and save it in "
+                    f"on them (ResNet-18, {self.training[0]} px, {self.training[1]} epochs: minutes on "
+                    f"a CPU) and save it in "
                     f"{self.models_dir}/, so the image methods can run.\n\n"
                     "Enter: collect and train    q: not now    ctrl+q: quit")
         return (f"There is no trained tactile classifier in {self.models_dir}/. The station can "
@@ -133,6 +143,15 @@ class BootstrapScreen(ModalScreen[object]):
         bar = self.query_one("#bootstrap-progress", ProgressBar)
         bar.update(total=message.total, progress=message.done)
         self.query_one("#bootstrap-step", Static).update(message.text)
+        # the bootstrap's progress: each label's episodes first, then the training steps
+        # (station.bootstrap.progress_total), so past the episodes the robot is still
+        if self.state == "running" and message.done >= 4 * self.n_per_label:
+            self._set_state("training")
+            what = (f"the image classifier (ResNet-18, {self.training[0]} px, {self.training[1]} "
+                    "epochs) on the collected frames" if self.kind == "image" else "the classifier")
+            self.query_one("#bootstrap-text", Static).update(
+                f"Training {what}… the robot is still.\n"
+                "Esc: emergency stop (ends the training; no model is written)")
 
     def _set_state(self, state: str) -> None:
         self.state = state
@@ -154,6 +173,8 @@ class BootstrapScreen(ModalScreen[object]):
                             f"{why[0].lower() + why[1:]}.", severity="error")
             return
         self._set_state("done")
+        if getattr(message.report, "poor", False):      # trained, loaded, and said to be poor
+            self.query_one("#bootstrap-title", Label).update(self.titles.get("poor", self.titles["done"]))
         self.query_one("#bootstrap-step", Static).update("")   # the report says it all, once
         self.model, self.report = message.model, message.report
         text.update(Text.assemble(*self._report_lines(message.report),
@@ -169,6 +190,15 @@ class BootstrapScreen(ModalScreen[object]):
                  "simulator's ground truth): "
                  + "   ".join(f"{label} layer{'' if label == 1 else 's'}: {n}"
                             for label, n in sorted(per.items()))]
+        score = getattr(report, "score", None)
+        if self.kind == "image":
+            lines.append("\nValidation balanced accuracy: "
+                         + (f"{score:.2f}" if score is not None else "unknown (no validation episodes)"))
+        if getattr(report, "poor", False):
+            lines.append((f"\nWarning: a poor model (validation balanced accuracy {score:.2f}): the "
+                          "image methods will often misjudge the layers. It is loaded; ctrl+o then i "
+                          "bootstraps again, or train a bigger one (singulate analysis train-image).",
+                          "bold yellow"))
         if short:
             lines.append(("\nWarning: fewer than " + f"{self.n_per_label} episodes of "
                           + ", ".join(f"{label} layers ({n})" for label, n in sorted(short.items()))
