@@ -321,9 +321,10 @@ def ensure_image_model(rig: Rig, logs_dir: str | Path, models_dir: str | Path,
                   "; no validation episodes, so its accuracy is unknown")
                + f"; saved {path}; predicts in {model.precision_note}")
     if poor:
-        message += (f"; warning: a poor model (validation balanced accuracy {score:.2f}, below "
-                    f"{POOR_IMAGE_SCORE:.2f}): the image methods will often misjudge the layers; "
-                    "bootstrap again (ctrl+o, i) or train a bigger one (singulate analysis train-image)")
+        message += (f"; warning: a poor model (validation balanced accuracy {score:.2f} on "
+                    f"{len(train.val_episodes)} episodes, below {POOR_IMAGE_SCORE:.2f}): the image "
+                    "methods may misjudge the layers; bootstrap again (ctrl+o, i) or train a bigger "
+                    "one (singulate analysis train-image)")
     short = _short(counts, n_per_label)
     message += _short_warning(short, n_per_label, max_episodes)
     say(total, total, message)

@@ -195,9 +195,11 @@ class BootstrapScreen(ModalScreen[object]):
             lines.append("\nValidation balanced accuracy: "
                          + (f"{score:.2f}" if score is not None else "unknown (no validation episodes)"))
         if getattr(report, "poor", False):
-            lines.append((f"\nWarning: a poor model (validation balanced accuracy {score:.2f}): the "
-                          "image methods will often misjudge the layers. It is loaded; ctrl+o then i "
-                          "bootstraps again, or train a bigger one (singulate analysis train-image).",
+            from station.bootstrap import POOR_IMAGE_SCORE
+
+            lines.append((f"\nWarning: a poor model (validation balanced accuracy {score:.2f}, below "
+                          f"{POOR_IMAGE_SCORE:.2f}): the image methods may misjudge the layers. It is loaded; ctrl+o then "
+                          "i bootstraps again, or train a bigger one (singulate analysis train-image).",
                           "bold yellow"))
         if short:
             lines.append(("\nWarning: fewer than " + f"{self.n_per_label} episodes of "
