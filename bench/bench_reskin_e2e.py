@@ -16,7 +16,8 @@ backend on the pty's slave, publishing on 127.0.0.1) and this process as the
    reading's own ``t_mono`` (its arrival in the daemon).  The daemon's CPU
    share over the phase (``/proc``, utime + stime) and per thread (user and
    system time), with each thread's context switches a reading (mostly wake-ups: one per message is
-   the least the device thread and ZeroMQ's I/O thread can do).
+   the least the device thread and ZeroMQ's I/O thread can do); the CPU a message and a reading
+   (µs), and the readings a message (1.00 on an idle machine: each reading goes out alone).
 
 The last two lines are issue 9's targets, with the load average over the
 400 Hz phase: daemon CPU at 400 Hz <= 5 % of a core, p99 arrival ->
