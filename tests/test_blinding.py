@@ -89,7 +89,9 @@ def test_a_guesser_given_the_revealed_history_does_no_better_than_chance(tmp_pat
     for e in range(8):
         eng = _engine(tmp_path, f"g{e}")
         trials = eng.experiments
-        trials.start_experiment(1, "gray_towel", methods, 5, seed=e)
+        # a fixed key: the draw is the same every run (a random key made the hit count a
+        # binomial draw that crossed the bound ~3 % of the time: 51 of 120 once)
+        trials.start_experiment(1, "gray_towel", methods, 5, seed=e, key=sealing.study_key(e))
         guesses = []
         while not trials.current.finished:
             revealed = [t.method for t in trials.trials() if t.method is not None]
