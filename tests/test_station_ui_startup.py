@@ -22,6 +22,15 @@ def startup_app(tmp_path, rig, **kwargs):
     return app, startup
 
 
+
+async def _start_this_bootstrap(pilot, app, screen) -> None:
+    """Swap the startup's own bootstrap dialog for ``screen`` and accept it (enter)."""
+    await screen_shown(pilot, app, "BootstrapScreen")
+    app.pop_screen()
+    app.push_screen(screen)
+    await pilot.pause()
+    await pilot.press("enter")
+
 async def test_first_run_offers_the_bootstrap_shows_progress_and_says_what_it_did(tmp_path):
     app, startup = startup_app(tmp_path, SimRig(seed=0))
     shown = []
@@ -160,11 +169,7 @@ async def test_a_short_label_is_warned_about_and_a_stopped_bootstrap_can_be_redo
     screen = BootstrapScreen(lambda progress: (FakeModel(), report), "models", 8)
     app, _ = startup_app(tmp_path, FakeRig())
     async with app.run_test(size=(80, 24)) as pilot:
-        await screen_shown(pilot, app, "BootstrapScreen")
-        app.pop_screen()
-        app.push_screen(screen)
-        await pilot.pause()
-        await pilot.press("enter")
+        await _start_this_bootstrap(pilot, app, screen)
         await until(pilot, lambda: screen.state == "done", "done")
         await pilot.pause()
         text = str(screen.query_one("#bootstrap-text").render())
@@ -329,11 +334,7 @@ async def test_the_image_bootstrap_dialog_says_it_trains_and_says_plainly_when_t
     screen = BootstrapScreen(run, "models", 15, "image", training=(64, 10))
     app, _ = startup_app(tmp_path, FakeRig())
     async with app.run_test(size=(120, 40)) as pilot:
-        await screen_shown(pilot, app, "BootstrapScreen")
-        app.pop_screen()
-        app.push_screen(screen)
-        await pilot.pause()
-        await pilot.press("enter")
+        await _start_this_bootstrap(pilot, app, screen)
         await until(pilot, training.is_set, "training")
         await until(pilot, lambda: screen.state == "training", "the dialog knows it trains")
         body = str(screen.query_one("#bootstrap-text").render())
