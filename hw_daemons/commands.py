@@ -200,7 +200,15 @@ class CommandClient:
         with self._lock:
             for _ in range(max(1, retries)):
                 sock = self._socket()
-                sock.send(body)
+                # A server that refused the handshake (no key, a key not on its list) makes libzmq
+                # drop the connection's pipe, and a REQ send then waits for a peer forever: give
+                # the send the call's timeout, and a send that could not go counts as no reply.
+                sock.setsockopt(zmq.SNDTIMEO, max(1, int(timeout * 1000)))
+                try:
+                    sock.send(body)
+                except zmq.Again:
+                    self._drop_socket()
+                    continue
                 deadline = time.monotonic() + timeout
                 while True:
                     left = deadline - time.monotonic()

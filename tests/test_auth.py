@@ -141,6 +141,40 @@ def test_only_an_allowed_key_gets_commands_and_streams(tmp_path, keys):
         d.stop()
 
 
+def test_a_refused_client_gets_daemon_unavailable_not_a_send_that_blocks_forever(tmp_path, keys):
+    """CI hung here once (pytest-timeout, 300 s, in ``sock.send``): when the server refuses the
+    handshake before the request is sent, libzmq drops the connection's pipe and a REQ socket's
+    send blocks until a peer appears, which never happens. Now the send has the call's timeout."""
+    import threading
+
+    cfg = load_config(keys_config(tmp_path, keys))
+    d = Arm("arm", ep(), ep(), heartbeat_period=0.1)
+    d.keys = auth.server_keys(cfg)
+    d.start()
+    try:
+        stranger = auth.client_keys(load_config(keys_config(tmp_path, keys, client="stranger")))
+        for k in (None, stranger):
+            c = CommandClient(d.cmd_endpoint, timeout=0.5, retries=2, keys=k)
+            c._socket()                      # connected, and the handshake refused before the call
+            time.sleep(0.5)
+            said = []
+
+            def call():
+                try:
+                    c.call("move", dz=-0.01)
+                except DaemonUnavailable as exc:
+                    said.append(str(exc))
+            t = threading.Thread(target=call, daemon=True)
+            t.start()
+            t.join(10)
+            assert not t.is_alive(), "the call blocked in send"
+            assert said and "no reply to 'move'" in said[0]
+            c.close()
+        assert d.moves == 0
+    finally:
+        d.stop()
+
+
 # ---------------------------------------------------------------- two machines: network namespaces
 
 def _can_make_namespaces() -> str | None:
